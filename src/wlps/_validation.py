@@ -1,0 +1,192 @@
+"""Typed errors and declarative parameter constraints.
+
+Every public constructor and CLI flag checks its arguments through :func:`check`, so a
+bad value gets one wording everywhere: ``"<name> must be <constraint>; got <value>. <fix>"``.
+The exceptions subclass the builtin a caller would expect (``ValueError``/``TypeError``),
+so ``except ValueError`` keeps working.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass
+from typing import Any, Iterable
+
+import numpy as np
+
+__all__ = [
+    "WlpsError",
+    "ParameterError",
+    "ParameterTypeError",
+    "ShapeError",
+    "NonFiniteError",
+    "InvalidWeightsError",
+    "RankDeficientError",
+    "Interval",
+    "OneOf",
+    "check",
+    "check_finite",
+    "check_kwargs",
+]
+
+
+class WlpsError(Exception):
+    """Base class of every error wlps raises on purpose."""
+
+
+class ParameterError(WlpsError, ValueError):
+    """A parameter value is outside its documented domain."""
+
+
+class ParameterTypeError(WlpsError, TypeError):
+    """A parameter has the wrong type (e.g. a string where a number is needed)."""
+
+
+class ShapeError(ParameterError):
+    """Array shapes do not match."""
+
+
+class NonFiniteError(ParameterError):
+    """An input array holds NaN or inf."""
+
+
+class InvalidWeightsError(ParameterError):
+    """Reward weights cannot define a weighted likelihood (negative, non-finite or all zero)."""
+
+
+class RankDeficientError(ParameterError):
+    """The weighted design matrix does not have full column rank."""
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, str):
+        return repr(value)
+    return str(value)
+
+
+@dataclass(frozen=True)
+class Interval:
+    """A numeric constraint ``low <(=) value <(=) high``; ``integer=True`` also requires an int."""
+
+    low: float | None = None
+    high: float | None = None
+    closed: str = "both"  # "both", "left", "right", "neither"
+    integer: bool = False
+
+    def describe(self) -> str:
+        kind = "an integer" if self.integer else "a number"
+        if self.low is None and self.high is None:
+            return f"{kind}"
+        if self.high is None:
+            op = ">=" if self.closed in ("both", "left") else ">"
+            return f"{kind} {op} {self.low:g}"
+        if self.low is None:
+            op = "<=" if self.closed in ("both", "right") else "<"
+            return f"{kind} {op} {self.high:g}"
+        lb = "[" if self.closed in ("both", "left") else "("
+        rb = "]" if self.closed in ("both", "right") else ")"
+        return f"{kind} in {lb}{self.low:g}, {self.high:g}{rb}"
+
+    def accepts(self, value: Any) -> bool:
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            return False
+        if self.integer and not isinstance(value, numbers.Integral):
+            return False
+        v = float(value)
+        if math.isnan(v):
+            return False
+        if self.low is not None:
+            if self.closed in ("both", "left"):
+                if v < self.low:
+                    return False
+            elif v <= self.low:
+                return False
+        if self.high is not None:
+            if self.closed in ("both", "right"):
+                if v > self.high:
+                    return False
+            elif v >= self.high:
+                return False
+        if self.low is None and self.high is None and not math.isfinite(v):
+            return False
+        return True
+
+
+@dataclass(frozen=True)
+class OneOf:
+    """A value from a fixed set of options."""
+
+    options: tuple
+
+    def describe(self) -> str:
+        return "one of " + ", ".join(_fmt(o) for o in self.options)
+
+    def accepts(self, value: Any) -> bool:
+        try:
+            return value in self.options
+        except TypeError:
+            return False
+
+
+def _suggest(value: Any, options: Iterable[Any]) -> str:
+    import difflib
+
+    if not isinstance(value, str):
+        return ""
+    close = difflib.get_close_matches(value, [str(o) for o in options], n=1)
+    return f" Did you mean {close[0]!r}?" if close else ""
+
+
+def check(name: str, value: Any, constraint: Interval | OneOf, fix: str = "") -> Any:
+    """Return ``value`` if it satisfies ``constraint``, else raise a one-line typed error.
+
+    Raises
+    ------
+    ParameterTypeError
+        When a numeric constraint gets a non-number.
+    ParameterError
+        When the value is outside the constraint.
+    """
+    if constraint.accepts(value):
+        return value
+    tail = f" {fix}" if fix else ""
+    if isinstance(constraint, Interval):
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise ParameterTypeError(
+                f"{name} must be {constraint.describe()}; got {_fmt(value)} "
+                f"of type {type(value).__name__}.{tail}"
+            )
+        if constraint.integer and not isinstance(value, numbers.Integral):
+            raise ParameterTypeError(f"{name} must be {constraint.describe()}; got {_fmt(value)}.{tail}")
+    elif isinstance(constraint, OneOf):
+        tail = _suggest(value, constraint.options) + tail
+    raise ParameterError(f"{name} must be {constraint.describe()}; got {_fmt(value)}.{tail}")
+
+
+def check_finite(name: str, array: np.ndarray, fix: str = "") -> np.ndarray:
+    """Raise :class:`NonFiniteError` naming how many entries of ``array`` are NaN/inf and where."""
+    array = np.asarray(array)
+    bad = ~np.isfinite(array)
+    if bad.any():
+        flat = np.flatnonzero(bad.ravel())
+        first = np.unravel_index(flat[0], array.shape)
+        where = first[0] if len(first) == 1 else tuple(int(i) for i in first)
+        tail = f" {fix}" if fix else ""
+        raise NonFiniteError(
+            f"{name} must be finite; {flat.size} of {array.size} are nan or inf "
+            f"(first at index {where}).{tail}"
+        )
+    return array
+
+
+def check_kwargs(owner: str, kwargs: dict, allowed: Iterable[str]) -> None:
+    """Raise ``TypeError`` for unknown keyword arguments, with a 'did you mean'."""
+    allowed = list(allowed)
+    for key in kwargs:
+        if key not in allowed:
+            raise ParameterTypeError(
+                f"{owner} got an unexpected keyword argument {key!r}.{_suggest(key, allowed)}"
+            )

@@ -1,0 +1,162 @@
+"""Command line: argparse -> config -> library call -> store.
+
+Every input error prints one line ``wlps: error: ...`` and exits with code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from ._validation import OneOf, ParameterError, WlpsError, check
+
+ENVS = ("lqg",)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2 (argparse prints the usage too by default)
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _floats(text: str) -> tuple:
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers such as '0,-0.5'; got {text!r}")
+    return vals
+
+
+def _opt_float(text: str):
+    if text.lower() in ("none", "off"):
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or 'none'; got {text!r}")
+
+
+def _progress(total: int, desc: str):
+    """A tqdm bar on a terminal, nothing otherwise; returns (callback, close)."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=desc, unit="trial", disable=not sys.stderr.isatty(), leave=False)
+    return bar.update, bar.close
+
+
+def _add_task_args(p, *, reset_default, offset_default):
+    p.add_argument("--env", default="lqg", help="environment (only the paper's LQG: 'lqg')")
+    p.add_argument("--reward-offset", type=float, default=offset_default, metavar="C",
+                   help=f"the constant c in r = c - x^2 - u^2 (default {offset_default})")
+    p.add_argument("--reset-bound", type=_opt_float, default=reset_default, metavar="B",
+                   help=f"restart at N(0,1) when |x| > B; 'none' = pure LQG (default {reset_default})")
+    p.add_argument("--initial-state", type=_floats, default=(0.0, 1.0), metavar="MEAN,SD",
+                   help="x_1 ~ N(MEAN, SD^2) (default 0,1)")
+    p.add_argument("--no-carry-over", action="store_true",
+                   help="restart every iteration from x_1 instead of continuing the chain")
+    p.add_argument("--negative-weights", default="allow", choices=("allow", "stop"),
+                   help="a sample with Q_i < 0: solve eq. 7 while concave (allow) or stop the trial")
+
+
+def _add_scale_args(p, out_default):
+    p.add_argument("--trials", type=int, default=1000, help="independent trials (default 1000)")
+    p.add_argument("--iterations", type=int, default=200, help="WLPS iterations (default 200)")
+    p.add_argument("--samples", type=int, default=200, help="samples per iteration n (default 200)")
+    p.add_argument("--seed", type=int, default=0, help="root seed of all trials (default 0)")
+    p.add_argument("--beta", type=float, default=0.99, help="discount beta in [0, 1) (default 0.99)")
+    p.add_argument("--out", type=Path, default=Path(out_default), help=f"output folder (default {out_default})")
+
+
+def _task(args):
+    from .envs.lqg import LQGTask
+
+    check("env", args.env, OneOf(ENVS))
+    if len(args.initial_state) != 2:
+        raise ParameterError(f"initial-state must be MEAN,SD; got {args.initial_state}.")
+    return LQGTask(
+        reward_offset=args.reward_offset, reset_bound=args.reset_bound,
+        initial_mean=args.initial_state[0], initial_sd=args.initial_state[1],
+        carry_over=not args.no_carry_over,
+    )
+
+
+def cmd_learn(args) -> int:
+    from .experiments.learn import LearnConfig, run_learn
+    from .plotting import plot_learn
+    from .store import manifest, write_json
+
+    cfg = LearnConfig(
+        trials=args.trials, iterations=args.iterations, samples=args.samples, beta=args.beta,
+        order=args.order, start=args.start, seed=args.seed,
+        negative_weights=args.negative_weights, task=_task(args),
+    )
+    if len(cfg.start) > cfg.order + 1:
+        raise ParameterError(f"start has {len(cfg.start)} coefficients; order {cfg.order} takes at most {cfg.order + 1}.")
+    args.out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    step, close = _progress(cfg.trials, "wlps learn")
+    try:
+        data = run_learn(cfg, progress=step)
+    finally:
+        close()
+    write_json(args.out / "learn.json", data)
+    plot_learn(data, args.out / "learn.png")
+    wall = time.perf_counter() - t0
+    write_json(args.out / "manifest.json",
+               manifest(command="learn", config=cfg.to_dict(), seed=cfg.seed, wall_time_s=wall))
+    s = data["summary"]["theta1"]
+    print(f"wlps learn: {cfg.trials} trials x {cfg.iterations} x {cfg.samples} in {wall:.1f} s "
+          f"({data['timings']['env_steps_per_s'] / 1e6:.1f} M env steps/s)")
+    print(f"  optimum theta1 = {data['optimum']['theta1']:.7f}; final theta1 median {s['q50']:.4f} "
+          f"(5-95 %: {s['q05']:.3f} to {s['q95']:.3f}); stops: {data['summary']['stops']}")
+    print(f"  wrote {args.out / 'learn.json'} and {args.out / 'learn.png'}")
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from .experiments.bench import run_core_benchmark
+
+    run_core_benchmark(trials=args.trials, iterations=args.iterations, samples=args.samples,
+                       baseline_trials=args.baseline_trials, out=print)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="wlps", description="Weighted Likelihood Policy Search (Ueno et al., NIPS 2012)")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    pl = sub.add_parser("learn", help="Algorithm 1 on the paper's LQG, many trials at once")
+    _add_scale_args(pl, "results/learn")
+    pl.add_argument("--order", type=int, default=1, help="polynomial order of the policy mean (default 1)")
+    pl.add_argument("--start", type=_floats, default=(0.0, -0.5), metavar="T0,T1,...",
+                    help="initial coefficients theta_0,theta_1,... (default 0,-0.5)")
+    _add_task_args(pl, reset_default=None, offset_default=10.0)
+    pl.set_defaults(func=cmd_learn)
+
+    pb = sub.add_parser("bench", help="throughput benchmark of the core (env steps/s including fits)")
+    pb.add_argument("--trials", type=int, default=1000)
+    pb.add_argument("--iterations", type=int, default=200)
+    pb.add_argument("--samples", type=int, default=200)
+    pb.add_argument("--baseline-trials", type=int, default=100,
+                    help="trials of the plain-numpy baseline run in the same process (default 100)")
+    pb.set_defaults(func=cmd_bench)
+    return p
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except WlpsError as e:
+        msg = " ".join(str(e).split())
+        print(f"wlps {args.command}: error: {msg}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("wlps: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,115 @@
+"""Discounted future rewards Q_i^beta, the weights of the WLPS likelihood (eq. 7).
+
+    Q_i^beta = sum_{j=i}^{n} beta^(j-i) r(x_j, u_j)
+
+computed backwards in O(n) with the recursion Q_i = r_i + beta Q_{i+1}.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import lfilter
+
+from ._validation import Interval, ShapeError, check, check_finite
+
+__all__ = ["discounted_returns"]
+
+
+def discounted_returns(
+    rewards,
+    beta: float,
+    *,
+    terminated=None,
+    truncated=None,
+    bootstrap=None,
+) -> np.ndarray:
+    """Discounted future rewards ``Q_i^beta`` (paper eq. 7) along the last axis.
+
+    Parameters
+    ----------
+    rewards : array_like, shape (..., n)
+        ``r(x_i, u_i)`` for one sequence ``(n,)`` or a batch of trials ``(B, n)``.
+    beta : float in [0, 1)
+        Discount factor.
+    terminated, truncated : array_like of bool, shape like ``rewards``, optional
+        Episode boundaries for episodic data. ``terminated[i]`` marks step i as the last step
+        of an episode that *ended* (an absorbing state: the future reward is truly zero).
+        ``truncated[i]`` marks step i as the last one *recorded* (time limit, end of the data):
+        the episode went on but the sum stops here, so Q is biased low by
+        ``beta^(k+1) V(x_{i+1})`` at k steps before the cut. Both stop the sum at that step.
+        Without boundaries the whole last axis is one sequence that is truncated at its end,
+        as in the paper (eq. 7 sums to n).
+    bootstrap : array_like, shape like ``rewards``, optional
+        A value estimate ``V(x_{i+1})`` added as ``beta * bootstrap[i]`` at truncated steps
+        only (never at terminated ones), which removes the truncation bias when V is right.
+        With no boundaries given, the last step of each sequence counts as truncated.
+
+    Returns
+    -------
+    Q : ndarray, shape like ``rewards``
+        A new array; the inputs are not modified.
+
+    Notes
+    -----
+    Weights: Q_i^beta multiplies ln pi(u_i | x_i) in the weighted log-likelihood (eq. 6).
+    Without boundaries this is a linear filter run backwards (``scipy.signal.lfilter``);
+    with boundaries it is one vectorised backward sweep over time, O(n) for the whole batch.
+    """
+    check("beta", beta, Interval(0.0, 1.0, closed="left"))
+    r = np.asarray(rewards, dtype=float)
+    if r.ndim == 0:
+        raise ShapeError("rewards must have at least one axis (time); got a scalar.")
+    check_finite("rewards", r)
+    stop_t = _as_mask("terminated", terminated, r.shape)
+    stop_c = _as_mask("truncated", truncated, r.shape)
+    boot = None
+    if bootstrap is not None:
+        boot = np.asarray(bootstrap, dtype=float)
+        if boot.shape != r.shape:
+            raise ShapeError(f"bootstrap must have the shape of rewards {r.shape}; got {boot.shape}.")
+        check_finite("bootstrap", boot)
+
+    if stop_t is None and stop_c is None:
+        q = lfilter([1.0], [1.0, -beta], r[..., ::-1], axis=-1)[..., ::-1]
+        if boot is not None:
+            n = r.shape[-1]
+            q = q + beta * boot[..., -1:] * beta ** np.arange(n - 1, -1, -1)
+        return np.ascontiguousarray(q)
+
+    n = r.shape[-1]
+    if stop_t is None:
+        stop_t = np.zeros(r.shape, dtype=bool)
+    if stop_c is None:
+        stop_c = np.zeros(r.shape, dtype=bool)
+    both = stop_t & stop_c
+    if both.any():
+        i = np.unravel_index(np.flatnonzero(both.ravel())[0], r.shape)
+        raise ShapeError(
+            f"terminated and truncated are both true at index {tuple(int(k) for k in i)}; "
+            "a step either ends the episode or cuts the record, not both."
+        )
+    stop_c = stop_c.copy()
+    stop_c[..., -1] |= ~stop_t[..., -1]  # the record always ends at n
+    cont = ~(stop_t | stop_c)
+    q = np.empty_like(r)
+    nxt = np.zeros(r.shape[:-1])
+    for t in range(n - 1, -1, -1):
+        tail = np.where(cont[..., t], nxt, 0.0)
+        if boot is not None:
+            tail = tail + np.where(stop_c[..., t], boot[..., t], 0.0)
+        nxt = r[..., t] + beta * tail
+        q[..., t] = nxt
+    return q
+
+
+def _as_mask(name, mask, shape):
+    if mask is None:
+        return None
+    m = np.asarray(mask)
+    if m.shape != shape:
+        raise ShapeError(f"{name} must have the shape of rewards {shape}; got {m.shape}.")
+    if m.dtype != bool:
+        if not np.isin(m, (0, 1)).all():
+            raise ShapeError(f"{name} must be boolean (0/1); got values other than 0 and 1.")
+        m = m.astype(bool)
+    return m
