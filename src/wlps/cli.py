@@ -114,6 +114,92 @@ def cmd_learn(args) -> int:
     return 0
 
 
+def _orders(text: str) -> tuple:
+    """'1-5' -> (1, 2, 3, 4, 5); '1,3,5' -> (1, 3, 5)."""
+    try:
+        if "-" in text.strip("-"):
+            lo, hi = text.split("-", 1)
+            lo, hi = int(lo), int(hi)
+            if hi < lo:
+                raise argparse.ArgumentTypeError(f"the range {text!r} is empty; write it low-high, e.g. 1-5")
+            return tuple(range(lo, hi + 1))
+        return tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected orders such as '1-5' or '1,2,3'; got {text!r}")
+
+
+def cmd_figure1(args) -> int:
+    from .experiments.figure1 import Figure1Config, run_figure1, run_sensitivity
+    from .plotting import plot_figure1, plot_selection
+    from .store import manifest, write_json
+
+    from .envs.lqg import LQGTask
+
+    check("env", args.env, OneOf(ENVS))
+    if len(args.initial_state) != 2:
+        raise ParameterError(f"initial-state must be MEAN,SD; got {args.initial_state}.")
+    task = LQGTask(reward_offset=args.reward_offset, reset_bound=args.reset_bound,
+                   action_bound=args.action_bound, initial_mean=args.initial_state[0],
+                   initial_sd=args.initial_state[1], carry_over=not args.no_carry_over)
+    cfg = Figure1Config(trials=args.trials, iterations=args.iterations, samples=args.samples,
+                        beta=args.beta, orders=args.orders, start=args.start, reading=args.reading,
+                        weights=args.weights, seed=args.seed,
+                        negative_weights=args.negative_weights, task=task)
+    args.out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    step, close = _progress(cfg.trials, "wlps figure1")
+    try:
+        data = run_figure1(cfg, progress=step)
+    finally:
+        close()
+    write_json(args.out / "figure1.json", data)
+    plot_figure1(data, args.out / "figure1.png")
+    plot_selection(data, args.out / "selection.png")
+    files = ["figure1.json", "figure1.png", "selection.png", "manifest.json"]
+    if args.sensitivity:
+        from .experiments.figure1 import SENSITIVITY_ROWS
+        from .store import write_text
+
+        step, close = _progress(len(SENSITIVITY_ROWS), "sensitivity")
+        try:
+            rows = run_sensitivity(cfg, progress=step)
+        finally:
+            close()
+        write_json(args.out / "sensitivity.json", {"base_config": cfg.to_dict(), "rows": rows})
+        write_text(args.out / "sensitivity.md", sensitivity_markdown(rows, cfg))
+        files += ["sensitivity.json", "sensitivity.md"]
+    wall = time.perf_counter() - t0
+    write_json(args.out / "manifest.json",
+               manifest(command="figure1", config=cfg.to_dict(), seed=cfg.seed, wall_time_s=wall,
+                        extra={"files": files}))
+    for arm in ("ic", "wll"):
+        a = data["arms"][arm]
+        print(f"  {arm:>3s}: counts {a['counts']}, diverged {a['diverged']}, mode k={a['mode']}")
+    print(f"wlps figure1: {cfg.trials} trials, both arms, in {wall:.1f} s "
+          f"({data['timings']['env_steps_per_s'] / 1e6:.1f} M env steps/s); wrote {', '.join(files)} "
+          f"to {args.out}")
+    return 0
+
+
+def sensitivity_markdown(rows, cfg) -> str:
+    lines = [f"Sensitivity of Figure 1 ({cfg.trials} trials x {cfg.iterations} iterations x "
+             f"{cfg.samples} samples, seed {cfg.seed}); shares are of all trials.", "",
+             "| protocol | IC k=1 share | IC mode | IC diverged | WLL k=1 share | WLL mode | WLL diverged "
+             "| samples with Q<0 |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        mode = lambda v: "-" if v is None else str(v)  # noqa: E731
+        lines.append(f"| {r['label']} | {r['ic_k1_share']:.3f} | {mode(r['ic_mode'])} | "
+                     f"{r['ic_diverged_rate']:.3f} | {r['wll_k1_share']:.3f} | {mode(r['wll_mode'])} | "
+                     f"{r['wll_diverged_rate']:.3f} | {r['share_samples_with_negative_weights']:.4f} |")
+    lines.append("")
+    lines.append("Counts (k = 1..K) per row:")
+    lines.append("")
+    for r in rows:
+        lines.append(f"- {r['label']}: IC {r['ic_counts']}, WLL {r['wll_counts']}")
+    return "\n".join(lines) + "\n"
+
+
 def cmd_bench(args) -> int:
     from .experiments.bench import run_core_benchmark
 
@@ -133,6 +219,23 @@ def build_parser() -> argparse.ArgumentParser:
                     help="initial coefficients theta_0,theta_1,... (default 0,-0.5)")
     _add_task_args(pl, reset_default=None, offset_default=10.0)
     pl.set_defaults(func=cmd_learn)
+
+    pf = sub.add_parser("figure1", help="the paper's Figure 1: orders selected by the IC and the WLL")
+    _add_scale_args(pf, "results/figure1")
+    pf.add_argument("--orders", type=_orders, default=(1, 2, 3, 4, 5), metavar="K",
+                    help="candidate polynomial orders, e.g. 1-5 or 1,2,3 (default 1-5)")
+    pf.add_argument("--start", type=_floats, default=(0.0, -0.5), metavar="T0,T1",
+                    help="initial coefficients of every candidate (default 0,-0.5)")
+    pf.add_argument("--reading", choices=("a", "b"), default="a",
+                    help="Algorithm 2 on a shared sample (a, the paper's text) or independent chains (b)")
+    pf.add_argument("--weights", choices=("normalized", "raw"), default="normalized",
+                    help="IC weights: n Q / sum Q (normalized) or Q as in eq. 12 (raw)")
+    _add_task_args(pf, reset_default=5.0, offset_default=50.0)
+    pf.add_argument("--action-bound", type=_opt_float, default=5.0, metavar="B",
+                    help="saturate the applied |u| at B; 'none' = unbounded (default 5)")
+    pf.add_argument("--sensitivity", action="store_true",
+                    help="also run the sensitivity table (sensitivity.json, sensitivity.md)")
+    pf.set_defaults(func=cmd_figure1)
 
     pb = sub.add_parser("bench", help="throughput benchmark of the core (env steps/s including fits)")
     pb.add_argument("--trials", type=int, default=1000)

@@ -46,3 +46,54 @@ def plot_learn(data: dict, path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def plot_figure1(data: dict, path) -> None:
+    """figure1.png: grouped bars per order k, IC (left) beside WLL (right), plus diverged trials."""
+    arms = data["arms"]
+    orders = list(arms["ic"]["counts"])
+    labels = [f"k={k}" for k in orders] + ["diverged"]
+    ic = [arms["ic"]["counts"][k] for k in orders] + [arms["ic"]["diverged"]]
+    wl = [arms["wll"]["counts"][k] for k in orders] + [arms["wll"]["diverged"]]
+    x = np.arange(len(labels))
+    fig, ax = plt.subplots(figsize=(7.5, 4))
+    ax.bar(x - 0.2, ic, width=0.4, label="IC (eq. 12)", color="tab:blue")
+    ax.bar(x + 0.2, wl, width=0.4, label="weighted log-likelihood", color="tab:orange")
+    for xi, v in zip(x - 0.2, ic):
+        ax.text(xi, v, str(v), ha="center", va="bottom", fontsize=7)
+    for xi, v in zip(x + 0.2, wl):
+        ax.text(xi, v, str(v), ha="center", va="bottom", fontsize=7)
+    ax.set_xticks(x, labels)
+    ax.set_ylabel("trials")
+    cfg = data["config"]
+    t = cfg["task"]
+    ax.set_title(
+        f"Selected polynomial order after {cfg['iterations']} iterations ({cfg['trials']} trials)\n"
+        f"reading ({cfg['reading']}), {cfg['weights']} weights, c={t['reward_offset']:g}, "
+        f"|x|<={t['reset_bound']}, |u|<={t['action_bound']}, beta={cfg['beta']}, n={cfg['samples']}",
+        fontsize=9)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_selection(data: dict, path) -> None:
+    """selection.png: the frequency of each order k over the iterations, for both arms."""
+    arms = data["arms"]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    for ax, (arm, title) in zip(axes, (("ic", "IC (eq. 12)"), ("wll", "weighted log-likelihood"))):
+        freq = arms[arm]["frequency_by_iteration"]
+        it = np.arange(1, len(freq) + 1)
+        for k in arms[arm]["counts"]:
+            ax.plot(it, [f[k] for f in freq], label=f"k={k}")
+        div = np.asarray(arms[arm]["diverged_by_iteration"]) / data["config"]["trials"]
+        ax.plot(it, div, "k--", label="stopped (diverged)")
+        ax.set_title(title)
+        ax.set_xlabel("iteration")
+        ax.set_ylim(0, 1)
+    axes[0].set_ylabel("share of trials")
+    axes[1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

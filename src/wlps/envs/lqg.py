@@ -59,6 +59,12 @@ class LQGTask:
         stationary analysis of the paper); if False every iteration restarts from ``x_1``.
     reset_bound : float or None
         If set, restart at N(0, 1) whenever ``|x|`` exceeds it. Off (None) is the pure LQG.
+    action_bound : float or None
+        If set, the applied action saturates: ``x' = x + clip(u) + w`` and
+        ``r = c - x^2 - clip(u)^2``, while the policy's likelihood uses the sampled u (an
+        actuator limit). With a reset bound B_x and an action bound B_u, every reward lies in
+        ``[c - B_x^2 - B_u^2, c]``: bounded (the paper's Assumption 2) and, for
+        ``c >= B_x^2 + B_u^2``, non-negative, as the paper requires of r.
     divergence_bound : float
         ``|x|`` beyond this flags the chain as diverged and stops it (no NaN or inf is passed on).
     """
@@ -69,6 +75,7 @@ class LQGTask:
     initial_sd: float = 1.0
     carry_over: bool = True
     reset_bound: float | None = None
+    action_bound: float | None = None
     divergence_bound: float = 1e6
 
     def __post_init__(self):
@@ -79,6 +86,9 @@ class LQGTask:
         check("initial_sd", self.initial_sd, Interval(0.0, None))
         if self.reset_bound is not None:
             check("reset_bound", self.reset_bound, Interval(0.0, None, closed="neither"),
+                  "Use None for no bound.")
+        if self.action_bound is not None:
+            check("action_bound", self.action_bound, Interval(0.0, None, closed="neither"),
                   "Use None for no bound.")
         check("divergence_bound", self.divergence_bound, Interval(0.0, None, closed="neither"))
         if self.reset_bound is not None and self.reset_bound >= self.divergence_bound:
@@ -96,9 +106,15 @@ class LQGTask:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    def applied(self, u):
+        """The action the plant receives: ``clip(u, -action_bound, action_bound)`` or u."""
+        if self.action_bound is None:
+            return u
+        return np.clip(u, -self.action_bound, self.action_bound)
+
     def reward(self, x, u):
-        """``r(x, u) = c - x^2 - u^2``."""
-        return self.reward_offset - np.square(x) - np.square(u)
+        """``r(x, u) = c - x^2 - a(u)^2`` with ``a`` the applied (possibly saturated) action."""
+        return self.reward_offset - np.square(x) - np.square(self.applied(u))
 
     def rollout(self, coef, z, x_start=None, sigma_u: float = math.sqrt(0.5)):
         """Vectorised numpy reference rollout of a batch of polynomial policies.
@@ -140,7 +156,7 @@ class LQGTask:
                 X[:, i] = x
                 U[:, i] = u
                 zw = z[:, 1 + n + i]
-                xn = x + u + self.sigma_w * zw
+                xn = x + self.applied(u) + self.sigma_w * zw
                 if self.reset_bound is not None:
                     out = np.abs(xn) > self.reset_bound
                     resets += out
@@ -180,7 +196,7 @@ class LQGEnv(gym.Env):
         x = self._x
         reward = float(t.reward(x, u))
         zw = float(self.np_random.standard_normal())
-        xn = x + u + t.sigma_w * zw
+        xn = x + float(t.applied(u)) + t.sigma_w * zw
         info = {"reset": False, "diverged": False}
         if t.reset_bound is not None and abs(xn) > t.reset_bound:
             xn = zw

@@ -21,6 +21,10 @@ import math
 import numba
 import numpy as np
 
+# what a sample with negative weights does: 0 stop, 1 solve while the Gram is positive
+# definite (a maximum of the weighted likelihood), 2 solve eq. 7 whenever it has a root
+NEG_STOP, NEG_ALLOW, NEG_SOLVE = 0, 1, 2
+
 # criterion codes (the chain is driven by the candidate that maximises it)
 CRIT_FIXED = 0  # a single candidate: Algorithm 1
 CRIT_IC_RAW = 1  # eq. 12 with raw Q weights
@@ -72,10 +76,68 @@ def _solve_order(M, b, k, theta_out):
 
 
 @numba.njit(cache=True, nogil=True)
+def _solve_order_lu(M, b, k, theta_out):
+    """Root of the (k+1)x(k+1) system whatever the sign of the weights (partial pivoting on the
+    matrix scaled by sqrt|diag|); return the smallest |pivot| relative to the largest (<=0:
+    singular)."""
+    p = k + 1
+    d = np.empty(p)
+    for a in range(p):
+        v = abs(M[2 * a])
+        if not v > 0.0:
+            return -1.0
+        d[a] = math.sqrt(v)
+    A = np.empty((p, p))
+    y = np.empty(p)
+    for i in range(p):
+        y[i] = b[i] / d[i]
+        for j in range(p):
+            A[i, j] = M[i + j] / (d[i] * d[j])
+    minpiv = np.inf
+    maxpiv = 0.0
+    for col in range(p):
+        piv = col
+        for r in range(col + 1, p):
+            if abs(A[r, col]) > abs(A[piv, col]):
+                piv = r
+        if piv != col:
+            for j in range(p):
+                tmp = A[col, j]
+                A[col, j] = A[piv, j]
+                A[piv, j] = tmp
+            tmp = y[col]
+            y[col] = y[piv]
+            y[piv] = tmp
+        a = abs(A[col, col])
+        if a < minpiv:
+            minpiv = a
+        if a > maxpiv:
+            maxpiv = a
+        if not a > 0.0:
+            return -1.0
+        for r in range(col + 1, p):
+            f = A[r, col] / A[col, col]
+            for j in range(col, p):
+                A[r, j] -= f * A[col, j]
+            y[r] -= f * y[col]
+    rel = minpiv / maxpiv
+    if not rel > PIVOT_TOL:
+        return -1.0
+    for i in range(p - 1, -1, -1):
+        s = y[i]
+        for j in range(i + 1, p):
+            s -= A[i, j] * y[j]
+        y[i] = s / A[i, i]
+    for i in range(p):
+        theta_out[i] = y[i] / d[i]
+    return rel
+
+
+@numba.njit(cache=True, nogil=True)
 def _run_trial(
     z, theta0, cand, crit, n, beta, c, sigma_u, sigma_w, init_mean, init_sd, carry,
-    reset_bound, div_bound, allow_negative, ln_n,
-    theta_hist, chosen, wll, qsum, rmean, qmin, nreset, status, stop_iter,
+    reset_bound, action_bound, div_bound, neg_mode, ln_n,
+    theta_hist, chosen, wll, qsum, rmean, qmin, nreset, nfail, status, stop_iter,
 ):
     n_chains = theta0.shape[0]
     P = theta0.shape[1]
@@ -114,11 +176,17 @@ def _run_trial(
                 u = mu + sigma_u * zt[1 + i]
                 X[i] = x
                 U[i] = u
-                r = c - x * x - u * u
+                ua = u  # the applied action (saturated when an action bound is set)
+                if action_bound > 0.0:
+                    if ua > action_bound:
+                        ua = action_bound
+                    elif ua < -action_bound:
+                        ua = -action_bound
+                r = c - x * x - ua * ua
                 R[i] = r
                 rs += r
                 zw = zt[1 + n + i]
-                xn = x + u + sigma_w * zw
+                xn = x + ua + sigma_w * zw
                 if reset_bound > 0.0 and abs(xn) > reset_bound:
                     xn = zw
                     resets += 1
@@ -142,7 +210,7 @@ def _run_trial(
             nreset[ch, t] = resets
             rmean[ch, t] = rs / n
             qmin[ch, t] = qm
-            if not (qm >= 0.0 or allow_negative):
+            if not (qm >= 0.0 or neg_mode > 0):
                 status[ch] = 2
                 stop_iter[ch] = t
                 break
@@ -172,14 +240,18 @@ def _run_trial(
                 break
             best_score = -np.inf
             best_k = -1
-            singular = False
             for k in range(K + 1):
                 if not cand[ch, k]:
                     continue
-                piv = _solve_order(M, bb, k, th)
+                if neg_mode == 2 and qm < 0.0:
+                    piv = _solve_order_lu(M, bb, k, th)
+                else:
+                    piv = _solve_order(M, bb, k, th)
                 if piv <= 0.0:
-                    singular = True
-                    break
+                    # no maximiser of this candidate's weighted likelihood on this sample: it
+                    # cannot be selected this iteration
+                    nfail[ch, t] += 1
+                    continue
                 rss = suu
                 for j in range(k + 1):
                     rss -= th[j] * bb[j]
@@ -199,7 +271,7 @@ def _run_trial(
                     best_k = k
                     for j in range(P):
                         best[j] = th[j] if j <= k else 0.0
-            if singular:
+            if best_k < 0:
                 # with negative weights a singular Gram means the weighted likelihood is unbounded
                 status[ch] = 2 if qm < 0.0 else 3
                 stop_iter[ch] = t
@@ -219,8 +291,8 @@ def _run_trial(
 @numba.njit(cache=True, nogil=True, parallel=True)
 def run_chunk(
     z, theta0, cand, crit, n, beta, c, sigma_u, sigma_w, init_mean, init_sd, carry,
-    reset_bound, div_bound, allow_negative,
-    theta_hist, chosen, wll, qsum, rmean, qmin, nreset, status, stop_iter,
+    reset_bound, action_bound, div_bound, neg_mode,
+    theta_hist, chosen, wll, qsum, rmean, qmin, nreset, nfail, status, stop_iter,
 ):
     """Run every chain of every trial in the chunk.
 
@@ -231,7 +303,7 @@ def run_chunk(
     for b in numba.prange(z.shape[0]):
         _run_trial(
             z[b], theta0, cand, crit, n, beta, c, sigma_u, sigma_w, init_mean, init_sd, carry,
-            reset_bound, div_bound, allow_negative, ln_n,
-            theta_hist[b], chosen[b], wll[b], qsum[b], rmean[b], qmin[b], nreset[b],
+            reset_bound, action_bound, div_bound, neg_mode, ln_n,
+            theta_hist[b], chosen[b], wll[b], qsum[b], rmean[b], qmin[b], nreset[b], nfail[b],
             status[b], stop_iter[b],
         )

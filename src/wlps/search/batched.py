@@ -30,6 +30,9 @@ CRITERIA = {
 }
 
 
+NEGATIVE_WEIGHTS = {"stop": _fused.NEG_STOP, "allow": _fused.NEG_ALLOW, "solve": _fused.NEG_SOLVE}
+
+
 def trial_rng(seed: int, index: int) -> np.random.Generator:
     """The random stream of trial ``index``: child ``index`` of ``SeedSequence(seed)``."""
     return np.random.Generator(np.random.SFC64(np.random.SeedSequence(seed, spawn_key=(index,))))
@@ -87,6 +90,7 @@ class ChainRecords:
     wll : (T, C, I, K+1)        raw weighted log-likelihood of each candidate order (0 if not one)
     qsum, rmean, qmin : (T, C, I)  sum of Q, mean reward and min Q of each sample (0 after a stop)
     nreset : (T, C, I)          restarts at the reset bound
+    nfail : (T, C, I)           candidates without a maximiser on that sample (not selectable)
     status : (T, C)             0 ok, 1 diverged, 2 negative weights, 3 ill-conditioned
     stop_iter : (T, C)          iteration of the stop (n_iter if none)
     """
@@ -98,6 +102,7 @@ class ChainRecords:
     rmean: np.ndarray
     qmin: np.ndarray
     nreset: np.ndarray
+    nfail: np.ndarray
     status: np.ndarray
     stop_iter: np.ndarray
     n_samples: int
@@ -106,7 +111,7 @@ class ChainRecords:
     @classmethod
     def concatenate(cls, parts):
         parts = list(parts)
-        names = ["theta", "chosen", "wll", "qsum", "rmean", "qmin", "nreset", "status", "stop_iter",
+        names = ["theta", "chosen", "wll", "qsum", "rmean", "qmin", "nreset", "nfail", "status", "stop_iter",
                  "trial_indices"]
         merged = {k: np.concatenate([getattr(p, k) for p in parts]) for k in names}
         return cls(n_samples=parts[0].n_samples, **merged)
@@ -134,10 +139,12 @@ def run_lqg_chains(
     trials : int or range
         Number of trials (indices ``0..trials-1``) or the explicit index range to run (for
         chunked/distributed runs: the same index gives the same result anywhere).
-    negative_weights : {"allow", "stop"}
+    negative_weights : {"allow", "solve", "stop"}
         What a sample with some ``Q_i < 0`` does (the paper assumes r > 0, so it never says).
-        "allow" solves eq. 7 anyway while its weighted log-likelihood stays strictly concave
-        (the weighted Gram is positive definite) and stops the chain with status 2 otherwise;
+        "allow" solves eq. 7 while its weighted log-likelihood stays strictly concave (the
+        weighted Gram is positive definite: the root is its maximum) and otherwise leaves that
+        candidate out (a chain with no candidate left stops with status 2); "solve" takes the
+        root of eq. 7 whenever it exists, even where it is a saddle of the weighted likelihood;
         "stop" stops the chain at the first negative weight. ``qmin`` records every sample's
         smallest weight either way.
     progress : callable(n_done) or None
@@ -149,7 +156,7 @@ def run_lqg_chains(
     check("beta", beta, Interval(0.0, 1.0, closed="left"))
     check("variance", variance, Interval(0.0, None, closed="neither"))
     check("chunk_size", chunk_size, Interval(1, None, integer=True))
-    check("negative_weights", negative_weights, OneOf(("allow", "stop")))
+    check("negative_weights", negative_weights, OneOf(tuple(NEGATIVE_WEIGHTS)))
     if not chains:
         raise ParameterError("chains must hold at least one ChainSpec; got none.")
     K = max(max(c.orders) for c in chains)
@@ -180,11 +187,13 @@ def run_lqg_chains(
     workers = n_threads or min(2, os.cpu_count() or 1)
     parts = []
     indices = list(idx)
+    # one noise buffer for all chunks: writing into already-touched memory is ~2.5x faster
+    zbuf = np.empty((min(chunk_size, len(indices)), n_iter, 2 * n_samples + 1))
     with ThreadPoolExecutor(max_workers=workers) as pool:
         for lo in range(0, len(indices), chunk_size):
             chunk = indices[lo : lo + chunk_size]
             T = len(chunk)
-            z = np.empty((T, n_iter, 2 * n_samples + 1))
+            z = zbuf[:T]
             list(pool.map(lambda a: trial_noise(seed, a[1], n_iter, n_samples, z[a[0]]), enumerate(chunk)))
             rec = _alloc(T, C, n_iter, K, n_samples, np.asarray(chunk, dtype=np.int64))
             _fused.run_chunk(
@@ -192,8 +201,9 @@ def run_lqg_chains(
                 math.sqrt(variance), float(task.sigma_w), float(task.initial_mean),
                 float(task.initial_sd), bool(task.carry_over),
                 float(task.reset_bound) if task.reset_bound is not None else -1.0,
-                float(task.divergence_bound), negative_weights == "allow",
-                rec.theta, rec.chosen, rec.wll, rec.qsum, rec.rmean, rec.qmin, rec.nreset,
+                float(task.action_bound) if task.action_bound is not None else -1.0,
+                float(task.divergence_bound), NEGATIVE_WEIGHTS[negative_weights],
+                rec.theta, rec.chosen, rec.wll, rec.qsum, rec.rmean, rec.qmin, rec.nreset, rec.nfail,
                 rec.status, rec.stop_iter,
             )
             parts.append(rec)
@@ -211,6 +221,7 @@ def _alloc(T, C, I, K, n, indices) -> ChainRecords:
         rmean=np.zeros((T, C, I)),
         qmin=np.zeros((T, C, I)),
         nreset=np.zeros((T, C, I), dtype=np.int64),
+        nfail=np.zeros((T, C, I), dtype=np.int64),
         status=np.zeros((T, C), dtype=np.int64),
         stop_iter=np.full((T, C), I, dtype=np.int64),
         n_samples=n,

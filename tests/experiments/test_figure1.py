@@ -1,0 +1,104 @@
+"""Algorithm 2 and the Figure 1 experiment: the fused path against select_model, invariances."""
+
+import numpy as np
+import pytest
+
+from wlps import LinearGaussianPolicy, Polynomial
+from wlps.envs.lqg import LQGTask
+from wlps.experiments.figure1 import Figure1Config, _apply, run_figure1
+from wlps.returns import discounted_returns
+from wlps.search.batched import ChainSpec, run_lqg_chains, trial_noise
+from wlps.selection import select_model
+
+
+def small(**kw):
+    base = dict(trials=24, iterations=15, samples=100)
+    base.update(kw)
+    return Figure1Config(**base)
+
+
+def test_hundred_trial_figure_has_ic_mode_at_k1():
+    d = run_figure1(Figure1Config(trials=100))
+    for arm in ("ic", "wll"):
+        a = d["arms"][arm]
+        assert sum(a["counts"].values()) + a["diverged"] == 100
+    ic = d["arms"]["ic"]["counts"]
+    assert max(ic, key=ic.get) == "1"
+    assert d["arms"]["ic"]["mode"] == 1
+    # shared sample, positive weights: nested models can only raise the WLL
+    assert d["arms"]["wll"]["counts"]["5"] == 100 - d["arms"]["wll"]["diverged"]
+
+
+@pytest.mark.parametrize("reading", ["a", "b"])
+def test_identical_across_chunkings_and_trial_splits(reading):
+    cfg = small(reading=reading)
+    full = run_figure1(cfg)
+    chunked = run_figure1(cfg, chunk_size=5)
+    assert full["arms"] == chunked["arms"]
+    a = run_figure1(cfg, trials=range(0, 10))
+    b = run_figure1(cfg, trials=range(10, 24))
+    for arm in ("ic", "wll"):
+        for k in full["arms"][arm]["counts"]:
+            assert a["arms"][arm]["counts"][k] + b["arms"][arm]["counts"][k] == full["arms"][arm]["counts"][k]
+
+
+def test_fused_selection_equals_select_model_on_the_shared_sample():
+    task = LQGTask(reward_offset=50.0, reset_bound=5.0, action_bound=5.0)
+    n, orders, seed = 150, (1, 2, 3, 4, 5), 3
+    chains = [ChainSpec(start=(0.0, -0.5), orders=orders, criterion="ic"),
+              ChainSpec(start=(0.0, -0.5), orders=orders, criterion="wll")]
+    rec = run_lqg_chains(task, chains, trials=range(4), n_iter=1, n_samples=n, seed=seed)
+    models = [LinearGaussianPolicy(Polynomial(k)) for k in orders]
+    for i in range(4):
+        z = trial_noise(seed, i, 1, n)[0]
+        X, U, R, *_ = task.rollout(np.array([[0.0, -0.5]]), z[None, :])
+        Q = discounted_returns(R[0], 0.99)
+        t_ic = select_model(models, X[0], U[0], Q, "ic")
+        t_wll = select_model(models, X[0], U[0], Q, "wll")
+        assert rec.chosen[i, 0, 0] == orders[t_ic.best]
+        assert rec.chosen[i, 1, 0] == orders[t_wll.best]
+        np.testing.assert_allclose(rec.wll[i, 0, 0, 1:], [f.llf for f in t_ic.fits], rtol=1e-9)
+        np.testing.assert_allclose(rec.theta[i, 0, 1, : orders[t_ic.best] + 1], t_ic.best_fit.params,
+                                   rtol=1e-8, atol=1e-10)
+
+
+def test_reading_b_scores_each_chain_on_its_own_sample():
+    # at the first iteration every chain starts at the same parameters on the same noise, so its
+    # sample is the shared one and reading (b)'s choice equals reading (a)'s
+    cfg_a, cfg_b = small(reading="a", iterations=1), small(reading="b", iterations=1)
+    da, db = run_figure1(cfg_a), run_figure1(cfg_b)
+    assert da["arms"]["ic"]["counts"] == db["arms"]["ic"]["counts"]
+    assert da["arms"]["wll"]["counts"] == db["arms"]["wll"]["counts"]
+
+
+def test_raw_ic_behaves_like_wll_on_a_shared_sample():
+    # with raw Q (~100 x the reward) the (m/2) ln n penalty is negligible: eq. 12 literally
+    d = run_figure1(small(weights="raw"))
+    assert d["arms"]["ic"]["counts"] == d["arms"]["wll"]["counts"]
+
+
+def test_protocol_is_recorded_and_sensitivity_changes_apply():
+    cfg = _apply(small(), {"reading": "b", "task.reset_bound": None})
+    assert cfg.reading == "b" and cfg.task.reset_bound is None and cfg.task.action_bound == 5.0
+    d = run_figure1(small(trials=3, iterations=2))
+    c = d["config"]
+    for key in ("reading", "weights", "orders", "start", "beta", "seed", "negative_weights"):
+        assert key in c
+    for key in ("reward_offset", "reset_bound", "action_bound", "carry_over", "initial_mean", "initial_sd"):
+        assert key in c["task"]
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"orders": (0, 1)}, "orders must be"),
+    ({"orders": ()}, "at least one"),
+    ({"orders": (3, 1)}, "increasing"),
+    ({"reading": "c"}, "reading must be one of"),
+    ({"weights": "unit"}, "weights must be one of"),
+    ({"start": (0.0, -0.5, 0.1), "orders": (1, 2)}, "start has 3"),
+    ({"samples": 5}, "samples must exceed"),
+])
+def test_bad_config(kw, match):
+    from wlps import ParameterError
+
+    with pytest.raises(ParameterError, match=match):
+        small(**kw)
