@@ -91,7 +91,7 @@ def plot_selection(data: dict, path) -> None:
         ax.plot(it, div, "k--", label="stopped (diverged)")
         ax.set_title(title)
         ax.set_xlabel("iteration")
-        ax.set_ylim(0, 1)
+        ax.set_ylim(-0.02, 1.02)
     axes[0].set_ylabel("share of trials")
     axes[1].legend(fontsize=8)
     fig.tight_layout()
