@@ -75,9 +75,10 @@ class Interval:
     high: float | None = None
     closed: str = "both"  # "both", "left", "right", "neither"
     integer: bool = False
+    allow_inf: bool = False
 
     def describe(self) -> str:
-        kind = "an integer" if self.integer else "a number"
+        kind = "an integer" if self.integer else ("a number" if self.allow_inf else "a finite number")
         if self.low is None and self.high is None:
             return f"{kind}"
         if self.high is None:
@@ -110,7 +111,7 @@ class Interval:
                     return False
             elif v >= self.high:
                 return False
-        if self.low is None and self.high is None and not math.isfinite(v):
+        if not self.allow_inf and not math.isfinite(v):
             return False
         return True
 
@@ -136,7 +137,8 @@ def _suggest(value: Any, options: Iterable[Any]) -> str:
 
     if not isinstance(value, str):
         return ""
-    close = difflib.get_close_matches(value, [str(o) for o in options], n=1)
+    # always offer the closest option: a wrong name is better answered with a guess
+    close = difflib.get_close_matches(value, [str(o) for o in options], n=1, cutoff=0.0)
     return f" Did you mean {close[0]!r}?" if close else ""
 
 

@@ -66,6 +66,15 @@ def _add_scale_args(p, out_default):
     p.add_argument("--seed", type=int, default=0, help="root seed of all trials (default 0)")
     p.add_argument("--beta", type=float, default=0.99, help="discount beta in [0, 1) (default 0.99)")
     p.add_argument("--out", type=Path, default=Path(out_default), help=f"output folder (default {out_default})")
+    p.add_argument("--chunk-size", type=int, default=250,
+                   help="trials per stored chunk (default 250); results do not depend on it")
+    p.add_argument("--resume", action="store_true",
+                   help="reuse the valid chunks already in --out (the config must match)")
+    p.add_argument("--n-jobs", type=int, default=1, help="parallel jobs (default 1)")
+    p.add_argument("--backend", default="sequential",
+                   help="joblib backend: sequential, loky, dask or ray (default sequential)")
+    p.add_argument("--address", default=None,
+                   help="an existing Dask scheduler or Ray cluster address (with --backend dask|ray)")
 
 
 def _task(args):
@@ -81,8 +90,17 @@ def _task(args):
     )
 
 
+def _run(fn, cfg, args, progress):
+    """Chunked, resumable, optionally parallel execution of an experiment's trials."""
+    from .experiments.runner import run_trials
+
+    return run_trials(fn, cfg, cfg.trials, chunk_size=args.chunk_size, out_dir=args.out,
+                      resume=args.resume, n_jobs=args.n_jobs, backend=args.backend,
+                      address=args.address, progress=progress)
+
+
 def cmd_learn(args) -> int:
-    from .experiments.learn import LearnConfig, run_learn
+    from .experiments.learn import LearnConfig, learn_trials, summarize_learn
     from .plotting import plot_learn
     from .store import manifest, write_json
 
@@ -97,9 +115,10 @@ def cmd_learn(args) -> int:
     t0 = time.perf_counter()
     step, close = _progress(cfg.trials, "wlps learn")
     try:
-        data = run_learn(cfg, progress=step)
+        per_trial = _run(learn_trials, cfg, args, step)
     finally:
         close()
+    data = summarize_learn(cfg, per_trial, time.perf_counter() - t0)
     write_json(args.out / "learn.json", data)
     plot_learn(data, args.out / "learn.png")
     wall = time.perf_counter() - t0
@@ -129,7 +148,7 @@ def _orders(text: str) -> tuple:
 
 
 def cmd_figure1(args) -> int:
-    from .experiments.figure1 import Figure1Config, run_figure1, run_sensitivity
+    from .experiments.figure1 import Figure1Config, figure1_trials, run_sensitivity, summarize_figure1
     from .plotting import plot_figure1, plot_selection
     from .store import manifest, write_json
 
@@ -149,9 +168,10 @@ def cmd_figure1(args) -> int:
     t0 = time.perf_counter()
     step, close = _progress(cfg.trials, "wlps figure1")
     try:
-        data = run_figure1(cfg, progress=step)
+        per_trial = _run(figure1_trials, cfg, args, step)
     finally:
         close()
+    data = summarize_figure1(cfg, per_trial, time.perf_counter() - t0)
     write_json(args.out / "figure1.json", data)
     plot_figure1(data, args.out / "figure1.png")
     plot_selection(data, args.out / "selection.png")

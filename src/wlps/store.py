@@ -15,7 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_json", "write_text", "read_json", "manifest", "to_jsonable"]
+from ._validation import ParameterError
+
+__all__ = ["write_json", "write_text", "read_json", "manifest", "to_jsonable", "ChunkStore",
+           "ConfigMismatchError", "config_hash", "concat_chunks"]
 
 
 def to_jsonable(obj):
@@ -112,3 +115,135 @@ def manifest(*, command: str, config: dict, seed: int, wall_time_s: float, extra
     if extra:
         m.update(extra)
     return m
+
+
+# ----------------------------------------------------------------------------- chunk store
+import hashlib  # noqa: E402
+import io  # noqa: E402
+import zipfile  # noqa: E402
+
+
+def config_hash(config: dict) -> str:
+    """A stable hash of a config (canonical JSON)."""
+    blob = json.dumps(to_jsonable(config), sort_keys=True, separators=(",", ":")).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+class ConfigMismatchError(ParameterError):
+    """``--resume`` found a run with a different config in the output folder."""
+
+
+class ChunkStore:
+    """Completed chunks of trials, each an atomic ``.npz`` file that carries its own identity.
+
+    A chunk file holds the per-trial arrays of trials ``[lo, hi)`` plus ``__config_hash__``
+    and ``__range__``. On resume, a chunk counts as done only if its file opens, every array
+    passes the zip CRC, and hash, range and trial indices match; anything else is redone. So a
+    kill -9 at any moment loses at most the chunks in flight.
+    """
+
+    def __init__(self, directory, config: dict, n_trials: int, chunk_size: int):
+        self.dir = Path(directory)
+        self.config = to_jsonable(config)
+        self.hash = config_hash(config)
+        self.n_trials = n_trials
+        self.chunk_size = chunk_size
+        self.chunk_dir = self.dir / "chunks"
+
+    def ranges(self) -> list[tuple[int, int]]:
+        return [(lo, min(lo + self.chunk_size, self.n_trials)) for lo in range(0, self.n_trials, self.chunk_size)]
+
+    def path(self, i: int) -> Path:
+        return self.chunk_dir / f"chunk-{i:05d}.npz"
+
+    def check_resume(self) -> None:
+        """Raise :class:`ConfigMismatchError` if the folder holds a run of another config."""
+        run = self.dir / "run.json"
+        if not run.exists():
+            return
+        try:
+            old = read_json(run)
+        except (OSError, ValueError):
+            return  # unreadable: treat as absent, the chunks are checked one by one
+        if old.get("config_hash") != self.hash or old.get("chunk_size") != self.chunk_size or \
+                old.get("n_trials") != self.n_trials:
+            diffs = _diff(old.get("config", {}), self.config)
+            if old.get("chunk_size") != self.chunk_size:
+                diffs.append(f"chunk_size: {old.get('chunk_size')} vs {self.chunk_size}")
+            what = "; ".join(diffs[:3]) or "config hash differs"
+            raise ConfigMismatchError(
+                f"--resume found a different run in {self.dir} ({what}); use a new --out or drop --resume."
+            )
+
+    def start(self, resume: bool) -> None:
+        self.chunk_dir.mkdir(parents=True, exist_ok=True)
+        if resume:
+            self.check_resume()
+        else:
+            for f in self.chunk_dir.glob("chunk-*.npz"):
+                f.unlink()
+        write_json(self.dir / "run.json", {"config": self.config, "config_hash": self.hash,
+                                           "n_trials": self.n_trials, "chunk_size": self.chunk_size})
+
+    def load(self, i: int):
+        """The arrays of chunk i, or None if absent, partial, corrupted or of another run."""
+        p = self.path(i)
+        if not p.exists():
+            return None
+        lo, hi = self.ranges()[i]
+        try:
+            with zipfile.ZipFile(p) as zf:
+                if zf.testzip() is not None:  # reads every member and checks its CRC-32
+                    return None
+            with np.load(p, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError):
+            return None
+        if str(data.pop("__config_hash__", "")) != self.hash:
+            return None
+        rng = data.pop("__range__", None)
+        if rng is None or tuple(int(v) for v in rng) != (lo, hi):
+            return None
+        t = data.get("trial")
+        if t is None or not np.array_equal(t, np.arange(lo, hi)):
+            return None
+        return data
+
+    def done(self) -> dict[int, dict]:
+        out = {}
+        for i in range(len(self.ranges())):
+            d = self.load(i)
+            if d is not None:
+                out[i] = d
+        return out
+
+    def write(self, i: int, arrays: dict) -> None:
+        lo, hi = self.ranges()[i]
+        buf = io.BytesIO()
+        np.savez(buf, __config_hash__=np.array(self.hash), __range__=np.array([lo, hi]), **arrays)
+        _atomic_write_bytes(self.path(i), buf.getvalue())
+
+    def write_chunk_map(self, done: set, extra=None) -> None:
+        m = {"config_hash": self.hash, "n_trials": self.n_trials, "chunk_size": self.chunk_size,
+             "chunks": [{"index": i, "trials": list(r), "file": self.path(i).name, "done": i in done}
+                        for i, r in enumerate(self.ranges())]}
+        if extra:
+            m.update(extra)
+        write_json(self.dir / "chunks.json", m)
+
+
+def _diff(a: dict, b: dict, prefix="") -> list[str]:
+    out = []
+    for k in sorted(set(a) | set(b)):
+        va, vb = a.get(k), b.get(k)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            out += _diff(va, vb, prefix + k + ".")
+        elif va != vb:
+            out.append(f"{prefix}{k}: {va!r} vs {vb!r}")
+    return out
+
+
+def concat_chunks(parts: list[dict]) -> dict:
+    """Concatenate per-trial arrays of chunks given in index order."""
+    keys = parts[0].keys()
+    return {k: np.concatenate([p[k] for p in parts]) for k in keys}

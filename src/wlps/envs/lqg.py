@@ -90,7 +90,8 @@ class LQGTask:
         if self.action_bound is not None:
             check("action_bound", self.action_bound, Interval(0.0, None, closed="neither"),
                   "Use None for no bound.")
-        check("divergence_bound", self.divergence_bound, Interval(0.0, None, closed="neither"))
+        check("divergence_bound", self.divergence_bound,
+              Interval(0.0, None, closed="neither", allow_inf=True))
         if self.reset_bound is not None and self.reset_bound >= self.divergence_bound:
             from .._validation import ParameterError
 

@@ -21,7 +21,8 @@ from ..envs.lqg import STATUS, LQGTask
 from ..search.batched import ChainSpec, run_lqg_chains
 from ..selection.criteria import criterion_from_llf
 
-__all__ = ["Figure1Config", "run_figure1", "run_sensitivity", "SENSITIVITY_ROWS"]
+__all__ = ["Figure1Config", "run_figure1", "figure1_trials", "summarize_figure1", "run_sensitivity",
+           "SENSITIVITY_ROWS"]
 
 
 #: State and action bounds of the default protocol; c = B_x^2 + B_u^2 keeps every reward in
@@ -134,6 +135,71 @@ def _selected(cfg: Figure1Config, rec) -> dict:
     return out, {"ic": failed_any, "wll": failed_any}, {"ic": stop_any, "wll": stop_any}
 
 
+def figure1_trials(cfg: Figure1Config, trials: range, *, chunk_size: int = 256,
+                   n_threads: int | None = None, progress=None) -> dict:
+    """Per-trial results of the trials in ``trials`` (arrays leading with the trial axis).
+
+    Each trial depends only on (cfg, its index, cfg.seed), so any split of the index range,
+    run anywhere, concatenates to the same arrays.
+    """
+    rec = run_lqg_chains(
+        cfg.task, _chains(cfg), trials=trials, n_iter=cfg.iterations, n_samples=cfg.samples,
+        beta=cfg.beta, variance=cfg.variance, seed=cfg.seed,
+        negative_weights=cfg.negative_weights, progress=progress, chunk_size=chunk_size,
+        n_threads=n_threads,
+    )
+    sel, failed, stop = _selected(cfg, rec)
+    out = {"trial": np.asarray(rec.trial_indices, dtype=np.int64)}
+    alive = rec.chosen >= 0
+    out["neg_samples"] = (alive & (rec.qmin < 0)).sum(axis=(1, 2))
+    out["alive_samples"] = alive.sum(axis=(1, 2))
+    out["resets"] = rec.nreset.sum(axis=(1, 2))
+    out["theta1_final"] = rec.theta[:, :, -1, 1]
+    for arm in ("ic", "wll"):
+        ci = 0 if (cfg.reading == "b" or arm == "ic") else 1
+        st = rec.status if cfg.reading == "b" else rec.status[:, [ci]]
+        out[f"sel_{arm}"] = sel[arm].astype(np.int8)
+        out[f"failed_{arm}"] = failed[arm]
+        out[f"stop_{arm}"] = stop[arm].astype(np.int64)
+        out[f"stopped_by_{arm}"] = np.stack([(st == s).any(axis=1) for s in (1, 2, 3)], axis=1)
+    return out
+
+
+def summarize_figure1(cfg: Figure1Config, per_trial: dict, wall_s: float) -> dict:
+    """The figure1.json data from per-trial arrays (of all trials, in index order)."""
+    T = per_trial["trial"].shape[0]
+    arms = {}
+    for arm in ("ic", "wll"):
+        sel, failed, stop = per_trial[f"sel_{arm}"], per_trial[f"failed_{arm}"], per_trial[f"stop_{arm}"]
+        last = sel[:, -1]
+        counts = {str(k): int(((last == k) & ~failed).sum()) for k in cfg.orders}
+        arms[arm] = {
+            "counts": counts,
+            "diverged": int(failed.sum()),
+            "k1_share": counts.get("1", 0) / T,
+            "mode": (int(max(cfg.orders, key=lambda k: counts[str(k)]))
+                     if sum(counts.values()) else None),
+            "frequency_by_iteration": [{str(k): float(np.mean(sel[:, t] == k)) for k in cfg.orders}
+                                       for t in range(cfg.iterations)],
+            "diverged_by_iteration": [int(((stop <= t) & failed).sum()) for t in range(cfg.iterations)],
+            "stopped_by": {STATUS[s]: int(per_trial[f"stopped_by_{arm}"][:, s - 1].sum()) for s in (1, 2, 3)},
+        }
+    n_chains = per_trial["theta1_final"].shape[1]
+    steps = T * cfg.iterations * cfg.samples * n_chains
+    alive = int(per_trial["alive_samples"].sum())
+    ci_wll = 1 if cfg.reading == "a" else 0
+    return {
+        "config": cfg.to_dict(),
+        "arms": arms,
+        "diverged_rate": max(arms["ic"]["diverged"], arms["wll"]["diverged"]) / T,
+        "share_samples_with_negative_weights": int(per_trial["neg_samples"].sum()) / alive if alive else 0.0,
+        "resets_per_sample": float(per_trial["resets"].sum() / (T * n_chains * cfg.iterations)),
+        "final_theta1_median": {"ic": float(np.median(per_trial["theta1_final"][:, 0])),
+                                "wll": float(np.median(per_trial["theta1_final"][:, ci_wll]))},
+        "timings": {"wall_s": wall_s, "env_steps": steps, "env_steps_per_s": steps / wall_s},
+    }
+
+
 def run_figure1(cfg: Figure1Config, progress=None, *, trials: range | None = None,
                 chunk_size: int = 256) -> dict:
     """Run both arms; return the figure1.json data (counts, per-iteration frequencies, config).
@@ -143,49 +209,8 @@ def run_figure1(cfg: Figure1Config, progress=None, *, trials: range | None = Non
     """
     t0 = time.perf_counter()
     idx = trials if trials is not None else range(cfg.trials)
-    rec = run_lqg_chains(
-        cfg.task, _chains(cfg), trials=idx, n_iter=cfg.iterations, n_samples=cfg.samples,
-        beta=cfg.beta, variance=cfg.variance, seed=cfg.seed,
-        negative_weights=cfg.negative_weights, progress=progress, chunk_size=chunk_size,
-    )
-    wall = time.perf_counter() - t0
-    sel, failed, stop = _selected(cfg, rec)
-    T = len(idx)
-    arms = {}
-    for arm in ("ic", "wll"):
-        last = sel[arm][:, -1]
-        diverged = int(failed[arm].sum())
-        counts = {str(k): int(((last == k) & ~failed[arm]).sum()) for k in cfg.orders}
-        freq = [{str(k): float(np.mean(sel[arm][:, t] == k)) for k in cfg.orders}
-                for t in range(cfg.iterations)]
-        stopped_by = {STATUS[s]: 0 for s in STATUS if s}
-        ci = 0 if (cfg.reading == "b" or arm == "ic") else 1
-        st = rec.status if cfg.reading == "b" else rec.status[:, [ci]]
-        for s in STATUS:
-            if s:
-                stopped_by[STATUS[s]] = int((st == s).any(axis=1).sum())
-        arms[arm] = {
-            "counts": counts,
-            "diverged": diverged,
-            "k1_share": counts.get("1", 0) / T,
-            "mode": (int(max(cfg.orders, key=lambda k: counts[str(k)]))
-                     if sum(counts.values()) else None),
-            "frequency_by_iteration": freq,
-            "diverged_by_iteration": [int(((stop[arm] <= t) & failed[arm]).sum()) for t in range(cfg.iterations)],
-            "stopped_by": stopped_by,
-        }
-    steps = T * cfg.iterations * cfg.samples * rec.chosen.shape[1]
-    return {
-        "config": cfg.to_dict(),
-        "arms": arms,
-        "diverged_rate": max(arms["ic"]["diverged"], arms["wll"]["diverged"]) / T,
-        "share_samples_with_negative_weights": float(np.mean(rec.qmin[rec.chosen >= 0] < 0))
-        if (rec.chosen >= 0).any() else 0.0,
-        "resets_per_sample": float(rec.nreset.mean()),
-        "final_theta1_median": {arm: float(np.median(rec.theta[:, ci, -1, 1]))
-                                for arm, ci in (("ic", 0), ("wll", 1 if cfg.reading == "a" else 0))},
-        "timings": {"wall_s": wall, "env_steps": steps, "env_steps_per_s": steps / wall},
-    }
+    per_trial = figure1_trials(cfg, idx, chunk_size=chunk_size, progress=progress)
+    return summarize_figure1(cfg, per_trial, time.perf_counter() - t0)
 
 
 #: The sensitivity table of docs/figure1.md: (label, changes to the default config).

@@ -12,7 +12,7 @@ from ..envs import lqg_truth
 from ..envs.lqg import STATUS, LQGTask
 from ..search.batched import ChainSpec, run_lqg_chains
 
-__all__ = ["LearnConfig", "run_learn"]
+__all__ = ["LearnConfig", "run_learn", "learn_trials", "summarize_learn"]
 
 
 @dataclass(frozen=True)
@@ -52,19 +52,31 @@ def _quantiles(a, qs=(0.05, 0.25, 0.5, 0.75, 0.95)):
     return {f"q{int(q * 100):02d}": float(np.quantile(a, q)) for q in qs}
 
 
-def run_learn(config: LearnConfig, progress=None) -> dict:
-    """Run ``config.trials`` independent WLPS chains; return the learn.json data."""
-    t0 = time.perf_counter()
+def learn_trials(config: LearnConfig, trials: range, *, chunk_size: int = 256,
+                 n_threads: int | None = None, progress=None) -> dict:
+    """Per-trial arrays of the trials in ``trials`` (any split concatenates to the same)."""
     rec = run_lqg_chains(
         config.task,
         [ChainSpec(start=tuple(config.start), orders=(config.order,))],
-        trials=config.trials, n_iter=config.iterations, n_samples=config.samples,
+        trials=trials, n_iter=config.iterations, n_samples=config.samples,
         beta=config.beta, variance=config.variance, seed=config.seed,
-        negative_weights=config.negative_weights, progress=progress,
+        negative_weights=config.negative_weights, progress=progress, chunk_size=chunk_size,
+        n_threads=n_threads,
     )
-    wall = time.perf_counter() - t0
-    theta = rec.theta[:, 0]  # (T, I+1, K+1)
-    status = rec.status[:, 0]
+    return {
+        "trial": np.asarray(rec.trial_indices, dtype=np.int64),
+        "theta": rec.theta[:, 0, :, :2],  # (T, I+1, 2): theta_0, theta_1
+        "status": rec.status[:, 0],
+        "stop_iter": rec.stop_iter[:, 0],
+        "neg_samples": (rec.qmin[:, 0] < 0).sum(axis=1),
+        "resets": rec.nreset[:, 0].sum(axis=1),
+    }
+
+
+def summarize_learn(config: LearnConfig, per_trial: dict, wall: float) -> dict:
+    """The learn.json data from the per-trial arrays of all trials."""
+    theta = per_trial["theta"]
+    status = per_trial["status"]
     opt = lqg_truth.optimal_params(config.beta)
     c = config.task.reward_offset
     su2, sw2 = config.variance, config.task.sigma_w2
@@ -82,10 +94,12 @@ def run_learn(config: LearnConfig, progress=None) -> dict:
             "excess_cost_median": float(np.median(excess[:, it])),
             "excess_cost_q25": float(np.quantile(excess[:, it], 0.25)),
             "excess_cost_q75": float(np.quantile(excess[:, it], 0.75)),
+            "unstable_share": float(np.mean(~np.isfinite(excess[:, it]))),
         })
     final1 = theta[:, -1, 1]
     ok = status == 0
-    steps = config.trials * config.iterations * config.samples
+    T = theta.shape[0]
+    steps = T * config.iterations * config.samples
     return {
         "config": config.to_dict(),
         "optimum": {
@@ -99,7 +113,7 @@ def run_learn(config: LearnConfig, progress=None) -> dict:
             "theta0": theta[:, -1, 0].tolist(),
             "theta1": final1.tolist(),
             "status": [STATUS[int(s)] for s in status],
-            "stop_iter": rec.stop_iter[:, 0].tolist(),
+            "stop_iter": per_trial["stop_iter"].tolist(),
         },
         "summary": {
             "theta1": _quantiles(final1),
@@ -107,8 +121,8 @@ def run_learn(config: LearnConfig, progress=None) -> dict:
             "abs_gain_error_median": float(np.median(np.abs(final1 - opt[1]))),
             "frac_within_1pct": float(np.mean(excess[:, -1] <= 0.01 * opt_cost)),
             "stops": {STATUS[k]: int((status == k).sum()) for k in STATUS},
-            "share_samples_with_negative_weights": float(np.mean(rec.qmin[:, 0] < 0)),
-            "resets_per_sample": float(rec.nreset[:, 0].mean()),
+            "share_samples_with_negative_weights": float(per_trial["neg_samples"].sum() / (T * config.iterations)),
+            "resets_per_sample": float(per_trial["resets"].sum() / (T * config.iterations)),
         },
         "curve": curve,
         "timings": {
@@ -117,3 +131,10 @@ def run_learn(config: LearnConfig, progress=None) -> dict:
             "env_steps_per_s": steps / wall,
         },
     }
+
+
+def run_learn(config: LearnConfig, progress=None) -> dict:
+    """Run ``config.trials`` independent WLPS chains; return the learn.json data."""
+    t0 = time.perf_counter()
+    per_trial = learn_trials(config, range(config.trials), progress=progress)
+    return summarize_learn(config, per_trial, time.perf_counter() - t0)

@@ -17,6 +17,7 @@ import numpy as np
 from .._validation import (
     Interval,
     InvalidWeightsError,
+    NonFiniteError,
     ParameterError,
     RankDeficientError,
     ShapeError,
@@ -208,6 +209,15 @@ class LinearGaussianPolicy:
         n, f = Phi.shape
         U = self._actions(U, n)
         w = np.asarray(weights, dtype=float)
+        with np.errstate(over="ignore", invalid="ignore"):
+            big = ~np.isfinite(np.sqrt(np.abs(w))[:, None] * np.concatenate([Phi, U], axis=1))
+        if big.any():
+            i = int(np.flatnonzero(big.any(axis=1))[0])
+            raise NonFiniteError(
+                f"the weighted design overflows: {int(big.any(axis=1).sum())} of {n} rows of sqrt(w) * "
+                f"[phi(x), u] are not finite (first at index {i}). Bound the states, rescale the "
+                "features or the rewards."
+            )
         if np.any(w < 0):
             coef, cond, scale = self._solve_gram(Phi, U, w)
         else:
@@ -245,33 +255,33 @@ class LinearGaussianPolicy:
 
     def _solve_gram(self, Phi, U, w):
         # Some weights are negative: eq. 7 still has a unique root, a maximum of the weighted
-        # log-likelihood, iff sum_i w_i phi_i phi_i^T is positive definite (Cholesky decides).
-        from scipy.linalg import LinAlgError, cho_factor, cho_solve
+        # log-likelihood, iff Phi^T W Phi is positive definite. With A = sqrt|w| Phi / scale = QR
+        # and S = diag(sign w): Phi^T W Phi ~ R^T (Q^T S Q) R, so it is PD iff M = Q^T S Q is
+        # (Cholesky of M decides), and R theta = M^-1 Q^T S sqrt|w| U without squaring cond(A).
+        from scipy.linalg import LinAlgError, cho_factor, cho_solve, qr, solve_triangular
 
-        G = (Phi * w[:, None]).T @ Phi
-        d = np.diag(G)
-        if np.any(~(d > 0)):
-            raise InvalidWeightsError(
-                "weights with negative entries make the weighted likelihood unbounded (a diagonal entry "
-                "of sum w phi phi^T is <= 0); raise reward_offset or choose a non-negative weighting."
+        sw = np.sqrt(np.abs(w))
+        sgn = np.sign(w)
+        A = sw[:, None] * Phi
+        scale = np.linalg.norm(A, axis=0)
+        self._check_scale(scale)
+        Q, R = qr(A / scale, mode="economic", check_finite=False)
+        cond = float(np.linalg.cond(R)) if np.abs(np.diag(R)).min() > 0 else float("inf")
+        if not cond < MAX_COND:
+            raise RankDeficientError(
+                f"the weighted design is rank deficient (condition number {cond:.3g} after column "
+                "scaling). Use fewer features, more samples, or a state bound."
             )
-        scale = np.sqrt(d)
-        Gs = G / np.outer(scale, scale)
+        M = Q.T @ (sgn[:, None] * Q)
         try:
-            cf = cho_factor(Gs, lower=True, check_finite=True)
+            cf = cho_factor(M, lower=True, check_finite=True)
         except LinAlgError:
             raise InvalidWeightsError(
                 "weights with negative entries make the weighted likelihood unbounded (sum w phi phi^T "
                 "is not positive definite); raise reward_offset or choose a non-negative weighting."
             ) from None
-        piv = np.diag(cf[0]) ** 2
-        cond = float(piv.max() / piv.min())
-        if not cond < MAX_COND:
-            raise RankDeficientError(
-                f"the weighted Gram matrix is numerically singular (condition ~{cond:.3g} after scaling). "
-                "Use fewer features or more samples."
-            )
-        coef = cho_solve(cf, (Phi * w[:, None]).T @ U / scale[:, None])
+        y = cho_solve(cf, Q.T @ ((sgn * sw)[:, None] * U))
+        coef = solve_triangular(R, y, check_finite=False)
         return coef, cond, scale
 
     def sample(self, params, X, rng: np.random.Generator) -> np.ndarray:

@@ -77,6 +77,19 @@ class PolicySearch:
         """Return ``(new_params, stats)``; raise a wlps error when the update is undefined."""
         raise NotImplementedError
 
+    def weight_stats(self, batch: Batch) -> dict:
+        """Statistics of the weights this method puts on ``batch`` (recorded even when the
+        update fails); methods without sample weights return {}."""
+        return {}
+
+    def _failed(self, batch, error) -> dict:
+        try:
+            stats = dict(self.weight_stats(batch))
+        except Exception:  # the weights themselves may be what failed
+            stats = {}
+        stats["error"] = str(error)
+        return stats
+
     def ask(self) -> np.ndarray:
         return self._params.copy()
 
@@ -94,11 +107,11 @@ class PolicySearch:
             if not np.all(np.isfinite(new)):
                 raise NonFiniteError("the update is not finite")
         except InvalidWeightsError as e:
-            new, stats, self.stop_reason = old, {"error": str(e)}, "negative_weights"
+            new, stats, self.stop_reason = old, self._failed(batch, e), "negative_weights"
         except RankDeficientError as e:
-            new, stats, self.stop_reason = old, {"error": str(e)}, "ill_conditioned"
+            new, stats, self.stop_reason = old, self._failed(batch, e), "ill_conditioned"
         except NonFiniteError as e:
-            new, stats, self.stop_reason = old, {"error": str(e)}, "diverged"
+            new, stats, self.stop_reason = old, self._failed(batch, e), "diverged"
         rec = IterationRecord(
             iteration=t, params=old, new_params=np.asarray(new, dtype=float),
             mean_reward=float(np.mean(batch.rewards)),

@@ -151,6 +151,8 @@ def run_lqg_chains(
         Called after each chunk with the number of trials it finished.
     """
     idx = range(trials) if isinstance(trials, int) else trials
+    if len(idx) < 1:
+        raise ParameterError(f"trials must hold at least one trial; got {trials!r}.")
     check("n_iter", n_iter, Interval(1, None, integer=True))
     check("n_samples", n_samples, Interval(1, None, integer=True))
     check("beta", beta, Interval(0.0, 1.0, closed="left"))
@@ -172,17 +174,21 @@ def run_lqg_chains(
     crit = np.zeros(C, dtype=np.int64)
     for ci, ch in enumerate(chains):
         s = np.asarray(ch.start, dtype=float)
-        if s.size > K + 1:
-            raise ParameterError(f"start of chain {ci} has {s.size} coefficients; the largest order is {K}.")
+        if s.size > max(ch.orders) + 1:
+            raise ParameterError(
+                f"start of chain {ci} has {s.size} coefficients; its largest order {max(ch.orders)} "
+                f"takes at most {max(ch.orders) + 1}."
+            )
         theta0[ci, : s.size] = s
         cand[ci, list(ch.orders)] = True
         crit[ci] = CRITERIA[ch.criterion]
         if not np.all(np.isfinite(s)):
             raise ParameterError(f"start of chain {ci} must be finite; got {tuple(s)}.")
 
-    if n_threads is not None:
-        import numba
+    import numba
 
+    threads_before = numba.get_num_threads()
+    if n_threads is not None:
         numba.set_num_threads(max(1, min(n_threads, numba.config.NUMBA_NUM_THREADS)))
     workers = n_threads or min(2, os.cpu_count() or 1)
     parts = []
@@ -209,6 +215,7 @@ def run_lqg_chains(
             parts.append(rec)
             if progress is not None:
                 progress(T)
+    numba.set_num_threads(threads_before)
     return ChainRecords.concatenate(parts)
 
 

@@ -62,16 +62,22 @@ class WLPS(PolicySearch):
     def __init__(self, model, start, *, beta: float = 0.99, reward_offset: float = 0.0,
                  weighting=None, negative_weights: str = "allow", max_iter: int = 200,
                  tol: float = 0.0, **kwargs):
-        check_kwargs("WLPS", kwargs, [])
+        check_kwargs("WLPS", kwargs, ["beta", "reward_offset", "weighting", "negative_weights",
+                                      "max_iter", "tol"])
         super().__init__(model, start, max_iter=max_iter, tol=tol)
         check("negative_weights", negative_weights, OneOf(("allow", "raise")))
         self.weighting = weighting if weighting is not None else DiscountedReturns(beta, reward_offset)
         self.negative_weights = negative_weights
 
+    @staticmethod
+    def _stats(w) -> dict:
+        return {"q_mean": float(w.mean()), "q_min": float(w.min()), "n_negative": int((w < 0).sum())}
+
+    def weight_stats(self, batch):
+        return self._stats(self.weighting(batch))
+
     def update(self, params, batch):
         w = self.weighting(batch)
         fit = weighted_mle(self.model, batch.X, batch.U, w, negative_weights=self.negative_weights)
-        return np.array(fit.params), {
-            "q_mean": float(w.mean()), "q_min": float(w.min()),
-            "n_negative": int((w < 0).sum()), "n_eff": fit.n_eff, "llf": fit.llf, "cond": fit.cond,
-        }
+        return np.array(fit.params), {**self._stats(w), "n_eff": fit.n_eff, "llf": fit.llf,
+                                      "cond": fit.cond}

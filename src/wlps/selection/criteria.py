@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from .._validation import OneOf, check
+from .._validation import Interval, NonFiniteError, OneOf, ParameterError, check
 
 __all__ = ["criterion_from_llf", "ic", "wll", "aic", "CRITERIA", "get_criterion"]
 
@@ -29,7 +29,14 @@ def _scale(weights: str, n, weight_sum):
     check("weights", weights, OneOf(WEIGHTS))
     if weights == "raw":
         return 1.0
-    return np.asarray(n, dtype=float) / np.asarray(weight_sum, dtype=float)
+    ws = np.asarray(weight_sum, dtype=float)
+    if not np.all(np.isfinite(ws) & (ws > 0)):
+        raise ParameterError(
+            "weight_sum must be finite and > 0 to normalise the weights; got "
+            f"{ws if ws.ndim == 0 else ws[~(np.isfinite(ws) & (ws > 0))][0]}. Use weights='raw' or "
+            "positive reward weights."
+        )
+    return np.asarray(n, dtype=float) / ws
 
 
 def criterion_from_llf(name: str, llf, m, n, weight_sum, weights: str = "normalized"):
@@ -55,7 +62,12 @@ def criterion_from_llf(name: str, llf, m, n, weight_sum, weights: str = "normali
     whenever the penalty matters.
     """
     check("criterion", name, OneOf(tuple(CRITERIA)))
-    fit = np.asarray(llf, dtype=float) * _scale(weights, n, weight_sum)
+    check("n", n, Interval(1, None, integer=True))
+    llf = np.asarray(llf, dtype=float)
+    if not np.all(np.isfinite(llf)):
+        raise NonFiniteError("llf must be finite; the fit it comes from is not usable.")
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        fit = llf * _scale(weights, n, weight_sum)
     m = np.asarray(m, dtype=float)
     if name == "ic":
         out = fit - 0.5 * m * math.log(n)
@@ -63,6 +75,11 @@ def criterion_from_llf(name: str, llf, m, n, weight_sum, weights: str = "normali
         out = fit - m
     else:
         out = fit
+    if not np.all(np.isfinite(out)):
+        raise NonFiniteError(
+            f"the {weights} criterion {name!r} is not finite (weight_sum too small for llf); "
+            "use weights='raw' or rescale the rewards."
+        )
     return out if np.ndim(out) else float(out)
 
 

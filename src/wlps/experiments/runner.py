@@ -1,0 +1,140 @@
+"""Run the trials of an experiment in chunks: in parallel through joblib, resumable on disk.
+
+Tasks are chunks of vectorised trials; workers compute and return per-trial arrays, and the
+parent alone writes them (atomically, through :class:`wlps.store.ChunkStore`). A trial depends
+only on (config, index, seed), so results are identical across backends, job counts and chunk
+sizes. Backends are joblib's: ``sequential``, ``loky`` (local processes), ``dask`` (a
+``distributed`` cluster: local, or an existing scheduler at ``address``) and ``ray``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from pathlib import Path
+
+from .._validation import Interval, OneOf, ParameterError, check
+
+__all__ = ["run_trials", "BACKENDS"]
+
+BACKENDS = ("sequential", "loky", "dask", "ray")
+
+
+def _task(fn, config, lo, hi, n_threads):
+    return fn(config, range(lo, hi), n_threads=n_threads)
+
+
+@contextlib.contextmanager
+def _backend(backend: str, n_jobs: int, address: str | None):
+    """Enter a joblib backend; for dask/ray connect to ``address`` or start a local cluster."""
+    from joblib import parallel_config
+
+    if backend == "dask":
+        try:
+            from dask.distributed import Client, LocalCluster
+        except ImportError:
+            raise ParameterError("backend 'dask' needs dask[distributed]; pip install 'wlps[dask]'.") from None
+        if address:
+            client, cluster = Client(address), None
+        else:
+            cluster = LocalCluster(n_workers=n_jobs, threads_per_worker=1, processes=True,
+                                   dashboard_address=None)
+            client = Client(cluster)
+        try:
+            with parallel_config(backend="dask", n_jobs=-1 if address else n_jobs):
+                yield
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    elif backend == "ray":
+        try:
+            import ray
+            from ray.util.joblib import register_ray
+        except ImportError:
+            raise ParameterError("backend 'ray' needs ray; pip install 'wlps[ray]'.") from None
+        started = False
+        if not ray.is_initialized():
+            ray.init(address=address or None, num_cpus=None if address else n_jobs,
+                     include_dashboard=False, log_to_driver=False)
+            started = True
+        register_ray()
+        try:
+            with parallel_config(backend="ray", n_jobs=n_jobs):
+                yield
+        finally:
+            if started:
+                ray.shutdown()
+    else:
+        with parallel_config(backend=backend, n_jobs=n_jobs):
+            yield
+
+
+def run_trials(fn, config, n_trials: int, *, chunk_size: int = 250, out_dir: Path | None = None,
+               resume: bool = False, n_jobs: int = 1, backend: str = "sequential",
+               address: str | None = None, progress=None) -> dict:
+    """Run ``fn(config, range, n_threads=...) -> per-trial arrays`` over all trials.
+
+    Parameters
+    ----------
+    fn : callable
+        A module-level function (workers import it), e.g.
+        :func:`wlps.experiments.figure1.figure1_trials`.
+    out_dir : Path or None
+        Where completed chunks are stored (``out_dir/chunks``). None keeps them in memory.
+    resume : bool
+        Reuse the valid chunks already in ``out_dir`` (the config must match).
+    n_jobs, backend, address
+        joblib parallelism. With more than one job, each worker's kernel runs on one thread.
+    progress : callable(n_trials_done) or None
+
+    Returns
+    -------
+    dict of per-trial arrays for trials ``0..n_trials-1``, in order.
+    """
+    from joblib import Parallel, delayed
+
+    from ..store import ChunkStore, concat_chunks
+
+    check("n_trials", n_trials, Interval(1, None, integer=True))
+    check("chunk_size", chunk_size, Interval(1, None, integer=True))
+    check("n_jobs", n_jobs, Interval(1, None, integer=True))
+    check("backend", backend, OneOf(BACKENDS))
+    if address and backend not in ("dask", "ray"):
+        raise ParameterError(f"address is only for the dask or ray backends; got backend {backend!r}.")
+    if resume and out_dir is None:
+        raise ParameterError("resume needs an output folder (--out) holding the earlier chunks.")
+    cfg_dict = config.to_dict()
+    store = None
+    done: dict[int, dict] = {}
+    if out_dir is not None:
+        store = ChunkStore(out_dir, cfg_dict, n_trials, chunk_size)
+        store.start(resume)
+        if resume:
+            done = store.done()
+        ranges = store.ranges()
+    else:
+        ranges = [(lo, min(lo + chunk_size, n_trials)) for lo in range(0, n_trials, chunk_size)]
+    if progress is not None and done:
+        progress(sum(ranges[i][1] - ranges[i][0] for i in done))
+    todo = [i for i in range(len(ranges)) if i not in done]
+    threads = 1 if (n_jobs > 1 or backend not in ("sequential",)) else None
+    if todo:
+        with _backend(backend, n_jobs, address):
+            results = Parallel(return_as="generator_unordered")(
+                delayed(_indexed)(i, fn, config, *ranges[i], threads) for i in todo
+            )
+            for i, arrays in results:
+                if store is not None:
+                    store.write(i, arrays)
+                done[i] = arrays
+                if store is not None:
+                    store.write_chunk_map(set(done))
+                if progress is not None:
+                    progress(ranges[i][1] - ranges[i][0])
+    elif store is not None:
+        store.write_chunk_map(set(done))
+    return concat_chunks([done[i] for i in range(len(ranges))])
+
+
+def _indexed(i, fn, config, lo, hi, n_threads):
+    return i, _task(fn, config, lo, hi, n_threads)

@@ -1,0 +1,55 @@
+"""Parallel execution gives identical results across backends, job counts and chunk sizes."""
+
+import numpy as np
+import pytest
+
+from wlps import ParameterError
+from wlps.experiments.figure1 import Figure1Config, figure1_trials
+from wlps.experiments.learn import LearnConfig, learn_trials
+from wlps.experiments.runner import run_trials
+
+FIG = Figure1Config(trials=30, iterations=5, samples=60)
+
+
+def _same(a, b):
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return run_trials(figure1_trials, FIG, FIG.trials, chunk_size=FIG.trials)
+
+
+def test_sequential_chunk_sizes(reference):
+    for cs in (1, 7, 29):
+        _same(reference, run_trials(figure1_trials, FIG, FIG.trials, chunk_size=cs))
+
+
+def test_loky_two_jobs(reference):
+    _same(reference, run_trials(figure1_trials, FIG, FIG.trials, chunk_size=8, n_jobs=2, backend="loky"))
+
+
+def test_dask_local_cluster(reference):
+    pytest.importorskip("dask.distributed")
+    _same(reference, run_trials(figure1_trials, FIG, FIG.trials, chunk_size=6, n_jobs=2, backend="dask"))
+
+
+def test_learn_trials_split_anywhere():
+    cfg = LearnConfig(trials=12, iterations=4, samples=50)
+    whole = learn_trials(cfg, range(12))
+    parts = [learn_trials(cfg, range(0, 5)), learn_trials(cfg, range(5, 12))]
+    _same(whole, {k: np.concatenate([p[k] for p in parts]) for k in whole})
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"backend": "spark"}, "Did you mean"),
+    ({"n_jobs": 0}, "n_jobs"),
+    ({"address": "tcp://x:1"}, "address is only for"),
+    ({"resume": True}, "resume needs"),
+    ({"chunk_size": 0}, "chunk_size"),
+])
+def test_bad_runner_arguments(kw, match):
+    with pytest.raises(ParameterError, match=match):
+        run_trials(figure1_trials, FIG, FIG.trials, **kw)

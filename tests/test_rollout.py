@@ -1,0 +1,258 @@
+"""Tests of the Gymnasium LQG environment and of ``rollout``.
+
+The environment is checked against Gymnasium's own checker and against the task's equations
+``x' = x + u + sigma_w z``, ``r = c - x^2 - u^2``, with ``z`` reproduced from Gymnasium's
+seeding (``reset(seed=s)`` -> ``np_random`` = ``gymnasium.utils.seeding.np_random(s)``).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils import seeding
+from gymnasium.utils.env_checker import check_env
+from gymnasium.wrappers import TimeLimit
+
+from wlps._validation import NonFiniteError, ParameterError, ShapeError
+from wlps.envs.lqg import LQGEnv, LQGTask
+from wlps.features import Polynomial
+from wlps.policies import LinearGaussianPolicy
+from wlps.returns import discounted_returns
+from wlps.rollout import Batch, rollout
+
+
+def _policy(coef=(0.0, -0.6)):
+    return LinearGaussianPolicy(Polynomial(order=1), variance=0.5).bind(np.array(coef))
+
+
+# ----------------------------------------------------------------------------- LQGEnv
+@pytest.mark.parametrize("task", [LQGTask(), LQGTask(reset_bound=3.0, reward_offset=5.0)])
+def test_passes_gymnasium_env_checker(task):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # unbounded Box spaces only warn
+        check_env(LQGEnv(task), skip_render_check=True)
+
+
+def test_step_follows_the_task_equations():
+    task = LQGTask(reward_offset=7.0, initial_mean=0.3, initial_sd=2.0)
+    env = LQGEnv(task)
+    obs, info = env.reset(seed=123)
+    rng, _ = seeding.np_random(123)  # the env's generator, reproduced
+    x = 0.3 + 2.0 * rng.standard_normal()
+    assert obs.shape == (1,) and obs.dtype == np.float64
+    assert obs[0] == pytest.approx(x, rel=1e-15)
+    for u in (0.5, -1.2, 0.0, 2.0):
+        obs, r, te, tr, info = env.step(np.array([u]))
+        assert r == pytest.approx(7.0 - x * x - u * u, rel=1e-14)
+        x = x + u + 0.5 * rng.standard_normal()
+        assert obs[0] == pytest.approx(x, rel=1e-14, abs=1e-14)
+        assert te is False and tr is False and info["reset"] is False
+
+
+def test_reset_seed_is_reproducible():
+    def trace(seed):
+        env = LQGEnv(LQGTask())
+        obs = [env.reset(seed=seed)[0]]
+        for u in np.linspace(-1, 1, 10):
+            obs.append(env.step(np.array([u]))[0])
+        return np.concatenate(obs)
+
+    np.testing.assert_array_equal(trace(5), trace(5))
+    assert not np.array_equal(trace(5), trace(6))
+
+
+def test_reset_bound_restarts_at_the_transition_noise():
+    task = LQGTask(reset_bound=2.0)
+    env = LQGEnv(task)
+    env.reset(seed=9)
+    rng, _ = seeding.np_random(9)
+    rng.standard_normal()  # the initial state
+    obs, r, te, tr, info = env.step(np.array([50.0]))  # |x'| > 2: restart at x' = z ~ N(0, 1)
+    z = rng.standard_normal()
+    assert info["reset"] is True and te is False and tr is False
+    assert obs[0] == z
+    obs2, _, _, _, info2 = env.step(np.array([-obs[0]]))  # x + u = 0: stays inside the bound
+    assert info2["reset"] is False
+    assert obs2[0] == pytest.approx(0.5 * rng.standard_normal(), abs=1e-15)
+
+
+def test_divergence_truncates_without_inf():
+    env = LQGEnv(LQGTask(divergence_bound=100.0))
+    env.reset(seed=0)
+    obs, r, te, tr, info = env.step(np.array([1e4]))
+    assert tr is True and te is False and info["diverged"] is True
+    assert np.isfinite(obs).all() and abs(obs[0]) <= 100.0
+
+
+def test_never_terminates():
+    env = LQGEnv(LQGTask())
+    env.reset(seed=1)
+    assert not any(env.step(np.array([0.0]))[2] for _ in range(50))
+
+
+def test_env_takes_task_keywords():
+    env = LQGEnv(reward_offset=3.0, reset_bound=4.0)
+    assert env.task == LQGTask(reward_offset=3.0, reset_bound=4.0)
+    with pytest.raises(ParameterError):
+        LQGEnv(sigma_w=-1.0)
+    with pytest.raises(ParameterError):
+        LQGTask(reset_bound=10.0, divergence_bound=5.0)
+
+
+# ----------------------------------------------------------------------------- rollout
+def test_rollout_shapes_and_rewards():
+    task = LQGTask(reward_offset=10.0)
+    batch, state = rollout(LQGEnv(task), _policy(), 25, np.random.default_rng(0))
+    assert isinstance(batch, Batch) and batch.n == 25
+    assert batch.X.shape == (25, 1) and batch.U.shape == (25, 1)
+    assert batch.rewards.shape == (25,) and batch.terminated.shape == (25,) and batch.truncated.shape == (25,)
+    assert batch.terminated.dtype == bool and batch.truncated.dtype == bool
+    assert not batch.terminated.any() and not batch.truncated.any()
+    np.testing.assert_allclose(batch.rewards, 10.0 - batch.X[:, 0] ** 2 - batch.U[:, 0] ** 2, rtol=1e-13)
+    np.testing.assert_array_equal(batch.next_state, np.asarray(state).ravel())
+
+
+def test_rollout_transitions_and_action_noise():
+    # x_{i+1} - x_i - u_i = sigma_w z and u_i - mean(x_i) = sigma_u z: check both residual
+    # standard deviations (SE of a sample sd ~ sd / sqrt(2n)); 4 SE tolerance.
+    n = 4000
+    pol = _policy((0.1, -0.6))
+    batch, _ = rollout(LQGEnv(LQGTask()), pol, n, np.random.default_rng(1))
+    x, u = batch.X[:, 0], batch.U[:, 0]
+    w = x[1:] - x[:-1] - u[:-1]
+    e = u - (0.1 - 0.6 * x)
+    assert abs(w.std() - 0.5) < 4 * 0.5 / np.sqrt(2 * n)
+    assert abs(e.std() - np.sqrt(0.5)) < 4 * np.sqrt(0.5) / np.sqrt(2 * n)
+    assert abs(e.mean()) < 4 * np.sqrt(0.5 / n)
+
+
+def test_rollout_is_reproducible_from_the_generator():
+    env = LQGEnv(LQGTask())
+    a, _ = rollout(env, _policy(), 30, np.random.default_rng(2))
+    b, _ = rollout(env, _policy(), 30, np.random.default_rng(2))
+    for name in ("X", "U", "rewards", "terminated", "truncated", "next_state"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+
+
+def test_rollout_continues_from_the_returned_state():
+    env = LQGEnv(LQGTask())
+    rng = np.random.default_rng(3)
+    a, state = rollout(env, _policy(), 10, rng)
+    b, _ = rollout(env, _policy(), 10, rng, state=state)
+    np.testing.assert_array_equal(b.X[0], a.next_state)
+
+
+def test_time_limit_truncation_marks_every_episode_end():
+    # initial_sd = 0: every reset starts at exactly 3.0, so the reset after each cut is visible.
+    task = LQGTask(initial_mean=3.0, initial_sd=0.0, reward_offset=10.0)
+    env = TimeLimit(LQGEnv(task), max_episode_steps=7)
+    n = 30
+    batch, state = rollout(env, _policy(), n, np.random.default_rng(4))
+    expected = (np.arange(n) % 7) == 6
+    np.testing.assert_array_equal(batch.truncated, expected)
+    assert not batch.terminated.any()
+    starts = np.flatnonzero(np.r_[True, expected[:-1]])  # steps 0, 7, 14, 21, 28
+    np.testing.assert_array_equal(batch.X[starts, 0], 3.0)
+    others = np.setdiff1d(np.arange(n), starts)
+    assert np.all(batch.X[others, 0] != 3.0)
+    # the weights of each episode stop at its cut
+    Q = discounted_returns(batch.rewards, 0.9, truncated=batch.truncated)
+    np.testing.assert_allclose(Q[6], batch.rewards[6], rtol=1e-15)
+    np.testing.assert_allclose(Q[:7], discounted_returns(batch.rewards[:7], 0.9), rtol=1e-13)
+
+
+def test_divergence_inside_rollout_is_a_truncation():
+    env = LQGEnv(LQGTask(divergence_bound=50.0, initial_mean=0.0, initial_sd=0.0))
+    batch, _ = rollout(env, _policy((0.0, 1.0)), 60, np.random.default_rng(5))  # x' ~ 2x: unstable
+    assert batch.truncated.any() and not batch.terminated.any()
+    first = int(np.flatnonzero(batch.truncated)[0])
+    assert batch.X[first + 1, 0] == 0.0  # restarted at the initial state
+    assert np.isfinite(batch.X).all()
+
+
+def test_rollout_bad_n():
+    env = LQGEnv(LQGTask())
+    for n in (0, -3):
+        with pytest.raises(ParameterError):
+            rollout(env, _policy(), n, np.random.default_rng(0))
+
+
+# ----------------------------------------------------------------------------- Batch
+def _batch(n=5, **over):
+    fields = dict(X=np.zeros((n, 1)), U=np.zeros((n, 1)), rewards=np.zeros(n), terminated=np.zeros(n, bool),
+                  truncated=np.zeros(n, bool), next_state=np.zeros(1))
+    fields.update(over)
+    return Batch(**fields)
+
+
+@pytest.mark.parametrize("name", ["U", "rewards", "terminated", "truncated"])
+def test_batch_rows_must_match(name):
+    arr = {"U": np.zeros((4, 1)), "rewards": np.zeros(4), "terminated": np.zeros(4, bool),
+           "truncated": np.zeros(4, bool)}[name]
+    with pytest.raises(ShapeError) as e:
+        _batch(**{name: arr})
+    assert name in str(e.value) and "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize("name", ["X", "U", "rewards"])
+def test_batch_rejects_non_finite(name):
+    arr = _batch().__getattribute__(name).copy()
+    arr.reshape(-1)[2] = np.nan
+    with pytest.raises(NonFiniteError):
+        _batch(**{name: arr})
+
+
+def test_batch_is_frozen():
+    b = _batch()
+    with pytest.raises(Exception):
+        b.X = np.ones((5, 1))
+
+
+def test_gym_make_compatible_spaces():
+    env = LQGEnv(LQGTask())
+    assert isinstance(env.observation_space, gym.spaces.Box) and env.observation_space.shape == (1,)
+    assert isinstance(env.action_space, gym.spaces.Box) and env.action_space.shape == (1,)
+
+
+# ----------------------------------------------------------------------------- reference rollout
+@pytest.mark.parametrize("task", [
+    LQGTask(reward_offset=4.0, initial_mean=0.5, initial_sd=2.0),
+    LQGTask(reward_offset=4.0, reset_bound=1.5),
+    LQGTask(reward_offset=4.0, reset_bound=1.5, action_bound=0.8),
+])
+def test_reference_rollout_follows_the_noise_convention(task):
+    """``LQGTask.rollout`` against the module's stated convention, one step at a time."""
+    rng = np.random.default_rng(6)
+    B, n, su = 3, 40, 0.7
+    coef = rng.normal(0.0, [0.3, 0.2, 0.03], size=(B, 3))
+    coef[:, 1] -= 0.8  # stable closed loop near x = 0
+    z = rng.standard_normal((B, 2 * n + 1))
+    X, U, R, x_next, resets, div = task.rollout(coef, z, sigma_u=su)
+    bound = task.action_bound
+    for b in range(B):
+        x = task.initial_mean + task.initial_sd * z[b, 0]
+        count = 0
+        for i in range(n):
+            assert X[b, i] == pytest.approx(x, rel=1e-13, abs=1e-13)
+            u = coef[b, 0] + coef[b, 1] * x + coef[b, 2] * x * x + su * z[b, 1 + i]
+            assert U[b, i] == pytest.approx(u, rel=1e-12, abs=1e-12)
+            a = u if bound is None else min(max(u, -bound), bound)
+            assert R[b, i] == pytest.approx(4.0 - x * x - a * a, rel=1e-12, abs=1e-12)
+            x = x + a + 0.5 * z[b, 1 + n + i]
+            if task.reset_bound is not None and abs(x) > task.reset_bound:
+                x = z[b, 1 + n + i]
+                count += 1
+        assert x_next[b] == pytest.approx(x, rel=1e-12, abs=1e-12)
+        assert resets[b] == count and not div[b]
+    if task.reset_bound is not None:
+        assert resets.sum() > 0
+
+
+def test_reference_rollout_continues_from_x_start():
+    task = LQGTask()
+    z = np.random.default_rng(7).standard_normal((2, 11))
+    X, *_ = task.rollout(np.array([[0.0, -0.5], [0.0, -0.5]]), z, x_start=np.array([1.0, -2.0]))
+    np.testing.assert_array_equal(X[:, 0], [1.0, -2.0])
