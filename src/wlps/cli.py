@@ -221,10 +221,13 @@ def sensitivity_markdown(rows, cfg) -> str:
 
 
 def cmd_bench(args) -> int:
-    from .experiments.bench import run_core_benchmark
+    from .experiments import bench
 
-    run_core_benchmark(trials=args.trials, iterations=args.iterations, samples=args.samples,
-                       baseline_trials=args.baseline_trials, out=print)
+    if args.what == "core":
+        bench.run_core_benchmark(trials=args.trials, iterations=args.iterations, samples=args.samples,
+                                 baseline_trials=args.baseline_trials, out=print)
+    elif args.what == "figure1":
+        bench.run_figure1_benchmark(baseline_trials=min(args.baseline_trials, 50), out=print)
     return 0
 
 
@@ -257,7 +260,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also run the sensitivity table (sensitivity.json, sensitivity.md)")
     pf.set_defaults(func=cmd_figure1)
 
-    pb = sub.add_parser("bench", help="throughput benchmark of the core (env steps/s including fits)")
+    pb = sub.add_parser("bench", help="throughput benchmarks: wall time, env steps/s, peak RSS, ratios")
+    pb.add_argument("what", choices=("core", "figure1"), nargs="?", default="core",
+                    help="core: Algorithm 1 at 1000 x 200 x 200; figure1: the default wlps figure1")
     pb.add_argument("--trials", type=int, default=1000)
     pb.add_argument("--iterations", type=int, default=200)
     pb.add_argument("--samples", type=int, default=200)
