@@ -10,7 +10,9 @@ from wlps.search.batched import run_lqg_chains
 
 @pytest.mark.parametrize("reading", ["a", "b"])
 def test_numpy_baseline_equals_fused_kernel(reading):
-    cfg = Figure1Config(trials=5, iterations=15, samples=120, reading=reading)
+    # few iterations: over many, a rounding difference can flip a reset at the bound and the
+    # two implementations then follow different (equally valid) paths
+    cfg = Figure1Config(trials=8, iterations=3, samples=120, reading=reading)
     for ch in _chains(cfg):
         ref = run_lqg_chains(cfg.task, [ch], trials=cfg.trials, n_iter=cfg.iterations,
                              n_samples=cfg.samples, seed=cfg.seed)
