@@ -24,7 +24,8 @@ def _floats(text: str) -> tuple:
     try:
         vals = tuple(float(v) for v in text.split(","))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers such as '0,-0.5'; got {text!r}")
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated numbers such as '0,-0.5'; got {text!r}") from None
     return vals
 
 
@@ -34,7 +35,7 @@ def _opt_float(text: str):
     try:
         return float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number or 'none'; got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a number or 'none'; got {text!r}") from None
 
 
 def _progress(total: int, desc: str):
@@ -144,7 +145,7 @@ def _orders(text: str) -> tuple:
             return tuple(range(lo, hi + 1))
         return tuple(int(v) for v in text.split(","))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected orders such as '1-5' or '1,2,3'; got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected orders such as '1-5' or '1,2,3'; got {text!r}") from None
 
 
 def cmd_figure1(args) -> int:
@@ -220,6 +221,24 @@ def sensitivity_markdown(rows, cfg) -> str:
     return "\n".join(lines) + "\n"
 
 
+def cmd_verify(args) -> int:
+    from .experiments.verify import main_verify
+
+    step, close = _progress(5, "wlps verify")
+    t0 = time.perf_counter()
+    try:
+        data = main_verify(args.out, quick=args.quick, seed=args.seed, progress=step)
+    finally:
+        close()
+    checks = data["checks"]
+    for name, c in checks.items():
+        print(f"  {'PASS' if c['passed'] else 'FAIL'}  {name}")
+    n_pass = sum(bool(c["passed"]) for c in checks.values())
+    print(f"wlps verify: {n_pass}/{len(checks)} checks passed in {time.perf_counter() - t0:.1f} s; "
+          f"wrote verify.json, verify.md and plots to {args.out}")
+    return 0 if n_pass == len(checks) else 1
+
+
 def cmd_bench(args) -> int:
     from .experiments import bench
 
@@ -259,6 +278,12 @@ def build_parser() -> argparse.ArgumentParser:
     pf.add_argument("--sensitivity", action="store_true",
                     help="also run the sensitivity table (sensitivity.json, sensitivity.md)")
     pf.set_defaults(func=cmd_figure1)
+
+    pv = sub.add_parser("verify", help="the paper's theory as executable checks (Lemmas 2-3, Theorems 1-2)")
+    pv.add_argument("--out", type=Path, default=Path("results/verify"), help="output folder")
+    pv.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
+    pv.add_argument("--quick", action="store_true", help="small, fast versions of the checks")
+    pv.set_defaults(func=cmd_verify)
 
     pb = sub.add_parser("bench", help="throughput benchmarks: wall time, env steps/s, peak RSS, ratios")
     pb.add_argument("what", choices=("core", "figure1"), nargs="?", default="core",

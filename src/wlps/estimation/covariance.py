@@ -25,7 +25,7 @@ lagged terms :math:`\Gamma_i`; the meat is estimated with a kernel (Newey-West):
 
 with Bartlett weights :math:`k_l = 1 - l/(L+1)` (always positive semi-definite) and the
 bandwidth rule :math:`L = \lfloor 4 (n/100)^{2/9} \rfloor` of Newey and West (1994), the default
-of statsmodels' ``cov_hac`` (4 at n = 200, 6 at n = 1000, 8 at n = 10 000).
+of statsmodels' ``cov_hac`` (4 at n = 200, 6 at n = 1000, 11 at n = 10 000).
 
 Conventions follow ``statsmodels.stats.sandwich_covariance`` (sums, not means; no small-sample
 correction), but statsmodels is not a dependency. Every solve uses ``scipy.linalg`` on the
@@ -65,21 +65,21 @@ __all__ = [
     "COV_TYPES",
     "KERNELS",
     "SingularBreadError",
-    "default_maxlags",
+    "bread",
     "check_maxlags",
+    "cov_fisher",
+    "cov_hc0",
+    "cov_replicates",
+    "cov_sandwich",
+    "covariance",
+    "default_maxlags",
+    "describe_cov",
     "kernel_weights",
     "long_run_variance",
-    "sandwich",
-    "weighted_scores",
-    "bread",
-    "weighted_information",
-    "cov_sandwich",
-    "cov_hc0",
-    "cov_fisher",
-    "cov_replicates",
     "replicate_sd",
-    "covariance",
-    "describe_cov",
+    "sandwich",
+    "weighted_information",
+    "weighted_scores",
 ]
 
 #: The covariance estimators of a :class:`~wlps.estimation.WeightedFitResult`.
@@ -106,7 +106,7 @@ def default_maxlags(nobs: int) -> int:
     Returns
     -------
     int
-        4 at n = 200, 6 at n = 1000, 8 at n = 10 000 (statsmodels' default for ``cov_hac``).
+        4 at n = 200, 6 at n = 1000, 11 at n = 10 000 (statsmodels' default for ``cov_hac``).
     """
     check("nobs", nobs, Interval(1, None, integer=True))
     return int(min(math.floor(4.0 * (nobs / 100.0) ** (2.0 / 9.0)), nobs - 1))

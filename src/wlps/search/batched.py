@@ -200,7 +200,8 @@ def run_lqg_chains(
             chunk = indices[lo : lo + chunk_size]
             T = len(chunk)
             z = zbuf[:T]
-            list(pool.map(lambda a: trial_noise(seed, a[1], n_iter, n_samples, z[a[0]]), enumerate(chunk)))
+            list(pool.map(lambda a, z=z: trial_noise(seed, a[1], n_iter, n_samples, z[a[0]]),
+                          enumerate(chunk)))
             rec = _alloc(T, C, n_iter, K, n_samples, np.asarray(chunk, dtype=np.int64))
             _fused.run_chunk(
                 z, theta0, cand, crit, n_samples, float(beta), float(task.reward_offset),

@@ -1,0 +1,219 @@
+"""Tests of ``wlps verify``: each check's figures against the paper's theory, at a fast seeded size.
+
+The quick configuration runs once per module (through ``main_verify``, which also writes the
+files). Each test asserts the figures of one check against independently derived values and
+tolerances from standard errors: -1/2 rates, binomial tolerances, g* = (0, -4/99) at the
+behaviour policy (0, -0.5), ln E[Q] = ln(eta / (1 - beta)) for the Laplace offsets, the
+Riccati and golden-ratio gains for the monotonicity band. Passing flags alone are not enough.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy import integrate
+
+from wlps._validation import ParameterError
+from wlps.experiments import verify as V
+from wlps.store import read_json
+
+BETA, C = 0.99, 10.0
+ETA = 8.25  # eta(0, -0.5) = c - 0.5 - 0.75 * (1 + 0.25) / (1 - 0.25)
+G_STAR = np.array([0.0, 0.5 * (-2.0 / 3.0) / ETA])  # sigma^2 E[phi phi^T]^-1 grad eta / eta = (0, -4/99)
+K_BETA = 0.6152512  # discounted Riccati gain at beta = 0.99 (lqg-facts)
+K_AVG = (math.sqrt(5.0) - 1.0) / 2.0
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("verify")
+    data = V.main_verify(out, quick=True, seed=0)
+    return out, data
+
+
+@pytest.fixture(scope="module")
+def checks(run):
+    return run[1]["checks"]
+
+
+# ------------------------------------------------------------------------- the files
+def test_outputs_are_written_and_readable(run):
+    out, data = run
+    saved = read_json(out / "verify.json")
+    assert set(saved["checks"]) == set(V.CHECKS)
+    assert all(isinstance(c["passed"], bool) for c in saved["checks"].values())
+    assert saved["passed"] == all(c["passed"] for c in saved["checks"].values()) == data["passed"]
+    md = (out / "verify.md").read_text()
+    assert "| check | passed | figures | time (s) |" in md
+    for name in V.CHECKS:
+        assert f"| {name} |" in md
+    for png in ("verify_rate.png", "verify_coverage.png", "verify_emps.png", "verify_laplace.png",
+                "verify_monotone.png"):
+        assert (out / png).stat().st_size > 5000
+    man = read_json(out / "manifest.json")
+    assert man["command"] == "verify" and man["seed"] == 0 and man["quick"] is True
+
+
+def test_all_checks_pass_at_the_quick_defaults(checks):
+    assert {k: v["passed"] for k, v in checks.items()} == {k: True for k in V.CHECKS}
+
+
+# ----------------------------------------------------------------------- lemma2_rate
+def test_lemma2_rmse_decays_at_rate_one_half(checks):
+    c = checks["lemma2_rate"]
+    rows = c["by_n"]
+    assert -0.6 <= c["slope"] <= -0.4
+    # asymptotically exactly -1/2: over n >= 1000 the slope is within 4 SEs of it
+    assert abs(c["slope_n_ge_1000"] + 0.5) <= 4 * c["slope_n_ge_1000_se"] + 0.02
+    assert np.all(np.diff([r["rmse"] for r in rows]) < 0)
+    for r in rows:  # consistency: the bias is O(1/n), not O(1)
+        assert np.all(np.abs(r["bias"]) <= 4 * np.asarray(r["bias_se"]) + 3.0 / r["n"]), r
+
+
+# ------------------------------------------------------------------- lemma3_coverage
+def test_lemma3_sandwich_coverage_and_sd(checks):
+    c = checks["lemma3_coverage"]
+    R = c["replications"]
+    assert c["coverage_tolerance"] == pytest.approx(2.576 * math.sqrt(0.95 * 0.05 / R))
+    assert np.all(np.abs(np.asarray(c["coverage"]) - 0.95) <= c["coverage_tolerance"])
+    ratio, se = np.asarray(c["sd_ratio"]), np.asarray(c["sd_ratio_se"])
+    assert np.all(np.abs(ratio - 1.0) <= 4 * se + 0.02), (ratio, se)
+    main = c["by_n"][0]
+    assert main["maxlags"] == math.floor(4 * (1000 / 100) ** (2 / 9)) == 6
+    assert main["by_cov_type"]["hc0"]["sd_ratio"] != main["by_cov_type"]["sandwich"]["sd_ratio"]
+    # the Monte Carlo sd of theta_1 at n = 1000 is about 0.0226 (lqg-facts: 0.0564 at n = 200, ~ 1/sqrt(n))
+    assert main["mc_sd"][1] == pytest.approx(0.0564 * math.sqrt(200 / 1000), rel=4 * 0.035)
+
+
+def test_lemma3_fisher_fails_where_the_weights_depend_on_the_action(checks):
+    """At beta = 0.5, c = 6 the weights Q_i contain -u_i^2 with a large share: the model-based
+    meat sum w^2 F overstates Var(sum w psi), the sandwich does not."""
+    ct = checks["lemma3_coverage"]["contrast"]
+    assert (ct["beta"], ct["reward_offset"]) == (0.5, 6.0)
+    sw, fi = ct["by_cov_type"]["sandwich"], ct["by_cov_type"]["fisher"]
+    assert np.all(np.abs(np.asarray(sw["sd_ratio"]) - 1.0) <= 4 * np.asarray(sw["sd_ratio_se"]) + 0.02)
+    assert np.all(np.abs(np.asarray(sw["coverage"]) - 0.95) <= ct["coverage_tolerance"])
+    assert np.max((np.asarray(fi["sd_ratio"]) - 1.0) / np.asarray(fi["sd_ratio_se"])) > 4
+
+
+# --------------------------------------------------------------------- theorem1_emps
+def test_theorem1_same_sample_distance_shrinks_and_steps_align(checks):
+    c = checks["theorem1_emps"]
+    rows = c["by_beta"]
+    np.testing.assert_allclose(c["natural_gradient"], G_STAR, rtol=1e-6, atol=1e-9)
+    dist = [r["distance"] for r in rows]
+    assert np.all(np.diff(dist) < 0)
+    # the distance is mostly the WLPS step: EMPS's own step is far smaller (size 1/n vs 1 - beta)
+    assert all(r["step_ratio_emps_over_wlps"] < 0.2 for r in rows)
+    # EMPS: n (theta_E - theta') is the natural gradient of ln eta
+    d_e, se = np.asarray(c["emps_normalized_step"]), np.asarray(c["emps_normalized_step_se"])
+    assert np.all(np.abs(d_e - G_STAR) <= 3 * se), (d_e, se)
+    # WLPS: (theta_bar - theta')/(1 - beta) tends to the same vector as beta -> 1 (closed form)
+    err = [np.linalg.norm(np.asarray(r["wlps_normalized_step_truth_untruncated"]) - G_STAR) for r in rows]
+    assert np.all(np.diff(err) < 0) and err[-1] < 0.05 * np.linalg.norm(G_STAR)
+    for r in rows:  # the same-sample WLPS steps estimate their closed form
+        s = np.asarray(r["wlps_normalized_step"])
+        t = np.asarray(r["wlps_normalized_step_truth_n"])
+        assert np.all(np.abs(s - t) <= 3 * np.asarray(r["wlps_normalized_step_se"])), r["beta"]
+
+
+# ------------------------------------------------------------------ theorem2_laplace
+def test_theorem2_differences_follow_the_closed_form(checks):
+    c = checks["theorem2_laplace"]
+    assert c["quadrature_max_error"] < 1e-8
+    ns = np.asarray(c["ns"], dtype=float)
+    for o in c["by_order"]:
+        m = o["m"]
+        v = o["variants"]
+        # the raw difference carries -(m/2) ln E[Q], E[Q] = eta / (1 - beta) at stationarity
+        assert v["raw"]["limit"] - v["sum_q"]["limit"] == pytest.approx(-0.5 * m * math.log(ETA / (1 - BETA)), abs=1e-6)
+        assert v["sum_q"]["limit"] == pytest.approx(v["normalized"]["limit"], abs=1e-12)
+        # ... so it is not uniformly bounded in the reward scale: c = 10 -> 100 moves it by (m/2) ln(eta ratio)
+        sc = o["scale_limits"]
+        assert sc["100"]["raw"] - sc["10"]["raw"] == pytest.approx(-0.5 * m * math.log((100 - 1.75) / ETA), abs=0.02)
+        assert abs(sc["100"]["sum_q"] - sc["10"]["sum_q"]) < 0.01
+        for name in c["variants"]:
+            d, se, pred = (np.asarray(v[name][k]) for k in ("difference", "difference_se", "prediction"))
+            assert np.all(np.abs(d - pred) <= 3 * se + 5.0 * m / ns), (m, name, d, pred)
+        # bounded in n: the paper's difference moves with the truncated mean of Q, the variants do not
+        assert v["raw"]["range"] > 10 * v["sum_q"]["range"]
+        assert abs(v["raw"]["change_last_decade"]) < 0.1 * 0.5 * m * math.log(10)
+        assert 0.9 <= o["llf_growth_exponent_last_decade"] <= 1.1  # L(theta_hat) grows like n
+
+
+def test_grid_log_integral_matches_adaptive_quadrature():
+    """The grid integral of exp(-(t - th)^T H (t - th)/2) N(t; 0, s^2 I) against scipy.integrate."""
+    H = np.array([[[180.0, 12.0], [12.0, 150.0]]])
+    th = np.array([[0.05, -0.45]])
+    grid = V._log_integral(H, th, 1.0, 121, 8.0)[0]
+    sd = 1 / math.sqrt(140.0)
+
+    def f(t1, t0):
+        d = np.array([t0, t1]) - th[0]
+        return math.exp(-0.5 * d @ H[0] @ d) * math.exp(-0.5 * (t0**2 + t1**2)) / (2 * math.pi)
+
+    val, _err = integrate.dblquad(f, th[0, 0] - 12 * sd, th[0, 0] + 12 * sd,
+                                 th[0, 1] - 12 * sd, th[0, 1] + 12 * sd, epsabs=1e-13, epsrel=1e-10)
+    assert grid == pytest.approx(math.log(val), abs=1e-7)
+    assert V._log_integral_exact(H, th, 1.0)[0] == pytest.approx(math.log(val), abs=1e-7)
+
+
+# -------------------------------------------------------------- monotone_improvement
+def test_monotone_improvement_share_and_population_map(checks):
+    c = checks["monotone_improvement"]
+    assert c["band_theta1"] == pytest.approx([-K_AVG, -K_BETA], abs=1e-7)
+    for r in c["by_n"]:
+        assert r["share_improving"] - 0.5 > 3 * r["share_improving_se"]
+        assert r["eta_rise_mean"] > 3 * r["eta_rise_se"]
+        assert r["population_share_improving"] == 1.0
+        assert r["eta_end_mean"] < c["eta_optimum"]
+    # more samples per iteration, more improving steps (the noise shrinks, the step does not)
+    assert c["share_gain_with_n"] > 2 * c["share_gain_with_n_se"]
+    d = c["population_to_fixed_point"]
+    assert d["theta1_end"] == pytest.approx(-K_BETA, abs=1e-3)
+    # the population map stops improving eta exactly when it crosses the average-reward optimum
+    assert d["non_improving_steps"] > 0 and d["non_improving_all_inside_band"]
+    assert -K_AVG - 1e-5 <= d["theta1_at_first_non_improving"] <= -K_BETA
+    assert 0 < d["eta_loss_inside_band"] < 1e-4
+
+
+# ------------------------------------------------------------------- driver and config
+TINY = {"rate_ns": (100, 200), "rate_replications": 20, "coverage_n": 200, "coverage_replications": 20, "coverage_contrast": None,
+            "emps_n": 200, "emps_sequences": 10, "emps_truth_n": 1000, "laplace_ns": (100, 200),
+            "laplace_replications": 3, "laplace_grid": 21, "monotone_ns": (200, 400), "monotone_trials": 3,
+            "monotone_iterations": 2, "monotone_population_iterations": 5}
+
+
+def test_run_verify_structure_progress_and_determinism():
+    cfg = V.VerifyConfig.quick(**TINY)
+    calls = []
+    data = V.run_verify(cfg, progress=calls.append)
+    assert calls == [1] * 5
+    assert set(data) == {"config", "checks", "passed", "timings"}
+    assert data["config"]["rate_replications"] == 20
+    again = V.lemma2_rate(replace(cfg, chunk_elements=1000))  # other block sizes, same streams
+    assert again["by_n"] == data["checks"]["lemma2_rate"]["by_n"]
+    other = V.lemma2_rate(replace(cfg, seed=1))
+    assert other["by_n"][0]["rmse"] != again["by_n"][0]["rmse"]
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"beta": 1.0}, "beta must be"),
+    ({"behaviour": (0.0, 0.5)}, "behaviour must be"),
+    ({"laplace_orders": (2,)}, "laplace_orders must be"),
+    ({"emps_betas": (0.99, 0.9)}, "emps_betas must be"),
+    ({"rate_ns": (100,)}, "at least two lengths"),
+    ({"reward_offset": -1.0}, "reward_offset must be"),
+    ({"rate_replications": 1}, "rate_replications must be"),
+])
+def test_config_validation(kwargs, match):
+    with pytest.raises(ParameterError, match=match):
+        V.VerifyConfig(**kwargs)
+
+
+def test_run_verify_rejects_other_configs():
+    with pytest.raises(ParameterError, match="config must be a VerifyConfig"):
+        V.run_verify({"seed": 0})
