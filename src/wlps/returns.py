@@ -8,8 +8,6 @@ computed backwards in O(n) with the recursion Q_i = r_i + beta Q_{i+1}.
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import lfilter
-
 from ._validation import Interval, ShapeError, check, check_finite
 
 __all__ = ["discounted_returns"]
@@ -70,6 +68,8 @@ def discounted_returns(
         check_finite("bootstrap", boot)
 
     if stop_t is None and stop_c is None:
+        from scipy.signal import lfilter  # imported here: scipy.signal costs ~0.7 s to import
+
         q = lfilter([1.0], [1.0, -beta], r[..., ::-1], axis=-1)[..., ::-1]
         if boot is not None:
             n = r.shape[-1]
