@@ -86,18 +86,25 @@ def _task(args):
         raise ParameterError(f"initial-state must be MEAN,SD; got {args.initial_state}.")
     return LQGTask(
         reward_offset=args.reward_offset, reset_bound=args.reset_bound,
+        action_bound=getattr(args, "action_bound", None),
         initial_mean=args.initial_state[0], initial_sd=args.initial_state[1],
         carry_over=not args.no_carry_over,
     )
 
 
-def _run(fn, cfg, args, progress):
-    """Chunked, resumable, optionally parallel execution of an experiment's trials."""
+def _execute(fn, cfg, args, desc):
+    """Chunked, resumable, optionally parallel execution of an experiment's trials, with a
+    progress bar; returns the per-trial arrays."""
     from .experiments.runner import run_trials
 
-    return run_trials(fn, cfg, cfg.trials, chunk_size=args.chunk_size, out_dir=args.out,
-                      resume=args.resume, n_jobs=args.n_jobs, backend=args.backend,
-                      address=args.address, progress=progress)
+    args.out.mkdir(parents=True, exist_ok=True)
+    step, close = _progress(cfg.trials, desc)
+    try:
+        return run_trials(fn, cfg, cfg.trials, chunk_size=args.chunk_size, out_dir=args.out,
+                          resume=args.resume, n_jobs=args.n_jobs, backend=args.backend,
+                          address=args.address, progress=step)
+    finally:
+        close()
 
 
 def cmd_learn(args) -> int:
@@ -112,14 +119,8 @@ def cmd_learn(args) -> int:
     )
     if len(cfg.start) > cfg.order + 1:
         raise ParameterError(f"start has {len(cfg.start)} coefficients; order {cfg.order} takes at most {cfg.order + 1}.")
-    args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    step, close = _progress(cfg.trials, "wlps learn")
-    try:
-        per_trial = _run(learn_trials, cfg, args, step)
-    finally:
-        close()
-    data = summarize_learn(cfg, per_trial, time.perf_counter() - t0)
+    data = summarize_learn(cfg, _execute(learn_trials, cfg, args, "wlps learn"), time.perf_counter() - t0)
     write_json(args.out / "learn.json", data)
     plot_learn(data, args.out / "learn.png")
     wall = time.perf_counter() - t0
@@ -153,26 +154,14 @@ def cmd_figure1(args) -> int:
     from .plotting import plot_figure1, plot_selection
     from .store import manifest, write_json
 
-    from .envs.lqg import LQGTask
-
-    check("env", args.env, OneOf(ENVS))
-    if len(args.initial_state) != 2:
-        raise ParameterError(f"initial-state must be MEAN,SD; got {args.initial_state}.")
-    task = LQGTask(reward_offset=args.reward_offset, reset_bound=args.reset_bound,
-                   action_bound=args.action_bound, initial_mean=args.initial_state[0],
-                   initial_sd=args.initial_state[1], carry_over=not args.no_carry_over)
+    task = _task(args)
     cfg = Figure1Config(trials=args.trials, iterations=args.iterations, samples=args.samples,
                         beta=args.beta, orders=args.orders, start=args.start, reading=args.reading,
                         weights=args.weights, seed=args.seed,
                         negative_weights=args.negative_weights, task=task)
-    args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    step, close = _progress(cfg.trials, "wlps figure1")
-    try:
-        per_trial = _run(figure1_trials, cfg, args, step)
-    finally:
-        close()
-    data = summarize_figure1(cfg, per_trial, time.perf_counter() - t0)
+    data = summarize_figure1(cfg, _execute(figure1_trials, cfg, args, "wlps figure1"),
+                             time.perf_counter() - t0)
     write_json(args.out / "figure1.json", data)
     plot_figure1(data, args.out / "figure1.png")
     plot_selection(data, args.out / "selection.png")
