@@ -53,3 +53,8 @@ def test_learn_trials_split_anywhere():
 def test_bad_runner_arguments(kw, match):
     with pytest.raises(ParameterError, match=match):
         run_trials(figure1_trials, FIG, FIG.trials, **kw)
+
+
+def test_ray_local(reference):
+    pytest.importorskip("ray")  # optional extra wlps[ray]; not installed by the test command
+    _same(reference, run_trials(figure1_trials, FIG, FIG.trials, chunk_size=6, n_jobs=2, backend="ray"))

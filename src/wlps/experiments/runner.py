@@ -120,10 +120,8 @@ def run_trials(fn, config, n_trials: int, *, chunk_size: int = 250, out_dir: Pat
     threads = 1 if (n_jobs > 1 or backend not in ("sequential",)) else None
     if todo:
         with _backend(backend, n_jobs, address):
-            results = Parallel(return_as="generator_unordered")(
-                delayed(_indexed)(i, fn, config, *ranges[i], threads) for i in todo
-            )
-            for i, arrays in results:
+            for i, arrays in _completed(todo, lambda i: delayed(_indexed)(i, fn, config, *ranges[i], threads),
+                                        n_jobs):
                 if store is not None:
                     store.write(i, arrays)
                 done[i] = arrays
@@ -134,6 +132,22 @@ def run_trials(fn, config, n_trials: int, *, chunk_size: int = 250, out_dir: Pat
     elif store is not None:
         store.write_chunk_map(set(done))
     return concat_chunks([done[i] for i in range(len(ranges))])
+
+
+def _completed(todo, make_task, n_jobs):
+    """Yield ``(index, arrays)`` as chunks finish. Backends that cannot stream results (ray's
+    joblib backend) get the tasks in waves of ``n_jobs``, so the parent still stores each wave
+    as soon as it is done."""
+    from joblib import Parallel
+
+    try:
+        yield from Parallel(return_as="generator_unordered")(make_task(i) for i in todo)
+        return
+    except ValueError as e:
+        if "return_as" not in str(e):
+            raise
+    for lo in range(0, len(todo), n_jobs):
+        yield from Parallel()(make_task(i) for i in todo[lo : lo + n_jobs])
 
 
 def _indexed(i, fn, config, lo, hi, n_threads):
