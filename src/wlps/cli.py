@@ -10,7 +10,7 @@ import sys
 import time
 from pathlib import Path
 
-from ._validation import OneOf, ParameterError, WlpsError, check
+from ._validation import Interval, OneOf, ParameterError, WlpsError, check
 
 ENVS = ("lqg",)
 
@@ -236,6 +236,24 @@ def cmd_bench(args) -> int:
                                  baseline_trials=args.baseline_trials, out=print)
     elif args.what == "figure1":
         bench.run_figure1_benchmark(baseline_trials=min(args.baseline_trials, 50), out=print)
+    else:
+        from .experiments import bench_learning as bl
+
+        check("seeds", args.seeds, Interval(1, None, integer=True))
+        out = args.out or Path("results/bench-learning")
+        step, close = _progress(args.seeds * len(bl.default_methods()), "wlps bench learning")
+        t0 = time.perf_counter()
+        try:
+            data = bl.main_bench_learning(out, seeds=args.seeds, progress=step)
+        finally:
+            close()
+        print(f"{'method':>12s} {'within 1 %':>10s} {'|dtheta1| med':>13s} {'excess med':>11s} "
+              f"{'theta1 med':>10s} {'steps/s':>9s}")
+        for name, m in data["methods"].items():
+            print(f"{name:>12s} {m['frac_within_1pct']:10.2f} {m['abs_gain_error_median']:13.4f} "
+                  f"{m['median_excess_cost']:11.3g} {m['theta1_median']:10.4f} {m['steps_per_s']:9.3g}")
+        print(f"wlps bench learning: {args.seeds} seeds in {time.perf_counter() - t0:.1f} s; wrote "
+              f"learning.json, learning.md, learning.png to {out}")
     return 0
 
 
@@ -275,8 +293,12 @@ def build_parser() -> argparse.ArgumentParser:
     pv.set_defaults(func=cmd_verify)
 
     pb = sub.add_parser("bench", help="throughput benchmarks: wall time, env steps/s, peak RSS, ratios")
-    pb.add_argument("what", choices=("core", "figure1"), nargs="?", default="core",
-                    help="core: Algorithm 1 at 1000 x 200 x 200; figure1: the default wlps figure1")
+    pb.add_argument("what", choices=("core", "figure1", "learning"), nargs="?", default="core",
+                    help="core: Algorithm 1 at 1000 x 200 x 200; figure1: the default wlps figure1; "
+                         "learning: every method against the analytic optimum at 40 000 samples")
+    pb.add_argument("--seeds", type=int, default=100, help="seeds per method for 'learning' (default 100)")
+    pb.add_argument("--out", type=Path, default=None,
+                    help="output folder for 'learning' (default results/bench-learning)")
     pb.add_argument("--trials", type=int, default=1000)
     pb.add_argument("--iterations", type=int, default=200)
     pb.add_argument("--samples", type=int, default=200)

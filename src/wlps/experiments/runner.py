@@ -91,7 +91,7 @@ def run_trials(fn, config, n_trials: int, *, chunk_size: int = 250, out_dir: Pat
     -------
     dict of per-trial arrays for trials ``0..n_trials-1``, in order.
     """
-    from joblib import Parallel, delayed
+    from joblib import delayed
 
     from ..store import ChunkStore, concat_chunks
 

@@ -2,6 +2,9 @@
 
 from .base import IterationRecord, PolicySearch, SearchResult
 from .emps import EMPS
+from .proximal import ProximalWLPS
+from .weightings import Advantages, ExponentialReturns, RankReturns, ShiftedReturns
 from .wlps import WLPS, DiscountedReturns
 
-__all__ = ["PolicySearch", "IterationRecord", "SearchResult", "WLPS", "DiscountedReturns", "EMPS"]
+__all__ = ["PolicySearch", "IterationRecord", "SearchResult", "WLPS", "DiscountedReturns", "EMPS",
+           "ProximalWLPS", "Advantages", "ExponentialReturns", "RankReturns", "ShiftedReturns"]

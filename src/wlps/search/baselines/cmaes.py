@@ -1,0 +1,110 @@
+"""CMA-ES on the episode return, through the ``cma`` package (optional extra ``wlps[cma]``)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..._validation import Interval, WlpsError, check, check_kwargs
+from ..base import PolicySearch
+from ._episodes import ParameterExploringSearch, episode_returns
+
+__all__ = ["CMAES", "MissingDependencyError", "import_cma", "BatchedCMAES"]
+
+
+class MissingDependencyError(WlpsError, ImportError):
+    """An optional dependency of the requested method is not installed."""
+
+
+def import_cma():
+    """The ``cma`` module, or a :class:`MissingDependencyError` that says how to install it."""
+    try:
+        import cma
+    except ImportError:
+        raise MissingDependencyError(
+            "CMAES needs the optional package 'cma', which is not installed; run "
+            "`pip install wlps[cma]` (or `pip install cma`)."
+        ) from None
+    return cma
+
+
+def _strategy(start, sigma0, popsize, rng):
+    cma = import_cma()
+    opts = {
+        "popsize": int(popsize),
+        # randomness is passed, never fetched: cma then never touches np.random's global state
+        "randn": lambda lam, dim: rng.standard_normal((lam, dim)),
+        "verbose": -9, "verb_log": 0, "verb_disp": 0,
+        # a noisy objective: never stop on flat fitness or small steps, the loop decides
+        "tolfun": 0.0, "tolfunhist": 0.0, "tolx": 0.0, "tolstagnation": 10**9,
+        "tolflatfitness": 10**9, "maxiter": np.inf, "maxfevals": np.inf,
+    }
+    return cma.CMAEvolutionStrategy(np.asarray(start, dtype=float).tolist(), float(sigma0), opts)
+
+
+class CMAES(ParameterExploringSearch, PolicySearch):
+    """CMA-ES (Hansen & Ostermeier 2001) minimising minus the discounted episode return.
+
+    A black-box evolution strategy on the parameters of the deterministic policy: each
+    iteration evaluates ``popsize`` candidates, one episode each (``ask()`` returns the
+    table), and ``params`` is the distribution mean. It optimizes the expected return of
+    an episode, with no use of the actions' likelihood. Needs the optional ``cma`` package.
+
+    Parameters
+    ----------
+    model, start : the policy model and the initial mean.
+    rng : numpy.random.Generator
+        Feeds cma's normal samples (option ``randn``).
+    popsize : int
+        Candidates (episodes) per iteration.
+    sigma0 : float > 0
+        Initial step size.
+    beta : float in [0, 1)
+        Discount of the episode returns.
+    max_iter, tol : see :class:`~wlps.search.base.PolicySearch`.
+    """
+
+    def __init__(self, model, start, *, rng: np.random.Generator, popsize: int = 10,
+                 sigma0: float = 0.1, beta: float = 0.99, max_iter: int = 200, tol: float = 0.0,
+                 **kwargs):
+        check_kwargs("CMAES", kwargs, [])
+        super().__init__(model, start, max_iter=max_iter, tol=tol)
+        check("popsize", popsize, Interval(2, None, integer=True))
+        check("sigma0", sigma0, Interval(0.0, None, closed="neither"))
+        check("beta", beta, Interval(0.0, 1.0, closed="left"))
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng must be a numpy.random.Generator; got {type(rng).__name__}.")
+        self.es = _strategy(self._params, sigma0, popsize, rng)
+        self.beta = float(beta)
+
+    def _propose(self):
+        return np.array(self.es.ask())
+
+    def update(self, params, batch):
+        ret = self._episode_returns(batch, self.beta)
+        self.es.tell(list(self._pending), (-ret).tolist())
+        return np.array(self.es.mean, dtype=float), {"sigma": float(self.es.sigma)}
+
+
+class BatchedCMAES:
+    """:class:`CMAES` on B LQG trials: one strategy per trial, the rollouts batched."""
+
+    action_noise = False
+
+    def __init__(self, start, rngs, *, popsize=10, sigma0=0.1, beta=0.99):
+        self.es = [_strategy(s, sigma0, popsize, g) for s, g in zip(np.asarray(start, float), rngs)]
+        self.episodes, self.beta = popsize, beta
+        self.theta = np.array(start, dtype=float)
+
+    def propose(self):
+        self._table = np.stack([np.array(e.ask()) for e in self.es])
+        return self._table
+
+    def update(self, X, U, R, alive):
+        B, n = R.shape
+        ret = episode_returns(R.reshape(B, self.episodes, n // self.episodes), self.beta)
+        for b in np.flatnonzero(alive):
+            self.es[b].tell(list(self._table[b]), (-ret[b]).tolist())
+            self.theta[b] = self.es[b].mean
+
+    def estimate(self):
+        return self.theta.copy()

@@ -1,0 +1,257 @@
+r"""The recommended WLPS configuration: a proximal weighted MLE on baseline-subtracted weights.
+
+The literal algorithm (:class:`~wlps.search.wlps.WLPS` with ``Q^beta`` weights) barely moves
+on the paper's LQG: its step is a natural-gradient step of size ~(1 - beta)/(mean reward)
+(~1e-3), while the term ``c sum_i psi_i`` of its estimating function adds noise ~0.05 and a
+bias ~-0.008 per iteration (``docs/learning.md``). :class:`ProximalWLPS` keeps the update a
+weighted maximum-likelihood fit and changes three things:
+
+1. **Baseline-subtracted weights** (:class:`~wlps.search.weightings.Advantages`): ``Q_i``
+   minus a value ``V(x_i, h_i)`` fitted on the batch, which removes the noise term and the
+   reward offset c, optionally smoothed with a GAE parameter ``lam``.
+2. **A positive-definite metric**: signed weights make ``sum_i A_i ln pi`` unbounded, so the
+   fit adds pseudo-samples at reference states ``x'_j`` with the *current* mean action
+   ``mu_theta(x'_j)`` and a common weight ``C``. Because ``ln pi_theta'(mu_theta(x)|x)`` is,
+   up to a constant, ``-KL(pi_theta(.|x) || pi_theta'(.|x))``, the maximised function is
+
+   .. math::
+
+       L(\theta') = \sum_i A_i \ln \pi_{\theta'}(u_i \mid x_i)
+                    - C \sum_j \mathrm{KL}\big(\pi_\theta(\cdot \mid x'_j) \,\|\, \pi_{\theta'}(\cdot \mid x'_j)\big),
+
+   a weighted log-likelihood on the augmented sample whose root solves the estimating
+   equation :math:`\sum_i A_i \psi_{\theta'}(x_i, u_i) + C \sum_j \psi_{\theta'}(x'_j, \mu_\theta(x'_j)) = 0`.
+   For a Gaussian policy it is :math:`\theta' = \theta + M^{-1} \sum_i A_i \phi_i (u_i - \theta^\top \phi_i)`
+   with :math:`M = \sum_i A_i \phi_i\phi_i^\top + C \sum_j \phi'_j \phi'^\top_j`: a
+   natural-gradient step whose size ``1/C`` is set by the rule ``C = kappa * sd(A)``
+   (scale-free), raised when needed so that ``M`` stays positive definite. The reference
+   states are those of the *previous* batch: a metric built from the current states is
+   correlated with the current estimating function, which biases the fixed point (the same
+   Hurwicz-type ratio bias as the literal algorithm's).
+3. **Iterate averaging** (Polyak-Ruppert): the estimate is the mean of the iterates from
+   iteration ``average_from * max_iter`` on; sampling always uses the last iterate.
+
+Inference: each update is an M-estimator (a weighted MLE on the augmented sample), so the
+sandwich covariance of Lemma 3 applies to it with the weights ``(A, C)``. The IC (eq. 12) is a
+statement about models fitted with reward weights; compute it on the same batch with
+:class:`~wlps.search.wlps.DiscountedReturns` weights, as the sample and models are the same.
+"""
+
+from __future__ import annotations
+
+
+import numpy as np
+
+from .._validation import Interval, OneOf, ParameterError, check, check_finite, check_kwargs
+from ..estimation.mle import weighted_mle
+from ..features.maps import as_states
+from .base import PolicySearch, SearchResult
+from .weightings import Advantages
+
+__all__ = ["ProximalWLPS", "proximal_weight", "proximal_direction", "averaging_start",
+           "BatchedProximalWLPS", "RECOMMENDED"]
+
+#: The recommended settings (chosen on tuning trials 10000-10099, never on the bench's 0-99).
+RECOMMENDED = {"lam": 0.9, "kappa": 3.5, "average_from": 0.1, "reference": "previous"}
+
+
+def proximal_weight(GA, Gref, c0):
+    r"""Weight ``C`` of the proximal pseudo-samples: ``max(c0, c0/2 - lambda_min(GA; Gref))``.
+
+    ``lambda_min(GA; Gref)`` is the smallest generalised eigenvalue of the signed weighted
+    Gram ``GA = sum_i A_i phi_i phi_i^T`` relative to the reference Gram ``Gref``, so that
+    ``M = GA + C Gref`` has all generalised eigenvalues ``>= c0 / 2``: positive definite.
+    Vectorised over leading axes: ``GA, Gref`` (..., f, f), ``c0`` (...,).
+    """
+    GA = np.asarray(GA, dtype=float)
+    Gref = np.asarray(Gref, dtype=float)
+    c0 = np.asarray(c0, dtype=float)
+    L = np.linalg.cholesky(Gref)
+    Li = np.linalg.inv(L)
+    S = Li @ GA @ np.swapaxes(Li, -1, -2)
+    lmin = np.linalg.eigvalsh(0.5 * (S + np.swapaxes(S, -1, -2)))[..., 0]
+    return np.maximum(c0, 0.5 * c0 - lmin)
+
+
+def proximal_direction(Phi, E, A, Gref, C):
+    r"""The closed-form proximal step ``M^{-1} sum_i A_i phi_i e_i`` for one action.
+
+    ``Phi`` (..., n, f) features, ``E`` (..., n) residuals ``u_i - theta^T phi_i``, ``A``
+    (..., n) weights, ``Gref`` (..., f, f) and ``C`` (...,) as in :func:`proximal_weight`.
+    :meth:`ProximalWLPS.update` gets the same step from :func:`~wlps.estimation.weighted_mle`
+    on the augmented sample; this is its batched form.
+    """
+    g = np.einsum("...n,...ni,...n->...i", A, Phi, E)
+    GA = np.einsum("...n,...ni,...nj->...ij", A, Phi, Phi)
+    M = GA + np.asarray(C)[..., None, None] * Gref
+    return np.linalg.solve(M, g[..., None])[..., 0]
+
+
+def averaging_start(max_iter: int, average_from: float) -> int:
+    """First averaged iterate: ``theta_k`` (after k updates) for ``k >= averaging_start``."""
+    return min(max_iter, max(1, int(round(average_from * max_iter))))
+
+
+def _scale(A) -> float:
+    s = float(np.std(A))
+    return s if s > 0 else 1.0
+
+
+class ProximalWLPS(PolicySearch):
+    """Recommended WLPS: proximal weighted MLE on baseline-subtracted weights, with averaging.
+
+    Optimizes the discounted reward of Algorithm 1 (the same fixed point, the Riccati gain on
+    the paper's LQG, when ``lam = 1``); see the module docstring for the update. References:
+    Ueno et al. (NIPS 2012) for the weighted-likelihood update; Schulman et al. (ICLR 2016)
+    for the GAE weights; Polyak & Juditsky (1992) for the averaging.
+
+    Parameters
+    ----------
+    model : LinearGaussianPolicy
+        A fixed-variance model (the pseudo-samples assume the variance does not move).
+    start : array_like
+        Initial parameters.
+    weighting : callable(batch) -> weights, optional
+        Default ``Advantages(beta, lam)``. Any weighting works; signed ones need this metric.
+    beta : float in [0, 1)
+        Discount of the default weighting (paper: 0.99).
+    lam : float in [0, 1]
+        GAE parameter of the default weighting (1: ``Q - V`` exactly).
+    kappa : float > 0
+        Proximal strength in units of the weights' sd: ``C = kappa * sd(A)`` (of the previous
+        batch's weights with ``reference="previous"``). The step is about ``1 / kappa`` of a
+        natural-gradient step on the advantage scale.
+    reference : {"previous", "current"}
+        States of the pseudo-samples: the previous batch (default; independent of the current
+        noise) or the current one.
+    average_from : float in [0, 1]
+        Average the iterates from iteration ``average_from * max_iter`` on; 1 keeps only the last.
+    max_iter, tol : see :class:`~wlps.search.base.PolicySearch`.
+
+    Attributes
+    ----------
+    averaged_params : ndarray
+        The running Polyak-Ruppert average (the current iterate before averaging starts);
+        :meth:`result` reports it as ``params``.
+    """
+
+    def __init__(self, model, start, *, weighting=None, beta: float = 0.99,
+                 lam: float = RECOMMENDED["lam"], kappa: float = RECOMMENDED["kappa"],
+                 reference: str = RECOMMENDED["reference"],
+                 average_from: float = RECOMMENDED["average_from"], max_iter: int = 200,
+                 tol: float = 0.0, **kwargs):
+        check_kwargs("ProximalWLPS", kwargs, [])
+        super().__init__(model, start, max_iter=max_iter, tol=tol)
+        if getattr(model, "learn_variance", False):
+            raise ParameterError("model must have a fixed variance for ProximalWLPS; use learn_variance=False.")
+        check("kappa", kappa, Interval(0.0, None, closed="neither"), "Use e.g. 7.")
+        check("reference", reference, OneOf(("previous", "current")))
+        check("average_from", average_from, Interval(0.0, 1.0), "Use 1 for no averaging.")
+        self.weighting = weighting if weighting is not None else Advantages(beta, lam)
+        self.kappa = float(kappa)
+        self.reference = reference
+        self.average_from = float(average_from)
+        self._avg_start = averaging_start(max_iter, self.average_from)
+        self._ref_X = None
+        self._ref_scale = None
+        self._avg_sum = np.zeros_like(self._params)
+        self._avg_count = 0
+
+    def update(self, params, batch):
+        X = as_states(batch.X)
+        A = np.asarray(self.weighting(batch), dtype=float)
+        if A.shape != (batch.n,):
+            raise ParameterError(f"the weighting must return {batch.n} weights; got shape {A.shape}.")
+        check_finite("weights", A)
+        feats = self.model.features
+        Phi = feats.transform(X)
+        use_prev = self.reference == "previous" and self._ref_X is not None
+        Xref = self._ref_X if use_prev else X
+        Pref = feats.transform(Xref)
+        Gref = (batch.n / Pref.shape[0]) * (Pref.T @ Pref)
+        GA = (Phi * A[:, None]).T @ Phi
+        scale = self._ref_scale if use_prev else _scale(A)
+        C = float(proximal_weight(GA, Gref, self.kappa * scale))
+        w_ref = C * batch.n / Pref.shape[0]
+        fit = weighted_mle(
+            self.model,
+            np.vstack([X, Xref]),
+            np.vstack([np.asarray(batch.U, dtype=float).reshape(batch.n, -1),
+                       self.model.mean(params, Xref)]),
+            np.concatenate([A, np.full(Pref.shape[0], w_ref)]),
+            negative_weights="allow",
+        )
+        self._ref_X = X.copy()
+        self._ref_scale = _scale(A)
+        new = np.array(fit.params)
+        if len(self._history) + 1 >= self._avg_start:
+            self._avg_sum = self._avg_sum + new
+            self._avg_count += 1
+        return new, {
+            "q_mean": float(A.mean()), "q_min": float(A.min()), "n_negative": int((A < 0).sum()),
+            "n_eff": fit.n_eff, "proximal_weight": C, "llf": fit.llf, "cond": fit.cond,
+        }
+
+    @property
+    def averaged_params(self) -> np.ndarray:
+        if self._avg_count == 0:
+            return self._params.copy()
+        return self._avg_sum / self._avg_count
+
+    def result(self) -> SearchResult:
+        r = super().result()
+        return SearchResult(self.averaged_params, r.history, r.stop_reason, r.n_iter)
+
+
+class BatchedProximalWLPS:
+    """:class:`ProximalWLPS` on ``B`` independent trials at once (order-k LQG, one action).
+
+    The batched path of the benchmarks (see :func:`wlps.experiments.bench_learning.run_batched`):
+    the same weights (:meth:`Advantages.from_arrays`), the same :func:`proximal_weight` and the
+    closed-form :func:`proximal_direction` in place of the per-trial weighted MLE.
+    """
+
+    episodes = 1
+    action_noise = True
+
+    def __init__(self, start, *, n_iter: int, variance: float = 0.5, beta: float = 0.99,
+                 lam: float = RECOMMENDED["lam"], kappa: float = RECOMMENDED["kappa"],
+                 reference: str = RECOMMENDED["reference"],
+                 average_from: float = RECOMMENDED["average_from"], weighting=None):
+        self.theta = np.array(start, dtype=float)
+        self.weighting = weighting if weighting is not None else Advantages(beta, lam)
+        self.kappa, self.reference = float(kappa), reference
+        self.avg_start = averaging_start(n_iter, average_from)
+        self.t = 0
+        self._ref_Phi = None
+        self._ref_scale = None
+        self._avg_sum = np.zeros_like(self.theta)
+        self._avg_count = 0
+
+    def propose(self):
+        return self.theta[:, None, :]
+
+    def update(self, X, U, R, alive):
+        B, n = X.shape
+        k = self.theta.shape[1] - 1
+        Phi = X[..., None] ** np.arange(k + 1)
+        A = self.weighting.from_arrays(X[..., None], R)
+        use_prev = self.reference == "previous" and self._ref_Phi is not None
+        Pref = self._ref_Phi if use_prev else Phi
+        Gref = np.einsum("bni,bnj->bij", Pref, Pref) * (n / Pref.shape[1])
+        GA = np.einsum("bn,bni,bnj->bij", A, Phi, Phi)
+        sd = A.std(axis=1)
+        sd = np.where(sd > 0, sd, 1.0)
+        scale = self._ref_scale if use_prev else sd
+        C = proximal_weight(GA, Gref, self.kappa * scale)
+        E = U - np.einsum("bni,bi->bn", Phi, self.theta)
+        new = self.theta + proximal_direction(Phi, E, A, Gref, C)
+        self.theta = np.where(alive[:, None], new, self.theta)
+        self._ref_Phi, self._ref_scale = Phi, sd
+        self.t += 1
+        if self.t >= self.avg_start:
+            self._avg_sum = self._avg_sum + self.theta
+            self._avg_count += 1
+
+    def estimate(self):
+        return self.theta.copy() if self._avg_count == 0 else self._avg_sum / self._avg_count

@@ -1,0 +1,404 @@
+"""Tests of the weightings, the recommended WLPS and the baselines.
+
+The math is checked against identities (GPOMDP without a baseline is the estimating function
+of eq. 7; eNAC recovers an exact linear model; the proximal update is the weighted MLE of the
+augmented sample and its metric is positive definite; advantages are offset-invariant), every
+batched form against its per-trial class, and the learning against the closed-form LQG truth
+(lqg_truth) with loose, seeded bounds.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from wlps._validation import InvalidWeightsError, ParameterError
+from wlps.envs import lqg_truth as lt
+from wlps.envs.lqg import LQGEnv, LQGSampler, LQGTask
+from wlps.estimation.mle import weighted_mle
+from wlps.experiments.bench_learning import _exploration_rngs, default_methods, run_batched
+from wlps.features import Polynomial
+from wlps.policies import LinearGaussianPolicy
+from wlps.returns import discounted_returns
+from wlps.rollout import Batch
+from wlps.search.baselines import (
+    CMAES,
+    ENAC,
+    GPOMDP,
+    GymEpisodeSampler,
+    PGPE,
+    RWR,
+    LQGEpisodeSampler,
+    MissingDependencyError,
+    PoWER,
+    enac_gradient,
+    gpomdp_gradient,
+    pgpe_update,
+)
+from wlps.search.batched import trial_rng
+from wlps.search.proximal import ProximalWLPS, proximal_direction, proximal_weight
+from wlps.search.weightings import (
+    Advantages,
+    DiscountedReturns,
+    ExponentialReturns,
+    RankReturns,
+    ShiftedReturns,
+    ess_fraction,
+    segment_time_to_go,
+)
+from wlps.search.wlps import WLPS
+
+MODEL = LinearGaussianPolicy(Polynomial(order=1), variance=0.5)
+TASK = LQGTask()  # the paper's protocol: c = 10, carried-over chain
+OPT = lt.optimal_params(0.99)
+OPT_COST = float(lt.mean_policy_cost(OPT[0], OPT[1]))
+
+
+def cost(params):
+    """Mean-policy cost, +inf when unstable."""
+    return float(lt.excess_mean_policy_cost(params[0], params[1], 0.99)) + OPT_COST
+
+
+def lqg_batch(n=200, seed=0, coef=(0.0, -0.5), c=10.0):
+    z = np.random.default_rng(seed).standard_normal((1, 2 * n + 1))
+    X, U, R, xn, _, _ = LQGTask(reward_offset=c).rollout(np.array([coef]), z)
+    return Batch(X=X[0][:, None], U=U[0][:, None], rewards=R[0], terminated=np.zeros(n, bool),
+                 truncated=np.zeros(n, bool), next_state=xn)
+
+
+def explore_rng(i, seed=0):
+    return trial_rng(seed, i).spawn(1)[0]
+
+
+# ---------------------------------------------------------------------------- the weightings
+def test_shifted_weights_are_nonnegative_with_a_zero():
+    w = ShiftedReturns()(lqg_batch(c=0.0))
+    assert w.min() == 0.0 and np.all(w >= 0)
+
+
+@pytest.mark.parametrize("rule,target", [("ess", 0.3), ("ess", 0.8), ("kl", 0.5)])
+def test_exponential_weights_meet_their_target(rule, target):
+    wt = ExponentialReturns(rule=rule, target=target)
+    w = wt(lqg_batch())
+    assert np.all(w > 0) and w.max() == 1.0
+    if rule == "ess":
+        assert ess_fraction(w) == pytest.approx(target, abs=1e-8)
+    else:
+        p = w / w.sum()
+        assert np.sum(p * np.log(p * p.size)) == pytest.approx(target, abs=1e-8)
+
+
+def test_exponential_and_rank_weights_ignore_reward_offset_and_scale():
+    b = lqg_batch(c=0.0)
+    moved = Batch(b.X, b.U, 3.0 * b.rewards + 7.0, b.terminated, b.truncated, b.next_state)
+    # with beta = 0 the weights see the rewards themselves: an affine map must not matter
+    for wt in (ExponentialReturns(beta=0.0), RankReturns(beta=0.0), RankReturns(beta=0.0, kind="log")):
+        np.testing.assert_allclose(wt(moved), wt(b), rtol=1e-9, atol=1e-12)
+    assert np.all(RankReturns()(b) > 0)
+
+
+def test_rank_log_weights_select_the_best_half():
+    w = RankReturns(kind="log").transform(np.arange(10.0))
+    assert np.all(w[:5] == 0) and np.all(np.diff(w[5:]) > 0)
+
+
+def test_time_to_go_counts_rows_left_in_each_segment():
+    trunc = np.zeros(7, bool)
+    trunc[2] = True
+    np.testing.assert_array_equal(segment_time_to_go(7, truncated=trunc), [3, 2, 1, 4, 3, 2, 1])
+
+
+def test_advantages_remove_the_reward_offset_exactly():
+    """c enters Q_i as c (1 - beta^h)/(1 - beta), which the value features span."""
+    b0, b10 = lqg_batch(c=0.0, seed=3), lqg_batch(c=10.0, seed=3)
+    for lam in (1.0, 0.9):
+        np.testing.assert_allclose(Advantages(lam=lam)(b10), Advantages(lam=lam)(b0), atol=1e-8)
+
+
+@settings(max_examples=25, deadline=None)
+@given(scale=st.floats(0.1, 10.0), offset=st.floats(-20.0, 20.0), lam=st.sampled_from([1.0, 0.9, 0.5]))
+def test_advantages_are_equivariant_to_an_affine_reward_change(scale, offset, lam):
+    b = lqg_batch(c=0.0, seed=11)
+    moved = Batch(b.X, b.U, scale * b.rewards + offset, b.terminated, b.truncated, b.next_state)
+    np.testing.assert_allclose(Advantages(lam=lam)(moved), scale * Advantages(lam=lam)(b),
+                               atol=1e-7 * scale * (1 + offset**2))
+
+
+def test_advantages_at_lam_one_are_q_minus_the_fitted_value():
+    b = lqg_batch(seed=4)
+    adv = Advantages(lam=1.0)
+    Q = discounted_returns(b.rewards, 0.99)
+    F = adv.value_features(b.X, segment_time_to_go(b.n))
+    V = F @ np.linalg.lstsq(F, Q, rcond=None)[0]
+    np.testing.assert_allclose(adv(b), Q - V, atol=1e-7)
+    # the GAE recursion telescopes to the same weights as lam -> 1
+    np.testing.assert_allclose(Advantages(lam=1.0 - 1e-12)(b), adv(b), atol=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_plain_wlps_cannot_use_signed_advantages(seed):
+    """Without a metric, signed weights summing to ~0 either stop WLPS or throw it far away."""
+    search = WLPS(MODEL, [0.0, -0.5], weighting=Advantages(), max_iter=5)
+    rec = search.tell(lqg_batch(seed=seed))
+    assert rec.n_negative > 0
+    assert search.stop_reason == "negative_weights" or np.abs(rec.new_params).max() > 100
+
+
+# ---------------------------------------------------------------------- the recommended WLPS
+def test_proximal_update_is_the_weighted_mle_of_the_augmented_sample():
+    b, ref = lqg_batch(seed=6), lqg_batch(seed=7)
+    theta = np.array([0.05, -0.55])
+    A = Advantages()(b)
+    Phi, Pref = MODEL.features.transform(b.X), MODEL.features.transform(ref.X)
+    GA, Gref = (Phi * A[:, None]).T @ Phi, Pref.T @ Pref
+    C = proximal_weight(GA, Gref, 7.0 * A.std())
+    assert np.all(np.linalg.eigvalsh(GA + C * Gref) > 0)
+    d = proximal_direction(Phi, b.U[:, 0] - Phi @ theta, A, Gref, C)
+    fit = weighted_mle(MODEL, np.vstack([b.X, ref.X]), np.vstack([b.U, MODEL.mean(theta, ref.X)]),
+                       np.concatenate([A, np.full(ref.n, C)]), negative_weights="allow")
+    np.testing.assert_allclose(fit.params, theta + d, atol=1e-10)
+    assert np.linalg.norm(fit.estimating_function()) < 1e-8  # eq. 7 on the augmented sample
+
+
+def test_proximal_weight_restores_positive_definiteness():
+    Gref = np.eye(2)
+    GA = np.diag([-50.0, 3.0])  # strongly indefinite signed Gram
+    C = proximal_weight(GA, Gref, 4.0)
+    assert np.linalg.eigvalsh(GA + C * Gref).min() == pytest.approx(2.0)
+
+
+def test_recommended_wlps_converges_on_a_short_budget():
+    for i in range(4):
+        r = ProximalWLPS(MODEL, [0.0, -0.5], max_iter=80).run(LQGSampler(TASK, MODEL, 200, trial_rng(1, i)))
+        assert r.stop_reason == "max_iter"
+        assert abs(r.params[1] - OPT[1]) < 0.06
+        assert cost(r.params) < 1.03 * OPT_COST
+
+
+def test_recommended_wlps_recovers_from_a_strong_gain():
+    for i in range(2):
+        r = ProximalWLPS(MODEL, [0.0, -1.5], max_iter=60).run(LQGSampler(TASK, MODEL, 200, trial_rng(2, i)))
+        assert cost(r.params) < 0.5 * (cost([0.0, -1.5]) + OPT_COST)
+
+
+def test_recommended_wlps_reports_the_average_and_samples_with_the_iterate():
+    s = ProximalWLPS(MODEL, [0.0, -0.5], max_iter=8, average_from=0.5)
+    r = s.run(LQGSampler(TASK, MODEL, 200, trial_rng(0, 0)))
+    path = r.params_path()
+    np.testing.assert_allclose(r.params, path[4:].mean(axis=0))
+    np.testing.assert_allclose(s.ask(), path[-1])
+
+
+def test_recommended_wlps_rejects_a_learned_variance():
+    with pytest.raises(ParameterError, match="fixed variance"):
+        ProximalWLPS(LinearGaussianPolicy(Polynomial(1), learn_variance=True), [0.0, -0.5, 0.5])
+
+
+# ------------------------------------------------------------------------- gradient methods
+def test_gpomdp_without_baseline_is_the_estimating_function_of_eq7():
+    b = lqg_batch(seed=8)
+    theta = np.array([0.0, -0.5])
+    psi = MODEL.score(theta, b.X, b.U)
+    Q = discounted_returns(b.rewards, 0.99)
+    z = np.array([sum(0.99 ** (t - s) * psi[s] for s in range(t + 1)) for t in range(b.n)])
+    bk = (z**2 * b.rewards[:, None]).sum(0) / (z**2).sum(0)
+    expected = (Q @ psi) / b.n - bk * z.sum(0) / b.n
+    np.testing.assert_allclose(gpomdp_gradient(psi, b.rewards, 0.99), expected, rtol=1e-10)
+
+
+def test_gpomdp_trace_restarts_at_segment_ends():
+    rng = np.random.default_rng(0)
+    psi, r = rng.standard_normal((10, 2)), rng.standard_normal(10)
+    cut = np.zeros(10, bool)
+    cut[4] = True
+    g = gpomdp_gradient(psi, r, 0.9, truncated=cut)
+    # the same as two separate records with the baseline pooled over both
+    z = np.vstack([discounted_returns(psi[:5][::-1].T, 0.9).T[::-1],
+                   discounted_returns(psi[5:][::-1].T, 0.9).T[::-1]])
+    b = (z**2 * r[:, None]).sum(0) / (z**2).sum(0)
+    np.testing.assert_allclose(g, (z * r[:, None]).sum(0) / 10 - b * z.sum(0) / 10, rtol=1e-10)
+
+
+def test_enac_recovers_an_exact_compatible_model():
+    rng = np.random.default_rng(1)
+    psi = rng.standard_normal((12, 5, 2))
+    disc = 0.9 ** np.arange(5)
+    w, J = np.array([0.3, -1.2]), 4.0
+    ret = np.einsum("mtp,t->mp", psi, disc) @ w + J
+    rewards = np.zeros((12, 5))
+    rewards[:, 0] = ret  # an episode's return carried by its first reward
+    np.testing.assert_allclose(enac_gradient(psi, rewards, 0.9), w, atol=1e-10)
+
+
+def test_pgpe_moves_the_mean_along_the_return_gradient():
+    rng = np.random.default_rng(2)
+    mu, sigma = np.zeros(2), np.full(2, 0.1)
+    a = np.array([1.0, -2.0])
+    eps = rng.standard_normal((2000, 2)) * sigma
+    new_mu, _ = pgpe_update(mu, sigma, eps, (mu + eps) @ a, (mu - eps) @ a, 1.0, 0.0)
+    cosine = new_mu @ a / (np.linalg.norm(new_mu) * np.linalg.norm(a))
+    assert cosine > 0.99
+
+
+# ----------------------------------------------------------------- batched forms = classes
+def _generic(name, hyper, i, n_iter, start):
+    H = 20
+    noisy = lambda: LQGEpisodeSampler(TASK, MODEL, 200, H, trial_rng(0, i))  # noqa: E731
+    quiet = lambda: LQGEpisodeSampler(TASK, MODEL, 200, H, trial_rng(0, i), action_noise=False)  # noqa: E731
+    chain = lambda: LQGSampler(TASK, MODEL, 200, trial_rng(0, i))  # noqa: E731
+    kw = dict(max_iter=n_iter)
+    if name == "wlps":
+        return ProximalWLPS(MODEL, start, **hyper, **kw), chain()
+    if name == "wlps-paper":
+        return WLPS(MODEL, start, weighting=DiscountedReturns(0.99, hyper["offset"]), **kw), chain()
+    if name == "wlps-shift":
+        return WLPS(MODEL, start, weighting=ShiftedReturns(), **kw), chain()
+    if name == "wlps-rank":
+        return WLPS(MODEL, start, weighting=RankReturns(**hyper), **kw), chain()
+    if name == "rwr":
+        return RWR(MODEL, start, **hyper, **kw), chain()
+    if name == "emps":
+        from wlps.search.emps import EMPS
+
+        return EMPS(MODEL, start, **kw), noisy()
+    if name == "gpomdp":
+        return GPOMDP(MODEL, start, **hyper, **kw), chain()
+    if name == "enac":
+        return ENAC(MODEL, start, **hyper, **kw), noisy()
+    if name == "power":
+        return PoWER(MODEL, start, rng=explore_rng(i), **hyper, **kw), quiet()
+    h = dict(hyper)
+    if name == "pgpe":
+        return PGPE(MODEL, start, rng=explore_rng(i), **h, **kw), quiet()
+    if name == "cmaes":
+        return CMAES(MODEL, start, rng=explore_rng(i), **h, **kw), quiet()
+    raise KeyError(name)
+
+
+@pytest.mark.parametrize("name", list(default_methods()))
+def test_batched_form_reproduces_the_per_trial_class(name):
+    spec = default_methods()[name]
+    i, n_iter, start = 7, 5, [0.0, -0.5]
+    search, sampler = _generic(name, spec.hyper, i, n_iter, start)
+    res = search.run(sampler)
+    batched = run_batched(spec.make(np.array([start]), _exploration_rngs(0, [i]), n_iter), TASK, [i],
+                          n_iter=n_iter)
+    np.testing.assert_allclose(batched["path"][-1, 0], res.params, atol=1e-10)
+
+
+def test_bench_trial_results_do_not_depend_on_the_batch():
+    spec = default_methods()["pgpe"]
+    small = run_batched(spec.make(np.tile([0.0, -0.5], (2, 1)), _exploration_rngs(0, [3, 4]), 4),
+                        TASK, [3, 4], n_iter=4)
+    large = run_batched(spec.make(np.tile([0.0, -0.5], (3, 1)), _exploration_rngs(0, [9, 3, 4]), 4),
+                        TASK, [9, 3, 4], n_iter=4)
+    np.testing.assert_allclose(small["path"][-1], large["path"][-1][1:], atol=1e-12)
+
+
+# --------------------------------------------------------------- learning from a poor start
+BASELINES = ["rwr", "power", "gpomdp", "enac", "pgpe", "cmaes", "wlps"]
+
+
+@pytest.mark.parametrize("name", BASELINES)
+def test_every_baseline_improves_from_a_poor_start(name):
+    if name == "cmaes":
+        pytest.importorskip("cma")
+    """From theta_1 = -1.5 (mean-policy cost 1.08 vs 0.40) every method cuts the excess cost.
+
+    The bound: the median over 5 seeds of the final cost is below the start cost by more than
+    10 % of the start's excess, far beyond the seed-to-seed spread of a method that does not
+    learn (its final cost stays near the start's).
+    """
+    spec = default_methods()[name]
+    start = [0.0, -1.5]
+    c0 = cost(start)
+    finals = []
+    for i in range(5):
+        search, sampler = _generic(name, spec.hyper, 100 + i, 30, start)
+        finals.append(cost(search.run(sampler).params))
+    assert np.median(finals) < c0 - 0.1 * (c0 - OPT_COST)
+
+
+# -------------------------------------------------------------------- reproducibility, errors
+@pytest.mark.parametrize("cls", [PGPE, PoWER, CMAES])
+def test_seeded_parameter_exploration_is_reproducible(cls):
+    if cls is CMAES:
+        pytest.importorskip("cma")
+    def once(global_seed):
+        np.random.seed(global_seed)  # the global state must not matter
+        s = cls(MODEL, [0.0, -0.5], rng=explore_rng(0), max_iter=4)
+        return s.run(LQGEpisodeSampler(TASK, MODEL, 200, 20, trial_rng(0, 0), action_noise=False)).params
+
+    np.testing.assert_array_equal(once(1), once(2))
+
+
+def test_power_stops_on_non_positive_weights():
+    neg = LQGTask(reward_offset=-5.0)
+    s = PoWER(MODEL, [0.0, -0.5], rng=explore_rng(0), max_iter=3)
+    r = s.run(LQGEpisodeSampler(neg, MODEL, 200, 20, trial_rng(0, 0), action_noise=False))
+    assert r.stop_reason == "negative_weights"
+
+
+def test_rwr_weights_are_positive():
+    s = RWR(MODEL, [0.0, -0.5], max_iter=3)
+    r = s.run(LQGSampler(LQGTask(reward_offset=-50.0), MODEL, 200, trial_rng(0, 0)))
+    assert r.stop_reason == "max_iter"
+    assert all(h.q_min > 0 and h.n_negative == 0 for h in r.history)
+
+
+def test_gym_episode_sampler_cuts_episodes_and_acts_with_each_row():
+    sampler = GymEpisodeSampler(LQGEnv(), MODEL, 40, 10, np.random.default_rng(0), action_noise=False)
+    table = np.array([[0.0, -0.5], [0.1, -0.6], [0.2, -0.7], [0.3, -0.8]])
+    b = sampler(table)
+    assert b.n == 40 and list(np.flatnonzero(b.truncated)) == [9, 19, 29, 39]
+    k = np.repeat(np.arange(4), 10)
+    np.testing.assert_allclose(b.U[:, 0], table[k, 0] + table[k, 1] * b.X[:, 0])
+    s = PGPE(MODEL, [0.0, -0.5], rng=explore_rng(0), pairs=2, max_iter=3)
+    assert s.run(sampler).stop_reason == "max_iter"
+
+
+def test_tell_without_ask_is_refused():
+    s = PGPE(MODEL, [0.0, -0.5], rng=explore_rng(0))
+    with pytest.raises(RuntimeError, match="ask"):
+        s.tell(lqg_batch())
+
+
+def test_episode_length_must_divide_the_batch():
+    with pytest.raises(ParameterError, match="episode_length must divide"):
+        LQGEpisodeSampler(TASK, MODEL, 200, 30, trial_rng(0, 0))
+
+
+def test_ask_returns_one_table_until_tell():
+    s = PGPE(MODEL, [0.0, -0.5], rng=explore_rng(0), pairs=3)
+    a, b = s.ask(), s.ask()
+    np.testing.assert_array_equal(a, b)
+    assert a.shape == (6, 2)
+    np.testing.assert_allclose(a[0::2] + a[1::2], np.tile([0.0, -1.0], (3, 1)))
+
+
+def test_cmaes_without_cma_names_the_extra(monkeypatch):
+    monkeypatch.setitem(sys.modules, "cma", None)
+    with pytest.raises(MissingDependencyError, match=r"pip install wlps\[cma\]"):
+        CMAES(MODEL, [0.0, -0.5], rng=explore_rng(0))
+    with pytest.raises(ImportError):  # it is also an ImportError
+        CMAES(MODEL, [0.0, -0.5], rng=explore_rng(0))
+
+
+def test_unknown_keyword_arguments_raise():
+    with pytest.raises(TypeError, match="learning_rte"):
+        GPOMDP(MODEL, [0.0, -0.5], learning_rte=0.1)
+
+
+def test_batched_wlps_stops_where_the_per_trial_fit_refuses_negative_weights():
+    """Trial 289 of the benchmark's stream draws an unbounded weighted likelihood at iteration 43."""
+    search = WLPS(MODEL, [0.0, -0.5])
+    res = search.run(LQGSampler(TASK, MODEL, 200, trial_rng(0, 289)))
+    assert res.stop_reason == "negative_weights" and res.n_iter == 43
+    spec = default_methods()["wlps-paper"]
+    out = run_batched(spec.make(np.array([[0.0, -0.5]]), None, 50), TASK, [289], n_iter=50)
+    assert out["stopped"][0]
+    np.testing.assert_allclose(out["path"][-1, 0], res.params, atol=1e-10)
