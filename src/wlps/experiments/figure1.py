@@ -154,7 +154,7 @@ def figure1_trials(cfg: Figure1Config, trials: range, *, chunk_size: int = 256,
     out["neg_samples"] = (alive & (rec.qmin < 0)).sum(axis=(1, 2))
     out["alive_samples"] = alive.sum(axis=(1, 2))
     out["resets"] = rec.nreset.sum(axis=(1, 2))
-    out["theta1_final"] = rec.theta[:, :, -1, 1]
+    out["theta1_final"] = rec.theta[:, :, -1, 1].copy()  # a copy: a view would keep all of theta alive
     for arm in ("ic", "wll"):
         ci = 0 if (cfg.reading == "b" or arm == "ic") else 1
         st = rec.status if cfg.reading == "b" else rec.status[:, [ci]]

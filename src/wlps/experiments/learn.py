@@ -65,7 +65,7 @@ def learn_trials(config: LearnConfig, trials: range, *, chunk_size: int = 256,
     )
     return {
         "trial": np.asarray(rec.trial_indices, dtype=np.int64),
-        "theta": rec.theta[:, 0, :, :2],  # (T, I+1, 2): theta_0, theta_1
+        "theta": rec.theta[:, 0, :, :2].copy(),  # (T, I+1, 2): theta_0, theta_1
         "status": rec.status[:, 0],
         "stop_iter": rec.stop_iter[:, 0],
         "neg_samples": (rec.qmin[:, 0] < 0).sum(axis=1),
