@@ -49,6 +49,7 @@ def test_figure1_writes_outputs(tmp_path, capsys):
     (["learn", "--beta", "1.5"], "beta"),
     (["learn", "--trials", "-1"], "trials"),
     (["learn", "--env", "lqgg"], "Did you mean 'lqg'"),
+    (["learn", "--env", "nosuch-env"], "Did you mean 'lqg'"),
     (["learn", "--samples", "abc"], "--samples"),
     (["learn", "--reward-offset", "nan"], "reward_offset"),
     (["figure1", "--orders", "0"], "orders"),
