@@ -90,6 +90,16 @@ def _episode_flags(n: int, H: int) -> np.ndarray:
     return t
 
 
+
+def _episode_params(params, M: int, n_params: int) -> np.ndarray:
+    """One parameter vector per episode, (M, n_params): a single vector is shared by all."""
+    p = np.asarray(params, dtype=float)
+    if p.ndim == 1:
+        p = np.broadcast_to(p, (M, p.size))
+    if p.shape != (M, n_params):
+        raise ShapeError(f"params must be ({n_params},) or ({M}, {n_params}); got {p.shape}.")
+    return p
+
 class LQGEpisodeSampler:
     """Episodic sample sequences of one LQG trial for the generic ask/tell loop.
 
@@ -125,12 +135,7 @@ class LQGEpisodeSampler:
         self._x = None
 
     def __call__(self, params):
-        p = np.asarray(params, dtype=float)
-        if p.ndim == 1:
-            p = np.broadcast_to(p, (self.M, p.size))
-        if p.shape != (self.M, self.model.n_params):
-            raise ShapeError(f"params must be ({self.model.n_params},) or ({self.M}, {self.model.n_params}); "
-                             f"got {p.shape}.")
+        p = _episode_params(params, self.M, self.model.n_params)
         z = self.rng.standard_normal(2 * self.n + 1)
         x0 = None if (self._x is None or not self.task.carry_over) else np.array([self._x])
         X, U, R, xn, div = lqg_episodes(self.task, p[None], z[None], x0, self.sigma_u)
@@ -167,12 +172,7 @@ class GymEpisodeSampler:
         self._state = None
 
     def __call__(self, params):
-        p = np.asarray(params, dtype=float)
-        if p.ndim == 1:
-            p = np.broadcast_to(p, (self.M, p.size))
-        if p.shape != (self.M, self.model.n_params):
-            raise ShapeError(f"params must be ({self.model.n_params},) or ({self.M}, {self.model.n_params}); "
-                             f"got {p.shape}.")
+        p = _episode_params(params, self.M, self.model.n_params)
         parts = []
         for k in range(self.M):
             bound = self.model.bind(p[k])
