@@ -425,10 +425,12 @@ def test_root_moves_towards_optimum(horizon):
     ],
 )
 def test_bad_input_raises_value_error_naming_argument(call, name):
-    with pytest.raises(ValueError, match=rf"^{name}\b"):
+    # a value out of its domain is a ValueError, a wrong type (e.g. a string) a TypeError; both
+    # are wlps errors whose message starts with the argument's name
+    with pytest.raises((ValueError, TypeError), match=rf"^{name}\b"):
         call()
 
 
 def test_error_message_format():
-    with pytest.raises(ValueError, match=r"beta must be in \[0, 1\); got 1\.5"):
+    with pytest.raises(ValueError, match=r"^beta must be a finite number in \[0, 1\); got 1\.5\.$"):
         lt.discounted_riccati(1.5)

@@ -49,7 +49,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .._validation import ParameterError
+from .._validation import Interval, ParameterError, check
 from scipy import optimize
 
 __all__ = [
@@ -87,24 +87,10 @@ _GH_WEIGHTS = _GH_WEIGHTS / math.sqrt(2.0 * math.pi)
 # validation helpers
 # --------------------------------------------------------------------------------------
 def _real(name: str, value, *, low=None, high=None, low_open=False, high_open=False) -> float:
-    """Return ``value`` as a float, or raise ``ValueError`` naming ``name``."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ParameterError(f"{name} must be a real number; got {value!r}")
-    v = float(value)
-    if math.isnan(v) or (low is None and high is None and not math.isfinite(v)):
-        raise ParameterError(f"{name} must be a finite number; got {v!r}")
-    bad = (
-        (low is not None and (v <= low if low_open else v < low))
-        or (high is not None and (v >= high if high_open else v > high))
-        or not math.isfinite(v)
-    )
-    if bad:
-        lb = "(" if low_open else "["
-        rb = ")" if high_open else "]"
-        lo = "-inf" if low is None else f"{low:g}"
-        hi = "inf" if high is None else f"{high:g}"
-        raise ParameterError(f"{name} must be in {lb}{lo}, {hi}{rb}; got {v!r}")
-    return v
+    """Return ``value`` as a float, or raise the library's one-line error naming ``name``."""
+    closed = {(False, False): "both", (True, False): "right", (False, True): "left",
+              (True, True): "neither"}[(bool(low_open), bool(high_open))]
+    return float(check(name, value, Interval(low, high, closed=closed)))
 
 
 def _beta(beta) -> float:
