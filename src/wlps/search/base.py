@@ -72,6 +72,7 @@ class PolicySearch:
         self._params = p
         self._history: list[IterationRecord] = []
         self.stop_reason: str | None = None
+        self.stop_detail: str = ""
 
     def update(self, params, batch: Batch) -> tuple[np.ndarray, dict]:  # pragma: no cover
         """Return ``(new_params, stats)``; raise a wlps error when the update is undefined."""
@@ -115,10 +116,11 @@ class PolicySearch:
         rec = IterationRecord(
             iteration=t, params=old, new_params=np.asarray(new, dtype=float),
             mean_reward=float(np.mean(batch.rewards)),
-            q_mean=float(stats.pop("q_mean", np.nan)) if "q_mean" in stats else float("nan"),
-            q_min=float(stats.pop("q_min", np.nan)) if "q_min" in stats else float("nan"),
+            # NaN marks "not applicable": methods without sample weights report no Q statistics
+            q_mean=float(stats.pop("q_mean", np.nan)),
+            q_min=float(stats.pop("q_min", np.nan)),
             n_negative=int(stats.pop("n_negative", 0)),
-            n_eff=float(stats.pop("n_eff", np.nan)) if "n_eff" in stats else float("nan"),
+            n_eff=float(stats.pop("n_eff", np.nan)),
             info=stats,
         )
         self._history.append(rec)
@@ -131,8 +133,10 @@ class PolicySearch:
         return rec
 
     def stop_diverged(self, why: str) -> None:
-        """Called by a driver when the environment diverged while sampling."""
+        """Called by a driver when the environment diverged while sampling; ``why`` is kept in
+        ``stop_detail``."""
         self.stop_reason = "diverged"
+        self.stop_detail = why
 
     def result(self) -> SearchResult:
         return SearchResult(self._params.copy(), tuple(self._history), self.stop_reason or "running",

@@ -110,10 +110,12 @@ class ChainRecords:
 
     @classmethod
     def concatenate(cls, parts):
+        """Join records of consecutive trial ranges (every array field leads with trials)."""
+        import dataclasses
+
         parts = list(parts)
-        names = ["theta", "chosen", "wll", "qsum", "rmean", "qmin", "nreset", "nfail", "status", "stop_iter",
-                 "trial_indices"]
-        merged = {k: np.concatenate([getattr(p, k) for p in parts]) for k in names}
+        merged = {f.name: np.concatenate([getattr(p, f.name) for p in parts])
+                  for f in dataclasses.fields(cls) if f.name != "n_samples"}
         return cls(n_samples=parts[0].n_samples, **merged)
 
 
