@@ -197,6 +197,13 @@ def test_default_bandwidth_rule(n):
     assert default_maxlags(n) == min(math.floor(4 * (n / 100) ** (2 / 9)), n - 1)
 
 
+def test_replicate_sd_of_a_constant_parameter_is_zero_with_zero_se():
+    est = np.column_stack([np.full(10, 0.5), np.arange(10.0)])
+    sd, se = replicate_sd(est)
+    assert sd[0] == 0.0 and se[0] == 0.0
+    assert sd[1] == pytest.approx(np.std(np.arange(10.0), ddof=1)) and se[1] > 0
+
+
 def test_default_bandwidth_at_documented_points():
     assert [default_maxlags(n) for n in (200, 1000, 10000)] == [4, 6, 11]
 
@@ -208,6 +215,10 @@ def test_bse_uses_the_cov_type_and_maxlags_set_at_fit_time(fit200):
     g = weighted_mle(MODEL, fit200.X, fit200.U, fit200.weights, maxlags=2)
     np.testing.assert_allclose(g.bse, np.sqrt(np.diag(cov_sandwich(fit200, 2))))
     np.testing.assert_allclose(fit200.bse, np.sqrt(np.diag(cov_sandwich(fit200, default_maxlags(200)))))
+    # naming the stored cov_type keeps the stored bandwidth; another cov_type does not inherit it
+    np.testing.assert_allclose(g.cov_params("sandwich"), cov_sandwich(fit200, 2), rtol=1e-12)
+    np.testing.assert_allclose(g.conf_int(cov_type="sandwich"), g.conf_int(), rtol=1e-12)
+    np.testing.assert_allclose(g.cov_params("fisher"), cov_fisher(fit200), rtol=1e-12)
     # the existing fields are unchanged
     assert fit200.cov_type == "sandwich" and fit200.maxlags is None and fit200.nobs == 200
 
@@ -254,6 +265,8 @@ def test_bad_inputs_give_one_line_typed_errors(fit200):
         (lambda: weighted_mle(MODEL, fit200.X, fit200.U, fit200.weights, maxlags=500), ParameterError,
          "maxlags must be"),
         (lambda: cov_replicates(np.zeros((1, 2))), ParameterError, "at least 2 independent replicates"),
+        (lambda: cov_replicates([[1.0, 2.0], [3.0]]), ParameterError, "same p in every row"),
+        (lambda: replicate_sd([["a", "b"], ["c", "d"]]), ParameterError, "numeric"),
         (lambda: long_run_variance(np.zeros((5, 2)), 2, kernel="parzen"), ParameterError, "Did you mean"),
     ]:
         with pytest.raises(exc, match=msg) as info:

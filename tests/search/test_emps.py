@@ -66,6 +66,10 @@ def test_episode_average_rewards_are_per_sequence_means():
     np.testing.assert_allclose(episode_average_rewards(R2), [[2, 2, 2], [4, 4, 4]])
     with pytest.raises(ShapeError, match="B sequences"):
         episode_average_rewards(R2, truncated=np.zeros(3, bool))
+    with pytest.raises(ShapeError, match="n >= 1"):  # not a silent NaN mean of an empty row
+        episode_average_rewards(np.zeros((3, 0)))
+    with pytest.raises(ShapeError, match="one flag per row"):
+        sequence_ids(True)
 
 
 def test_emps_on_one_sequence_is_the_plain_mle():

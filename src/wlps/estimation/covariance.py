@@ -402,14 +402,20 @@ def cov_fisher(fit) -> np.ndarray:
 
 
 def _estimates_array(estimates) -> np.ndarray:
-    if isinstance(estimates, np.ndarray):
-        est = np.asarray(estimates, dtype=float)
-    else:
-        items = list(estimates)
-        if items and hasattr(items[0], "params"):
-            est = np.array([np.asarray(f.params, dtype=float) for f in items])
+    try:
+        if isinstance(estimates, np.ndarray):
+            est = np.asarray(estimates, dtype=float)
         else:
-            est = np.asarray(items, dtype=float)
+            items = list(estimates)
+            if items and hasattr(items[0], "params"):
+                est = np.array([np.asarray(f.params, dtype=float) for f in items])
+            else:
+                est = np.asarray(items, dtype=float)
+    except (TypeError, ValueError):
+        raise ShapeError(
+            "estimates must be a list of fit results of one model or a numeric (R, p) array of estimates "
+            f"with the same p in every row; got a {type(estimates).__name__} that is not (ragged or not numeric)."
+        ) from None
     if est.ndim != 2:
         raise ShapeError(
             f"estimates must be a list of fit results or an (R, p) array of estimates; got shape {est.shape}."
@@ -458,6 +464,7 @@ def replicate_sd(estimates) -> tuple[np.ndarray, np.ndarray]:
     Returns
     -------
     sd, se : ndarray (p,)
+        ``se`` is 0 for a parameter that does not vary across the replicates.
     """
     est = _estimates_array(estimates)
     R = est.shape[0]
@@ -465,7 +472,9 @@ def replicate_sd(estimates) -> tuple[np.ndarray, np.ndarray]:
     s2 = (dev**2).sum(axis=0) / (R - 1)
     m4 = (dev**4).mean(axis=0)
     sd = np.sqrt(s2)
-    se = np.sqrt(np.maximum(m4 - s2**2, 0.0) / (4.0 * s2 * R))
+    # a parameter that is identical in every replicate has sd 0 and, by continuity, se 0 (not 0/0)
+    num = np.maximum(m4 - s2**2, 0.0)
+    se = np.sqrt(np.divide(num, 4.0 * s2 * R, out=np.zeros_like(num), where=s2 > 0))
     return sd, se
 
 

@@ -108,9 +108,23 @@ class WeightedFitResult:
 
     # ------------------------------------------------------------------ inference
     def _cov_choice(self, cov_type, maxlags):
-        if cov_type is None:
-            return self.cov_type, (self.maxlags if maxlags is None else maxlags)
-        return cov_type, maxlags
+        """The (cov_type, maxlags) to use: the result's defaults fill in what is None.
+
+        The stored ``maxlags`` belongs to the stored ``cov_type``; it is inherited only when the
+        requested ``cov_type`` is that one (another ``cov_type`` may not take a bandwidth).
+        """
+        ct = self.cov_type if cov_type is None else cov_type
+        if maxlags is None and ct == self.cov_type:
+            maxlags = self.maxlags
+        return ct, maxlags
+
+    def _wald(self, se: np.ndarray, alpha: float) -> np.ndarray:
+        """``params -/+ z_{1-alpha/2} se``, shape (n_params, 2)."""
+        from scipy.stats import norm
+
+        z = float(norm.ppf(1.0 - alpha / 2.0))
+        p = np.asarray(self.params)
+        return np.column_stack([p - z * se, p + z * se])
 
     def cov_params(self, cov_type: str | None = None, maxlags=None) -> np.ndarray:
         """Covariance matrix of ``params`` (Lemma 3), shape (n_params, n_params).
@@ -123,8 +137,9 @@ class WeightedFitResult:
             ``"hc0"``: the same without lag terms; ``"fisher"``: model-based, valid only for
             fixed predictable weights and a correct model (not for reward weights).
         maxlags : int in [0, nobs-1] or None
-            Bandwidth of the sandwich; None uses the result's ``maxlags``, and if that is None
-            too, the rule ``floor(4 (n/100)^(2/9))``.
+            Bandwidth of the sandwich; None uses the result's ``maxlags`` when ``cov_type`` is the
+            result's own (or None), and otherwise, or if that is None too, the rule
+            ``floor(4 (n/100)^(2/9))``.
 
         Raises
         ------
@@ -160,15 +175,9 @@ class WeightedFitResult:
         The interval covers the limit theta_bar of Lemma 2 (the population WLPS update from the
         behaviour policy), not the optimal policy.
         """
-        from scipy.stats import norm
-
         check("alpha", alpha, Interval(0.0, 1.0, closed="neither"),
               "Use e.g. 0.05 for 95 % intervals.")
-        ct, L = self._cov_choice(cov_type, maxlags)
-        se = np.sqrt(np.diag(_cov.covariance(self, ct, L)))
-        z = float(norm.ppf(1.0 - alpha / 2.0))
-        p = np.asarray(self.params)
-        return np.column_stack([p - z * se, p + z * se])
+        return self._wald(np.sqrt(np.diag(self.cov_params(cov_type, maxlags))), alpha)
 
     def summary(self, alpha: float = 0.05) -> str:
         """A text table: the covariance used, then params, bse, z, P>|z| and the interval per parameter."""
@@ -182,7 +191,7 @@ class WeightedFitResult:
         with np.errstate(divide="ignore", invalid="ignore"):
             zval = p / se
         pval = 2.0 * norm.sf(np.abs(zval))
-        ci = self.conf_int(alpha)
+        ci = self._wald(se, alpha)
         names = list(self.model.param_names()) if hasattr(self.model, "param_names") else [
             f"theta{j}" for j in range(p.size)]
         lo, hi = f"[{alpha / 2:.3g}", f"{1 - alpha / 2:.3g}]"

@@ -786,6 +786,25 @@ def _band(beta):
     return sorted((-k_avg, -k_beta))
 
 
+def _population_map(start, beta, c, horizon, iterations):
+    """Iterates of :math:`\theta_{t+1} = \bar\theta(\theta_t)` (``wlps_root``) from ``start``, and their eta.
+
+    Returns ``(pop, eta)``: shape (iterations + 1, 2) and (iterations + 1,).
+    """
+    p = np.array([float(v) for v in start])
+    pop = [p]
+    for _ in range(iterations):
+        p = lqg_truth.wlps_root(p, beta, c, horizon=horizon)
+        pop.append(p)
+    pop = np.array(pop)
+    return pop, lqg_truth.stationary_reward(pop[:, 0], pop[:, 1], c)
+
+
+def _in_band(theta1, band):
+    """Whether each theta_1 lies in ``band = [lo, hi]`` (with a 1e-12 margin)."""
+    return (theta1 >= band[0] - 1e-12) & (theta1 <= band[1] + 1e-12)
+
+
 def monotone_improvement(config: VerifyConfig) -> dict:
     r"""Does the analytic :math:`\eta(\theta_t)` rise along WLPS iterations (§3, "monotonically")?
 
@@ -833,15 +852,9 @@ def monotone_improvement(config: VerifyConfig) -> dict:
         imp_gain = np.diff(eta_gain, axis=1) > 0
         d_eta = eta[:, -1] - eta[:, 0]
         # population map from the same start
-        p = np.array(start)
-        pop = [p]
-        for _ in range(config.monotone_iterations):
-            p = lqg_truth.wlps_root(p, beta, c, horizon=n)
-            pop.append(p)
-        pop = np.array(pop)
-        eta_pop = lqg_truth.stationary_reward(pop[:, 0], pop[:, 1], c)
+        pop, eta_pop = _population_map(start, beta, c, n, config.monotone_iterations)
         pop_imp = np.diff(eta_pop) > 0
-        outside = ~((pop[1:, 1] >= band[0] - 1e-12) & (pop[1:, 1] <= band[1] + 1e-12))
+        outside = ~_in_band(pop[1:, 1], band)
         pop_ok = bool(np.all(pop_imp | ~outside))
         share_ok = share - 0.5 > config.z * share_se
         rise_ok = float(d_eta.mean()) > config.z * float(d_eta.std(ddof=1) / math.sqrt(T))
@@ -870,15 +883,10 @@ def monotone_improvement(config: VerifyConfig) -> dict:
             "rise_ok": bool(rise_ok),
         })
     # the untruncated population map to its fixed point, crossing the average-reward optimum
-    p = np.array([float(v) for v in config.monotone_population_start])
-    pop = [p]
-    for _ in range(config.monotone_population_iterations):
-        p = lqg_truth.wlps_root(p, beta, c, horizon=None)
-        pop.append(p)
-    pop = np.array(pop)
-    eta_pop = lqg_truth.stationary_reward(pop[:, 0], pop[:, 1], c)
+    pop, eta_pop = _population_map(config.monotone_population_start, beta, c, None,
+                                   config.monotone_population_iterations)
     d_pop = np.diff(eta_pop)
-    inside = (pop[1:, 1] >= band[0] - 1e-12) & (pop[1:, 1] <= band[1] + 1e-12)
+    inside = _in_band(pop[1:, 1], band)
     worse = d_pop <= 0
     demo_ok = bool(np.all(~worse | inside))
     ok &= demo_ok

@@ -48,6 +48,21 @@ def _headline(name: str, chk: dict) -> str:
     return ""
 
 
+def _section(name: str, chk: dict, *header: str) -> list[str]:
+    """The opening lines of a check's section: title, criterion, then table header rows."""
+    return [f"## {name}", "", chk["criterion"], "", *header]
+
+
+def _coverage_rows(label: str, blk: dict) -> list[str]:
+    """One table row per covariance type of a ``lemma3_coverage`` block (one n, or the contrast)."""
+    rows = []
+    for ct, v in blk["by_cov_type"].items():
+        L = blk["maxlags"] if ct == "sandwich" else (0 if ct == "hc0" else "-")
+        rows.append(f"| {label} | {ct} | {L} | {_f(v['coverage'], 3)} | +-{_f(blk['coverage_tolerance'], 2)} | "
+                    f"{_f(v['sd_ratio'], 4)} | {_f(blk['mc_sd'], 3)} |")
+    return rows
+
+
 def verify_markdown(data: dict) -> str:
     """The text of ``verify.md``: a summary table, then one section of figures per check."""
     checks = data["checks"]
@@ -69,8 +84,8 @@ def verify_markdown(data: dict) -> str:
 
     c = checks.get("lemma2_rate")
     if c:
-        lines += ["## lemma2_rate", "", c["criterion"], "",
-                  "| n | RMSE | SE | sqrt(n) RMSE | bias theta_0 | bias theta_1 |", "|---|---|---|---|---|---|"]
+        lines += _section("lemma2_rate", c,
+                          "| n | RMSE | SE | sqrt(n) RMSE | bias theta_0 | bias theta_1 |", "|---|---|---|---|---|---|")
         for r in c["by_n"]:
             lines.append(f"| {r['n']} | {_f(r['rmse'])} | {_f(r['rmse_se'], 2)} | {_f(r['sqrt_n_rmse'])} | "
                          f"{_f(r['bias'][0], 2)} +- {_f(r['bias_se'][0], 2)} | {_f(r['bias'][1], 2)} +- {_f(r['bias_se'][1], 2)} |")
@@ -78,21 +93,14 @@ def verify_markdown(data: dict) -> str:
                       f"{_f(c.get('slope_n_ge_1000'))} +- {_f(c.get('slope_n_ge_1000_se'), 2)} over n >= 1000.", ""]
     c = checks.get("lemma3_coverage")
     if c:
-        lines += ["## lemma3_coverage", "", c["criterion"], "",
-                  "| n | cov_type | maxlags | coverage (theta_0, theta_1) | tolerance | sd / MC sd | MC sd |",
-                  "|---|---|---|---|---|---|---|"]
+        lines += _section("lemma3_coverage", c,
+                          "| n | cov_type | maxlags | coverage (theta_0, theta_1) | tolerance | sd / MC sd | MC sd |",
+                          "|---|---|---|---|---|---|---|")
         for b in c["by_n"]:
-            for ct, v in b["by_cov_type"].items():
-                L = b["maxlags"] if ct == "sandwich" else (0 if ct == "hc0" else "-")
-                lines.append(f"| {b['n']} | {ct} | {L} | {_f(v['coverage'], 3)} | +-{_f(b['coverage_tolerance'], 2)} | "
-                             f"{_f(v['sd_ratio'], 4)} | {_f(b['mc_sd'], 3)} |")
+            lines += _coverage_rows(str(b["n"]), b)
         ct = c.get("contrast")
         if ct:
-            for name, v in ct["by_cov_type"].items():
-                L = ct["maxlags"] if name == "sandwich" else (0 if name == "hc0" else "-")
-                lines.append(f"| {ct['n']} (beta={ct['beta']:g}, c={ct['reward_offset']:g}) | {name} | {L} | "
-                             f"{_f(v['coverage'], 3)} | +-{_f(ct['coverage_tolerance'], 2)} | {_f(v['sd_ratio'], 4)} | "
-                             f"{_f(ct['mc_sd'], 3)} |")
+            lines += _coverage_rows(f"{ct['n']} (beta={ct['beta']:g}, c={ct['reward_offset']:g})", ct)
         lines.append("")
         for b in c["by_n"]:
             lines.append(f"- n = {b['n']}: bias of theta_hat over its MC sd {_f(b['bias_over_sd'], 2)}.")
@@ -102,12 +110,12 @@ def verify_markdown(data: dict) -> str:
         lines.append("")
     c = checks.get("theorem1_emps")
     if c:
-        lines += ["## theorem1_emps", "", c["criterion"], "",
-                  f"n = {c['n']}, {c['sequences']} shared sequences; natural gradient g* = {_f(c['natural_gradient'])}; "
-                  f"n (theta_E - theta') = {_f(c['emps_normalized_step'])} +- {_f(c['emps_normalized_step_se'], 2)}.",
-                  "",
-                  "| beta | distance W-E | WLPS step | EMPS/WLPS step | predicted norm(g*) / (n (1-beta) norm(d_W)) | (theta_W - theta')/(1-beta) sample | closed form at n | at large n | untruncated |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+        lines += _section("theorem1_emps", c,
+                          f"n = {c['n']}, {c['sequences']} shared sequences; natural gradient g* = {_f(c['natural_gradient'])}; "
+                          f"n (theta_E - theta') = {_f(c['emps_normalized_step'])} +- {_f(c['emps_normalized_step_se'], 2)}.",
+                          "",
+                          "| beta | distance W-E | WLPS step | EMPS/WLPS step | predicted norm(g*) / (n (1-beta) norm(d_W)) | (theta_W - theta')/(1-beta) sample | closed form at n | at large n | untruncated |",
+                          "|---|---|---|---|---|---|---|---|---|")
         for r in c["by_beta"]:
             lines.append(
                 f"| {r['beta']:g} | {_f(r['distance'], 3)} | {_f(r['wlps_step'], 3)} | {_f(r['step_ratio_emps_over_wlps'], 3)} | "
@@ -117,8 +125,7 @@ def verify_markdown(data: dict) -> str:
         lines.append("")
     c = checks.get("theorem2_laplace")
     if c:
-        lines += ["## theorem2_laplace", "", c["criterion"], "",
-                  f"Quadrature max error {_f(c['quadrature_max_error'], 2)}.", ""]
+        lines += _section("theorem2_laplace", c, f"Quadrature max error {_f(c['quadrature_max_error'], 2)}.", "")
         for o in c["by_order"]:
             lines += [f"### m = {o['m']}", "",
                       "| n | L(theta_hat) | raw D | pred. | ln sumQ D | pred. | normalized D | pred. |",
@@ -134,9 +141,9 @@ def verify_markdown(data: dict) -> str:
             lines += ["", f"Limits as n -> inf by reward offset: {lim}.", ""]
     c = checks.get("monotone_improvement")
     if c:
-        lines += ["## monotone_improvement", "", c["criterion"], "",
-                  "| n | share improving | SE | first / last quarter | theta_1 part | eta start -> end | population share |",
-                  "|---|---|---|---|---|---|---|"]
+        lines += _section("monotone_improvement", c,
+                          "| n | share improving | SE | first / last quarter | theta_1 part | eta start -> end | population share |",
+                          "|---|---|---|---|---|---|---|")
         for r in c["by_n"]:
             lines.append(
                 f"| {r['n']} | {_f(r['share_improving'], 3)} | {_f(r['share_improving_se'], 2)} | "
@@ -203,11 +210,12 @@ def _plots(data: dict, out: Path) -> list[Path]:
         a.axhspan(lvl - tol, lvl + tol, color="grey", alpha=0.3, label="binomial tolerance")
         a.set_ylim(max(0.5, min(min(cov0), min(cov1), lvl - tol) - 0.02), 1.0)
         a.set_xticks(x, labels, fontsize=6, rotation=90)
-        a.set_title("Lemma 3: coverage of 95 % intervals")
+        a.set_title(f"Lemma 3: coverage of {100 * lvl:g} % intervals")
         a.legend(fontsize=7)
         b.bar(x - 0.2, r0, 0.4)
         b.bar(x + 0.2, r1, 0.4)
-        b.axhspan(0.9, 1.1, color="grey", alpha=0.3)
+        sd_tol = float(data["config"].get("sd_tolerance", 0.1))
+        b.axhspan(1.0 - sd_tol, 1.0 + sd_tol, color="grey", alpha=0.3)
         b.axhline(1.0, color="k", lw=0.8)
         b.set_ylim(min(0.8, min(r0 + r1) - 0.02), max(1.2, max(r0 + r1) + 0.02))
         b.set_xticks(x, labels, fontsize=6, rotation=90)

@@ -73,7 +73,10 @@ def sequence_ids(terminated=None, truncated=None, n: int | None = None) -> np.nd
     if n is None:
         if terminated is None and truncated is None:
             raise ParameterError("sequence_ids needs terminated, truncated or n; got none of them.")
-        n = np.shape(terminated if terminated is not None else truncated)[0]
+        shape = np.shape(terminated if terminated is not None else truncated)
+        if len(shape) != 1:
+            raise ShapeError(f"terminated/truncated must be one flag per row (n,); got shape {shape}.")
+        n = shape[0]
     end = _mask("terminated", terminated, n) | _mask("truncated", truncated, n)
     ids = np.zeros(n, dtype=np.int64)
     ids[1:] = np.cumsum(end[:-1])
@@ -109,6 +112,8 @@ def episode_average_rewards(rewards, terminated=None, truncated=None, *, offset:
     r = np.asarray(rewards, dtype=float)
     check_finite("rewards", r)
     if r.ndim == 2:
+        if r.shape[1] == 0:
+            raise ShapeError(f"rewards of shape (B, n) need n >= 1 rewards per sequence; got {r.shape}.")
         if terminated is not None or truncated is not None:
             raise ShapeError("rewards of shape (B, n) are B sequences; do not pass terminated/truncated.")
         return np.broadcast_to((r + offset).mean(axis=1, keepdims=True), r.shape).copy()
