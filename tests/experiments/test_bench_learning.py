@@ -30,6 +30,7 @@ def test_tiny_run_has_every_method_and_key(tiny):
     # the start (0, -0.5) is ~3 % above the optimal mean-policy cost for every method
     for c in tiny["curves"].values():
         assert c["excess_rel_median"][0] == pytest.approx(tiny["curves"]["wlps"]["excess_rel_median"][0])
+        assert c["excess_rel_median"][0] == pytest.approx(0.030, abs=0.002)
 
 
 def test_writes_json_markdown_and_png(tiny, tmp_path):
@@ -69,8 +70,20 @@ def test_tuning_rule_prefers_share_then_gain_error():
     assert bl.best_setting(rows) is rows[2]
 
 
-def test_tuning_and_benchmark_trials_are_disjoint():
+def test_tuning_and_benchmark_trials_are_disjoint(monkeypatch):
     assert min(bl.TUNING_TRIALS) >= 100
+    # and run_tuning really scores on them, never on the benchmark's trials 0..99
+    seen = []
+    real = bl.run_learning_bench
+
+    def spy(seeds, methods=None, seed=0, first_trial=0, hyper=None, **kw):
+        seen.append(range(first_trial, first_trial + seeds))
+        return real(seeds=1, n_iter=1, methods=methods, seed=seed, first_trial=first_trial, hyper=hyper)
+
+    monkeypatch.setattr(bl, "run_learning_bench", spy)
+    out = bl.run_tuning({"gpomdp": [{"learning_rate": 0.005}], "wlps": [{"kappa": 7.0}]})
+    assert set(out) == {"gpomdp", "wlps"} and len(seen) == 2
+    assert all(r == bl.TUNING_TRIALS and not set(r) & set(range(100)) for r in seen)
 
 
 def test_diverging_trials_are_frozen_and_flagged():

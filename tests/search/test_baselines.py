@@ -38,6 +38,7 @@ from wlps.search.baselines import (
     enac_gradient,
     gpomdp_gradient,
     pgpe_update,
+    power_update,
 )
 from wlps.search.batched import trial_rng
 from wlps.search.proximal import ProximalWLPS, proximal_direction, proximal_weight
@@ -242,6 +243,42 @@ def test_pgpe_moves_the_mean_along_the_return_gradient():
     new_mu, _ = pgpe_update(mu, sigma, eps, (mu + eps) @ a, (mu - eps) @ a, 1.0, 0.0)
     cosine = new_mu @ a / (np.linalg.norm(new_mu) * np.linalg.norm(a))
     assert cosine > 0.99
+
+
+def test_pgpe_widens_sigma_where_larger_perturbations_pay():
+    """The sigma step is mean_k adv_k (eps_k^2 - sigma^2) / sigma, adv the sd-scaled return.
+
+    With the return eps_0^2 (u = eps_0^2 / sigma^2 ~ chi2_1, adv = (u - 1)/sqrt 2) the
+    expected step of component 0 is sqrt(2) sigma, with SE sigma sqrt(56 / 2 / P); component 1
+    has expectation 0 and SE sigma sqrt(2 / P). Bounds: 4 SE.
+    """
+    rng = np.random.default_rng(3)
+    P, sigma0 = 4000, 0.1
+    mu, sigma = np.zeros(2), np.full(2, sigma0)
+    eps = rng.standard_normal((P, 2)) * sigma
+    ret = eps[:, 0] ** 2  # symmetric in eps: no mean step
+    new_mu, new_sigma = pgpe_update(mu, sigma, eps, ret, ret, 1.0, 1.0)
+    np.testing.assert_array_equal(new_mu, mu)
+    step = new_sigma - sigma
+    assert step[0] == pytest.approx(np.sqrt(2) * sigma0, abs=4 * sigma0 * np.sqrt(28 / P))
+    assert abs(step[1]) < 4 * sigma0 * np.sqrt(2 / P)
+
+
+def test_power_update_is_the_score_weighted_mean_of_the_best_episodes():
+    theta = np.array([0.0, 0.0])
+    P = np.array([[1.0, 0.0], [0.0, 1.0], [2.0, 2.0]])
+    new, mem_p, mem_s, ok = power_update(theta, np.zeros((0, 2)), np.zeros(0), P, np.array([1.0, 3.0, 0.5]), 2)
+    assert ok
+    np.testing.assert_allclose(new, (3.0 * P[1] + 1.0 * P[0]) / 4.0)
+    np.testing.assert_array_equal(mem_s, [3.0, 1.0])
+    # a better new episode displaces the worst kept one; the memory's old draws still count
+    new2, _, mem_s2, _ = power_update(new, mem_p, mem_s, np.array([[5.0, 5.0]]), np.array([2.0]), 2)
+    np.testing.assert_allclose(new2, (3.0 * P[1] + 2.0 * np.array([5.0, 5.0])) / 5.0)
+    np.testing.assert_array_equal(mem_s2, [3.0, 2.0])
+    # a kept score that is not positive makes the weighted mean undefined: no step
+    stay, _, _, ok = power_update(theta, np.zeros((0, 2)), np.zeros(0), P, np.array([1.0, -3.0, -0.5]), 2)
+    assert not ok
+    np.testing.assert_array_equal(stay, theta)
 
 
 # ----------------------------------------------------------------- batched forms = classes

@@ -111,7 +111,7 @@ def default_methods(*, beta: float = 0.99, episode_length: int = 20, n: int = 20
             "rwr", "step-based RWR, exp(Q/tau) with an ESS target (RWR)",
             lambda s, g, I, p=h["rwr"]: BatchedWLPS(s, ExponentialReturns(beta, **p)), h["rwr"]),
         "power": MethodSpec(
-            "power", "PoWER, parameter exploration, best-10 memory (PoWER)",
+            "power", f"PoWER, parameter exploration, best-{h['power']['keep']} memory (PoWER)",
             lambda s, g, I, p=h["power"]: BatchedPoWER(s, g, beta=beta, **p), h["power"]),
         "gpomdp": MethodSpec(
             "gpomdp", "GPOMDP with the optimal baseline (GPOMDP)",

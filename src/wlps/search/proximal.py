@@ -31,10 +31,18 @@ weighted maximum-likelihood fit and changes three things:
 3. **Iterate averaging** (Polyak-Ruppert): the estimate is the mean of the iterates from
    iteration ``average_from * max_iter`` on; sampling always uses the last iterate.
 
-Inference: each update is an M-estimator (a weighted MLE on the augmented sample), so the
-sandwich covariance of Lemma 3 applies to it with the weights ``(A, C)``. The IC (eq. 12) is a
-statement about models fitted with reward weights; compute it on the same batch with
-:class:`~wlps.search.wlps.DiscountedReturns` weights, as the sample and models are the same.
+Inference: each update is a weighted MLE on the augmented sample (the maximum exists because
+``M`` is positive definite), so it is an M-estimator with weights ``(A, C)``. That is not yet
+Lemma 3. Lemma 3 is about the root of eq. (7), which is consistent for the fixed point
+``theta_bar``. The root here is a step from the current ``theta``: its limit is
+``theta + M^{-1} E[sum_i A_i psi_i]``, not ``theta_bar``. ``C`` and ``V`` are also fitted on
+the data (``C`` through ``lambda_min`` of the current ``GA``, ``V`` on the same batch). And
+:meth:`result` reports the average of many dependent iterates, not one root. So a sandwich
+with weights ``(A, C)`` is at most the covariance of *one step* given ``theta``, the reference
+states and ``C``. It is not a standard error of ``result().params``. The IC (eq. 12) is not
+defined for the signed ``A``. It can be computed on the same batch for models fitted with
+:class:`~wlps.search.wlps.DiscountedReturns` weights, but then it scores those fits, not this
+update.
 """
 
 from __future__ import annotations
@@ -46,6 +54,7 @@ from .._validation import Interval, OneOf, ParameterError, check, check_finite, 
 from ..estimation.mle import weighted_mle
 from ..features.maps import as_states
 from .base import PolicySearch, SearchResult
+from .baselines._batched import poly_features
 from .weightings import Advantages
 
 __all__ = ["ProximalWLPS", "proximal_weight", "proximal_direction", "averaging_start",
@@ -184,7 +193,8 @@ class ProximalWLPS(PolicySearch):
         self._ref_X = X.copy()
         self._ref_scale = _scale(A)
         new = np.array(fit.params)
-        if len(self._history) + 1 >= self._avg_start:
+        # a non-finite step stops the search in tell(); it must not poison the reported average
+        if len(self._history) + 1 >= self._avg_start and np.all(np.isfinite(new)):
             self._avg_sum = self._avg_sum + new
             self._avg_count += 1
         return new, {
@@ -233,8 +243,7 @@ class BatchedProximalWLPS:
 
     def update(self, X, U, R, alive):
         B, n = X.shape
-        k = self.theta.shape[1] - 1
-        Phi = X[..., None] ** np.arange(k + 1)
+        Phi = poly_features(X, self.theta.shape[1] - 1)
         A = self.weighting.from_arrays(X[..., None], R)
         use_prev = self.reference == "previous" and self._ref_Phi is not None
         Pref = self._ref_Phi if use_prev else Phi

@@ -45,6 +45,7 @@ __all__ = [
     "RankReturns",
     "Advantages",
     "batch_returns",
+    "segment_ends",
     "segment_time_to_go",
     "ess_fraction",
 ]
@@ -62,16 +63,22 @@ def batch_returns(batch: Batch, beta: float) -> np.ndarray:
     return discounted_returns(batch.rewards, beta, terminated=te, truncated=tr)
 
 
+def segment_ends(n: int, terminated=None, truncated=None) -> np.ndarray:
+    """Rows flagged ``terminated`` or ``truncated`` (the last rows of segments), shape (n,)."""
+    end = np.zeros(n, dtype=bool)
+    for m in (terminated, truncated):
+        if m is not None:
+            end |= np.asarray(m, dtype=bool)
+    return end
+
+
 def segment_time_to_go(n: int, terminated=None, truncated=None) -> np.ndarray:
     """Rows left in each row's segment, itself included: ``h_i = end(i) - i + 1``, shape (n,).
 
     A segment ends at a ``terminated`` or ``truncated`` row and at row ``n - 1``. ``h`` is the
     number of rewards that the truncated sum ``Q_i^beta`` holds.
     """
-    end = np.zeros(n, dtype=bool)
-    for m in (terminated, truncated):
-        if m is not None:
-            end |= np.asarray(m, dtype=bool)
+    end = segment_ends(n, terminated, truncated)
     end[-1] = True
     idx = np.arange(n)
     # index of the next segment end at or after i

@@ -13,8 +13,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..wlps import DiscountedReturns
+from ._episodes import _episode_flags
 
-__all__ = ["batched_weighted_fit", "batched_weights", "BatchedWLPS"]
+__all__ = ["batched_weighted_fit", "batched_weights", "poly_features", "BatchedWLPS"]
 
 
 def batched_weighted_fit(Phi, U, w):
@@ -43,12 +44,14 @@ def batched_weighted_fit(Phi, U, w):
     return sol / d, ok
 
 
-def _episode_flags(n: int, M: int):
-    if M == 1:
-        return None
-    t = np.zeros(n, dtype=bool)
-    t[n // M - 1::n // M] = True
-    return t
+def poly_features(X, order: int) -> np.ndarray:
+    """``(1, x, ..., x^k)`` of scalar states: ``X`` (..., n) -> (..., n, k+1)."""
+    return np.asarray(X, dtype=float)[..., None] ** np.arange(order + 1)
+
+
+def _batch_flags(n: int, M: int):
+    """The ``truncated`` rows of ``M`` equal episodes, or None for one episode."""
+    return None if M == 1 else _episode_flags(n, n // M)
 
 
 def batched_weights(weighting, X, R, episodes: int = 1) -> np.ndarray:
@@ -60,16 +63,16 @@ def batched_weights(weighting, X, R, episodes: int = 1) -> np.ndarray:
     episodes marked ``truncated`` at their ends.
     """
     from ...returns import discounted_returns
+    from ..emps import EpisodeAverageReward, episode_average_rewards
 
     n = R.shape[1]
-    trunc = _episode_flags(n, episodes)
+    trunc = _batch_flags(n, episodes)
     full = None if trunc is None else np.broadcast_to(trunc, R.shape)
     if isinstance(weighting, DiscountedReturns):
         return discounted_returns(R + weighting.offset, weighting.beta, truncated=full)
-    if type(weighting).__name__ == "EpisodeAverageReward":  # wlps.search.emps (EMPS, eq. 4)
+    if isinstance(weighting, EpisodeAverageReward):  # EMPS (eq. 4): one row per episode
         B, M = R.shape[0], episodes
-        seq = (R + weighting.offset).reshape(B, M, n // M).mean(axis=-1, keepdims=True)
-        return np.broadcast_to(seq, (B, M, n // M)).reshape(B, n).copy()
+        return episode_average_rewards(R.reshape(B * M, n // M), offset=weighting.offset).reshape(B, n)
     if hasattr(weighting, "from_arrays"):
         return weighting.from_arrays(X[..., None], R, truncated=trunc)
     if hasattr(weighting, "transform"):
@@ -93,8 +96,7 @@ class BatchedWLPS:
         return np.repeat(self.theta[:, None, :], self.episodes, axis=1)
 
     def update(self, X, U, R, alive):
-        k = self.theta.shape[1] - 1
-        Phi = X[..., None] ** np.arange(k + 1)
+        Phi = poly_features(X, self.theta.shape[1] - 1)
         w = batched_weights(self.weighting, X, R, self.episodes)
         new, ok = batched_weighted_fit(Phi, U, w)
         ok &= alive & np.all(np.isfinite(new), axis=1)

@@ -90,7 +90,6 @@ def _episode_flags(n: int, H: int) -> np.ndarray:
     return t
 
 
-
 def _episode_params(params, M: int, n_params: int) -> np.ndarray:
     """One parameter vector per episode, (M, n_params): a single vector is shared by all."""
     p = np.asarray(params, dtype=float)
@@ -99,6 +98,7 @@ def _episode_params(params, M: int, n_params: int) -> np.ndarray:
     if p.shape != (M, n_params):
         raise ShapeError(f"params must be ({n_params},) or ({M}, {n_params}); got {p.shape}.")
     return p
+
 
 class LQGEpisodeSampler:
     """Episodic sample sequences of one LQG trial for the generic ask/tell loop.
@@ -197,6 +197,13 @@ class ParameterExploringSearch:
     """
 
     _pending = None
+
+    @staticmethod
+    def _check_rng(rng) -> np.random.Generator:
+        """The exploration generator, or a TypeError: randomness is passed, never fetched."""
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng must be a numpy.random.Generator; got {type(rng).__name__}.")
+        return rng
 
     def _propose(self) -> np.ndarray:  # pragma: no cover - interface
         raise NotImplementedError

@@ -71,9 +71,7 @@ class CMAES(ParameterExploringSearch, PolicySearch):
         check("popsize", popsize, Interval(2, None, integer=True))
         check("sigma0", sigma0, Interval(0.0, None, closed="neither"))
         check("beta", beta, Interval(0.0, 1.0, closed="left"))
-        if not isinstance(rng, np.random.Generator):
-            raise TypeError(f"rng must be a numpy.random.Generator; got {type(rng).__name__}.")
-        self.es = _strategy(self._params, sigma0, popsize, rng)
+        self.es = _strategy(self._params, sigma0, popsize, self._check_rng(rng))
         self.beta = float(beta)
 
     def _propose(self):

@@ -14,17 +14,15 @@ from ..._validation import Interval, check, check_kwargs
 from ...features.maps import as_states
 from ...returns import discounted_returns
 from ..base import PolicySearch
-from ..weightings import _lstsq_rows
+from ..weightings import _boundaries, _lstsq_rows, segment_ends
+from ._batched import poly_features
 from ._episodes import episode_shape
 
 __all__ = ["GPOMDP", "ENAC", "gpomdp_gradient", "enac_gradient", "BatchedGPOMDP", "BatchedENAC"]
 
 
 def _segment_starts(n, terminated=None, truncated=None):
-    end = np.zeros(n, dtype=bool)
-    for m in (terminated, truncated):
-        if m is not None:
-            end |= np.asarray(m, dtype=bool)
+    end = segment_ends(n, terminated, truncated)
     start = np.zeros(n, dtype=bool)
     start[1:] = end[:-1]
     return start
@@ -128,9 +126,7 @@ class GPOMDP(PolicySearch):
 
     def update(self, params, batch):
         psi = self.model.score(params, as_states(batch.X), batch.U)
-        te = batch.terminated if batch.terminated.any() else None
-        tr = batch.truncated if batch.truncated.any() else None
-        g = gpomdp_gradient(psi, batch.rewards, self.beta, te, tr)
+        g = gpomdp_gradient(psi, batch.rewards, self.beta, *_boundaries(batch))
         return params + self.learning_rate * g, {"grad_norm": float(np.linalg.norm(g))}
 
 
@@ -171,8 +167,7 @@ class ENAC(PolicySearch):
 
 
 def _scores(theta, X, U, variance):
-    k = theta.shape[-1] - 1
-    Phi = X[..., None] ** np.arange(k + 1)
+    Phi = poly_features(X, theta.shape[-1] - 1)
     E = U - np.einsum("bni,bi->bn", Phi, theta)
     return (E / variance)[..., None] * Phi
 

@@ -77,9 +77,7 @@ class PGPE(ParameterExploringSearch, PolicySearch):
         check("lr_mu", lr_mu, Interval(0.0, None, closed="neither"))
         check("lr_sigma", lr_sigma, Interval(0.0, None))
         check("beta", beta, Interval(0.0, 1.0, closed="left"))
-        if not isinstance(rng, np.random.Generator):
-            raise TypeError(f"rng must be a numpy.random.Generator; got {type(rng).__name__}.")
-        self.rng, self.pairs, self.beta = rng, int(pairs), float(beta)
+        self.rng, self.pairs, self.beta = self._check_rng(rng), int(pairs), float(beta)
         self.lr_mu, self.lr_sigma = float(lr_mu), float(lr_sigma)
         self.sigma_ = np.full(self._params.size, float(sigma0))
         self._eps = None

@@ -82,9 +82,7 @@ class PoWER(ParameterExploringSearch, PolicySearch):
         check("sigma", sigma, Interval(0.0, None, closed="neither"))
         check("keep", keep, Interval(1, None, integer=True))
         check("beta", beta, Interval(0.0, 1.0, closed="left"))
-        if not isinstance(rng, np.random.Generator):
-            raise TypeError(f"rng must be a numpy.random.Generator; got {type(rng).__name__}.")
-        self.rng, self.episodes, self.sigma = rng, int(episodes), float(sigma)
+        self.rng, self.episodes, self.sigma = self._check_rng(rng), int(episodes), float(sigma)
         self.keep, self.beta = int(keep), float(beta)
         p = self._params.size
         self._mem_params = np.zeros((0, p))
