@@ -306,7 +306,6 @@ def weighted_information(model, params, X, weights) -> np.ndarray:
     -------
     ndarray, shape (p, p)
     """
-    from ..features.maps import as_states
     from ..policies.linear_gaussian import LinearGaussianPolicy
 
     if not isinstance(model, LinearGaussianPolicy):
@@ -314,21 +313,7 @@ def weighted_information(model, params, X, weights) -> np.ndarray:
             f"cov_type 'fisher' needs the per-row Fisher information of a LinearGaussianPolicy; got "
             f"{type(model).__name__}. Use cov_type 'sandwich', which needs only score and hessian."
         )
-    _, var = model.split(params)
-    Phi = model.features.transform(as_states(X, getattr(model.features, "d_x", None)))
-    w = np.asarray(weights, dtype=float)
-    if w.shape != (Phi.shape[0],):
-        raise ShapeError(f"weights must have one entry per row ({Phi.shape[0]},); got {w.shape}.")
-    f = Phi.shape[1]
-    F = np.zeros((model.n_params, model.n_params))
-    G = (Phi * w[:, None]).T @ Phi
-    for k in range(model.d_u):
-        s = slice(k * f, (k + 1) * f)
-        F[s, s] = G / var[k]
-        if model.learn_variance:
-            j = f * model.d_u + k
-            F[j, j] = w.sum() * 0.5 / var[k] ** 2
-    return F
+    return model.fisher(params, X, weights)
 
 
 # --------------------------------------------------------------- covariance estimators

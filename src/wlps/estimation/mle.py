@@ -252,10 +252,11 @@ def weighted_mle(model, X, U, weights, *, negative_weights: str = "raise", cov_t
         Actions u_i.
     weights : array_like (n,)
         Reward weights ``w_i >= 0``, e.g. ``Q_i^beta`` from :func:`wlps.returns.discounted_returns`.
-    negative_weights : {"raise", "allow"}
+    negative_weights : {"raise", "allow", "solve"}
         The paper assumes positive rewards, so its weights are positive. "allow" solves eq. 7
         with some negative weights as long as the weighted log-likelihood stays strictly
-        concave (positive definite weighted Gram), and raises otherwise.
+        concave (positive definite weighted Gram), and raises otherwise; "solve" takes the root
+        of eq. 7 whenever it exists, even at a saddle of the weighted likelihood.
     cov_type : {"sandwich", "hc0", "fisher"}
         Default covariance of the result's ``bse``, ``conf_int`` and ``summary``
         (:mod:`wlps.estimation.covariance`). Only stored; nothing is computed at fit time.
@@ -287,7 +288,7 @@ def weighted_mle(model, X, U, weights, *, negative_weights: str = "raise", cov_t
     if Ua.shape[0:1] != (n,):
         raise ShapeError(f"U must have one row per state ({n}); got shape {Ua.shape}.")
     check_finite("U", Ua)
-    check("negative_weights", negative_weights, OneOf(("raise", "allow")))
+    check("negative_weights", negative_weights, OneOf(("raise", "allow", "solve")))
     check("cov_type", cov_type, OneOf(_cov.COV_TYPES))
     if maxlags is not None:
         _cov.check_maxlags(maxlags, n)
@@ -297,7 +298,7 @@ def weighted_mle(model, X, U, weights, *, negative_weights: str = "raise", cov_t
                 f"{cov_type!r}. Drop maxlags or use cov_type='sandwich'."
             )
         maxlags = int(maxlags)
-    w = check_weights(weights, n, allow_negative=negative_weights == "allow")
+    w = check_weights(weights, n, allow_negative=negative_weights != "raise")
     m = model.n_params
     n_pos = int((w != 0).sum())
     need = model.n_features + int(getattr(model, "learn_variance", False))
@@ -306,7 +307,8 @@ def weighted_mle(model, X, U, weights, *, negative_weights: str = "raise", cov_t
             f"n must be at least the number of parameters per action ({need}); got {n_pos} samples "
             "with non-zero weight. Collect more samples or use a smaller model."
         )
-    params, cond = model.fit_weighted(Xa, Ua, w)
+    params, cond = (model.fit_weighted(Xa, Ua, w) if negative_weights == "raise" else
+                    model.fit_weighted(Xa, Ua, w, negative=negative_weights))
     check_finite("params", params, "The fit overflowed; bound the states or rescale the features.")
     with np.errstate(over="ignore", invalid="ignore"):
         llf = float(w @ model.log_prob(params, Xa, Ua))

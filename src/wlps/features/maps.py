@@ -8,7 +8,16 @@ import numpy as np
 
 from .._validation import Interval, ShapeError, check
 
-__all__ = ["FeatureMap", "Polynomial", "Identity"]
+__all__ = ["FeatureMap", "Polynomial", "Identity", "poly_features"]
+
+
+def poly_features(X, order: int) -> np.ndarray:
+    """Monomials ``(1, x, x^2, ..., x^k)`` of scalar states along a new last axis.
+
+    ``X`` (...,) -> (..., k+1). The array core of :class:`Polynomial` (which applies it per state
+    dimension) and of every batched path, so the paper's basis is computed in one place.
+    """
+    return np.asarray(X, dtype=float)[..., None] ** np.arange(order + 1)
 
 
 def as_states(X, d_x: int | None = None) -> np.ndarray:
@@ -64,7 +73,9 @@ class Polynomial(FeatureMap):
 
     def transform(self, X) -> np.ndarray:
         X = as_states(X, self.d_x)
-        powers = X[:, :, None] ** np.arange(1, self.order + 1)  # (n, d_x, k)
+        if self.d_x == 1:
+            return poly_features(X[:, 0], self.order)
+        powers = poly_features(X, self.order)[..., 1:]  # (n, d_x, k)
         return np.concatenate([np.ones((X.shape[0], 1)), powers.reshape(X.shape[0], -1)], axis=1)
 
     def names(self) -> list[str]:

@@ -23,13 +23,12 @@ from .._validation import (
     ShapeError,
     check,
 )
+from ..linalg import MAX_COND, weighted_solve
 from ..features.maps import FeatureMap, as_states
 
 __all__ = ["LinearGaussianPolicy", "BoundPolicy"]
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
-#: Largest condition number of the column-scaled weighted design accepted as full rank.
-MAX_COND = 1e12
 
 
 @dataclass(frozen=True)
@@ -165,34 +164,41 @@ class LinearGaussianPolicy:
                 H[:, j, j] = 0.5 / var[k] ** 2 - E[:, k] ** 2 / var[k] ** 3
         return H
 
-    def fisher(self, params, X) -> np.ndarray:
-        """Per-sample Fisher information summed over the states: ``sum_i E_u[-K_theta]``."""
+    def fisher(self, params, X, weights=None) -> np.ndarray:
+        """Fisher information summed over the states, ``sum_i w_i E_u[-K_theta(x_i, u)]``.
+
+        Per row: ``phi_i phi_i^T / sigma_k^2`` per action k, and ``1 / (2 sigma_k^4)`` for a
+        learned variance (the cross terms have mean zero). ``weights`` None means unit weights.
+        """
         _, var = self.split(params)
         Phi = self._design(X)
         n, f = Phi.shape
+        w = np.ones(n) if weights is None else np.asarray(weights, dtype=float)
+        if w.shape != (n,):
+            raise ShapeError(f"weights must have one entry per row ({n},); got {w.shape}.")
         F = np.zeros((self.n_params, self.n_params))
-        G = Phi.T @ Phi
+        G = (Phi * w[:, None]).T @ Phi
         for k in range(self.d_u):
             s = slice(k * f, (k + 1) * f)
             F[s, s] = G / var[k]
             if self.learn_variance:
                 j = f * self.d_u + k
-                F[j, j] = n * 0.5 / var[k] ** 2
+                F[j, j] = w.sum() * 0.5 / var[k] ** 2
         return F
 
-    def fit_weighted(self, X, U, weights) -> tuple[np.ndarray, float]:
+    def fit_weighted(self, X, U, weights, negative: str = "allow") -> tuple[np.ndarray, float]:
         """Closed-form weighted M-step: the root of ``sum_i w_i psi_theta(x_i,u_i) = 0`` (eq. 7).
 
-        Weighted least squares of U on phi(X), solved by ``lstsq`` on ``sqrt(w) * Phi`` with
-        unit-norm column scaling (never a normal-equation inverse).
+        Weighted least squares of U on phi(X) by :func:`wlps.linalg.weighted_solve`
+        (QR of the column-scaled ``sqrt(w) * Phi``, never a normal-equation inverse).
 
         Weights
         -------
         ``w_i >= 0``, e.g. ``Q_i^beta``. Only their ratios matter: scaling all weights by a
         positive constant gives the same parameters. A zero weight drops the row. Negative
         entries are accepted only while ``sum_i w_i phi_i phi_i^T`` is positive definite (then the
-        weighted log-likelihood is still strictly concave); they are solved by Cholesky of the
-        column-scaled weighted Gram matrix.
+        weighted log-likelihood is still strictly concave), or, with ``negative="solve"``,
+        whenever eq. 7 has a root.
 
         Returns
         -------
@@ -204,6 +210,8 @@ class LinearGaussianPolicy:
         ------
         RankDeficientError
             If the weighted design (rows with w_i > 0) has rank < n_features.
+        InvalidWeightsError
+            Negative weights that leave the weighted likelihood without a maximum.
         """
         Phi = self._design(X)
         n, f = Phi.shape
@@ -218,11 +226,10 @@ class LinearGaussianPolicy:
                 f"[phi(x), u] are not finite (first at index {i}). Bound the states, rescale the "
                 "features or the rewards."
             )
-        if np.any(w < 0):
-            coef, cond, scale = self._solve_gram(Phi, U, w)
-        else:
-            coef, cond, scale = self._solve_lstsq(Phi, U, w)
-        Theta = coef / scale[:, None]
+        Theta, ok, cond = weighted_solve(Phi, U, w, negative=negative)
+        cond = float(cond)
+        if not ok:
+            self._raise_unsolved(Phi, w, cond, negative)
         params = Theta.T.ravel()
         if self.learn_variance:
             E = U - Phi @ Theta
@@ -230,59 +237,28 @@ class LinearGaussianPolicy:
             params = np.concatenate([params, np.maximum(var, self.variance_floor)])
         return params, cond
 
-    def _check_scale(self, scale):
+    def _raise_unsolved(self, Phi, w, cond, negative):
+        """The typed error that says why :func:`weighted_solve` returned ``ok = False``."""
+        scale = np.linalg.norm(np.sqrt(np.abs(w))[:, None] * Phi, axis=0)
         if np.any(~(scale > 0)):
             j = int(np.flatnonzero(~(scale > 0))[0])
             raise RankDeficientError(
                 f"the weighted design is rank deficient: feature {self.features.names()[j]!r} is zero "
                 "on every row with positive weight. Use fewer features or more varied states."
             )
-
-    def _solve_lstsq(self, Phi, U, w):
-        sw = np.sqrt(w)
-        A = sw[:, None] * Phi
-        scale = np.linalg.norm(A, axis=0)
-        self._check_scale(scale)
-        coef, _, rank, sv = np.linalg.lstsq(A / scale, sw[:, None] * U, rcond=None)
-        cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
-        if rank < Phi.shape[1] or not cond < MAX_COND:
-            raise RankDeficientError(
-                f"the weighted design is rank deficient (rank {rank} < {Phi.shape[1]} features, condition "
-                f"number {cond:.3g} after column scaling). Use fewer features, more samples, or a "
-                "state bound that keeps the features well scaled."
-            )
-        return coef, cond, scale
-
-    def _solve_gram(self, Phi, U, w):
-        # Some weights are negative: eq. 7 still has a unique root, a maximum of the weighted
-        # log-likelihood, iff Phi^T W Phi is positive definite. With A = sqrt|w| Phi / scale = QR
-        # and S = diag(sign w): Phi^T W Phi ~ R^T (Q^T S Q) R, so it is PD iff M = Q^T S Q is
-        # (Cholesky of M decides), and R theta = M^-1 Q^T S sqrt|w| U without squaring cond(A).
-        from scipy.linalg import LinAlgError, cho_factor, cho_solve, qr, solve_triangular
-
-        sw = np.sqrt(np.abs(w))
-        sgn = np.sign(w)
-        A = sw[:, None] * Phi
-        scale = np.linalg.norm(A, axis=0)
-        self._check_scale(scale)
-        Q, R = qr(A / scale, mode="economic", check_finite=False)
-        cond = float(np.linalg.cond(R)) if np.abs(np.diag(R)).min() > 0 else float("inf")
         if not cond < MAX_COND:
             raise RankDeficientError(
                 f"the weighted design is rank deficient (condition number {cond:.3g} after column "
-                "scaling). Use fewer features, more samples, or a state bound."
+                "scaling). Use fewer features, more samples, or a state bound that keeps the "
+                "features well scaled."
             )
-        M = Q.T @ (sgn[:, None] * Q)
-        try:
-            cf = cho_factor(M, lower=True, check_finite=True)
-        except LinAlgError:
+        if np.any(w < 0) or not w.sum() > 0:
+            what = ("is not positive definite" if negative == "allow" else "is singular")
             raise InvalidWeightsError(
-                "weights with negative entries make the weighted likelihood unbounded (sum w phi phi^T "
-                "is not positive definite); raise reward_offset or choose a non-negative weighting."
-            ) from None
-        y = cho_solve(cf, Q.T @ ((sgn * sw)[:, None] * U))
-        coef = solve_triangular(R, y, check_finite=False)
-        return coef, cond, scale
+                f"weights with negative entries make the weighted likelihood unbounded (sum w phi phi^T "
+                f"{what}); raise reward_offset or choose a non-negative weighting."
+            )
+        raise NonFiniteError("the weighted fit is not finite; bound the states or rescale the features.")
 
     def sample(self, params, X, rng: np.random.Generator) -> np.ndarray:
         """Draw ``u_i ~ pi_theta(.|x_i)``, shape (n, d_u), from the given generator."""

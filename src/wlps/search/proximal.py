@@ -54,7 +54,7 @@ from .._validation import Interval, OneOf, ParameterError, check, check_finite, 
 from ..estimation.mle import weighted_mle
 from ..features.maps import as_states
 from .base import PolicySearch, SearchResult
-from .baselines._batched import poly_features
+from ..features.maps import poly_features
 from .weightings import Advantages
 
 __all__ = ["ProximalWLPS", "proximal_weight", "proximal_direction", "averaging_start",

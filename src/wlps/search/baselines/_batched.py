@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...features.maps import poly_features
+from ...linalg import weighted_solve
 from ..wlps import DiscountedReturns
 from ._episodes import _episode_flags
 
@@ -19,34 +21,13 @@ __all__ = ["batched_weighted_fit", "batched_weights", "poly_features", "BatchedW
 
 
 def batched_weighted_fit(Phi, U, w):
-    """Weighted least squares of ``U`` on ``Phi`` for every trial: the M-step of eq. (7).
+    """The M-step of eq. (7) for every trial: :func:`wlps.linalg.weighted_solve`.
 
-    ``Phi`` (B, n, f), ``U`` (B, n), ``w`` (B, n) -> ``(coef (B, f), ok (B,))``. Column-scaled
-    normal equations (the per-trial :meth:`LinearGaussianPolicy.fit_weighted` uses lstsq on
-    ``sqrt(w) Phi``; both solve the same well-conditioned f x f system for f = 2). ``ok`` is
-    False where the per-trial fit would refuse: weights that sum to <= 0, or, with negative
-    weights, a weighted Gram that is not positive definite (an unbounded likelihood).
+    ``Phi`` (B, n, f), ``U`` (B, n), ``w`` (B, n) -> ``(coef (B, f), ok (B,))``; ``ok`` is False
+    where the per-trial fit would refuse (coef is NaN there).
     """
-    from ...policies.linear_gaussian import MAX_COND
-
-    G = np.einsum("bn,bni,bnj->bij", w, Phi, Phi)
-    b = np.einsum("bn,bni,bn->bi", w, Phi, U)
-    d = np.sqrt(np.abs(np.einsum("bii->bi", G)))
-    d = np.where(d > 0, d, 1.0)
-    Gs = G / (d[:, :, None] * d[:, None, :])
-    ok = w.sum(axis=1) > 0
-    neg = (w < 0).any(axis=1)
-    if neg.any():
-        ev = np.linalg.eigvalsh(Gs[neg])
-        ok[neg] &= (ev[:, 0] > 0) & (ev[:, -1] < MAX_COND * np.maximum(ev[:, 0], 1e-300))
-    Gs = np.where(ok[:, None, None], Gs, np.eye(G.shape[1]))
-    sol = np.linalg.solve(Gs, (b / d)[..., None])[..., 0]
-    return sol / d, ok
-
-
-def poly_features(X, order: int) -> np.ndarray:
-    """``(1, x, ..., x^k)`` of scalar states: ``X`` (..., n) -> (..., n, k+1)."""
-    return np.asarray(X, dtype=float)[..., None] ** np.arange(order + 1)
+    coef, ok, _ = weighted_solve(Phi, U, w)
+    return coef, ok
 
 
 def _batch_flags(n: int, M: int):

@@ -15,7 +15,7 @@ from ...features.maps import as_states
 from ...returns import discounted_returns
 from ..base import PolicySearch
 from ..weightings import _boundaries, _lstsq_rows, segment_ends
-from ._batched import poly_features
+from ...features.maps import poly_features
 from ._episodes import episode_shape
 
 __all__ = ["GPOMDP", "ENAC", "gpomdp_gradient", "enac_gradient", "BatchedGPOMDP", "BatchedENAC"]
