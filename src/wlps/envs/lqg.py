@@ -216,7 +216,9 @@ class LQGSampler:
 
     ``sampler(params)`` returns the next :class:`~wlps.rollout.Batch` (or None if the chain
     diverged), drawing block t of the trial's stream at iteration t and carrying the state
-    over if the task says so. With the same stream it reproduces the fused kernel.
+    over if the task says so. With the same stream it reproduces the fused kernel. ``params``
+    may also be a :class:`~wlps.policies.linear_gaussian.BoundPolicy` (what a selecting search
+    asks with): its own polynomial model is used, whatever its order.
     """
 
     def __init__(self, task: LQGTask, model, n: int, rng: np.random.Generator):
@@ -228,7 +230,8 @@ class LQGSampler:
         from ..rollout import Batch
 
         z = self.rng.standard_normal(2 * self.n + 1)
-        Theta, var = self.model.split(params)
+        model = getattr(params, "model", self.model)
+        Theta, var = model.split(getattr(params, "params", params))
         x0 = None if (self._x is None or not self.task.carry_over) else np.array([self._x])
         X, U, R, xn, resets, div = self.task.rollout(Theta[:, 0][None, :], z[None, :], x0,
                                                      sigma_u=float(np.sqrt(var[0])))
