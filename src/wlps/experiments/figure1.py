@@ -19,7 +19,7 @@ import numpy as np
 from .._validation import Interval, OneOf, ParameterError, check
 from ..envs.lqg import STATUS, LQGTask
 from ..search.batched import ChainSpec, run_lqg_chains
-from ..selection.criteria import criterion_from_llf
+from ..search.selecting import chain_scores, chain_winner
 
 __all__ = ["Figure1Config", "run_figure1", "figure1_trials", "summarize_figure1", "run_sensitivity",
            "SENSITIVITY_ROWS"]
@@ -117,17 +117,13 @@ def _selected(cfg: Figure1Config, rec) -> dict:
         stop = {"ic": rec.stop_iter[:, 0], "wll": rec.stop_iter[:, 1]}
         return out, failed, stop
     # reading b: chain j runs order orders[j]; score each chain on its own sample
-    T, C, I = rec.chosen.shape
     llf = np.stack([rec.wll[:, j, :, k] for j, k in enumerate(orders)], axis=-1)  # (T, I, C)
     qsum = np.moveaxis(rec.qsum, 1, -1)  # (T, I, C)
-    m = orders + 1
     alive = np.moveaxis(rec.chosen, 1, -1) >= 0  # (T, I, C)
     out = {}
-    safe_q = np.where(alive, qsum, 1.0)
     for arm in ("ic", "wll"):
-        score = criterion_from_llf(arm, np.where(alive, llf, 0.0), m, n, safe_q, cfg.weights)
-        sel = orders[np.argmax(score, axis=-1)]
-        out[arm] = np.where(alive.all(axis=-1), sel, -1)
+        win = chain_winner(chain_scores(llf, orders + 1, n, qsum, alive, arm, cfg.weights))
+        out[arm] = np.where(win >= 0, orders[np.maximum(win, 0)], -1)
     # a trial whose candidate set lost a chain is counted as diverged: the comparison would no
     # longer be over all candidates
     failed_any = (rec.status != 0).any(axis=1)

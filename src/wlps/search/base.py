@@ -126,11 +126,15 @@ class PolicySearch:
         self._history.append(rec)
         self._params = rec.new_params
         if self.stop_reason is None:
-            if self.tol > 0 and np.max(np.abs(rec.new_params - old)) <= self.tol:
+            if self.tol > 0 and self._converged(old, rec.new_params):
                 self.stop_reason = "converged"
             elif len(self._history) >= self.max_iter:
                 self.stop_reason = "max_iter"
         return rec
+
+    def _converged(self, old, new) -> bool:
+        """``max |theta_new - theta| <= tol``."""
+        return bool(np.max(np.abs(new - old)) <= self.tol)
 
     def stop_diverged(self, why: str) -> None:
         """Called by a driver when the environment diverged while sampling; ``why`` is kept in

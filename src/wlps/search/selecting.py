@@ -1,0 +1,326 @@
+r"""Algorithm 2 of the paper: WLPS with model selection, for any environment and any models.
+
+Reading (a), the paper's text (:class:`SelectingWLPS`)::
+
+    1. sample {x_1:n, u_1:n} with the current policy                  (Algorithm 2, step 1)
+    2. for every model M_j: theta_j = root of sum_i Q_i psi = 0       (eq. 7)
+                            IC_j = sum_i Q_i ln pi_theta_j - m_j/2 ln n  (eq. 12)
+    3. j* = argmax_j IC_j; the policy of model j* generates the next sample (step 3)
+
+Reading (b), independent chains (:func:`compare_chains`): every model runs its own search and
+the criterion compares the chains, each scored on its own sample.
+
+The candidates are any policy models (different feature maps, sizes, families); a criterion is
+a name ("ic", "wll", "aic") or a callable of a :class:`~wlps.estimation.WeightedFitResult`.
+
+With ``learner=None`` the winner's fit is the new policy (the paper). With a ``learner`` (for
+example :class:`~wlps.search.proximal.ProximalWLPS`) the criterion still scores every candidate
+with the paper's ``Q^beta`` fits on the batch, and the selected model is then updated by the
+learner's own rule; when the selection changes model, the current policy is carried into the
+new model by :func:`transfer_params` and a fresh learner starts from there.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._validation import (
+    Interval,
+    InvalidWeightsError,
+    NonFiniteError,
+    OneOf,
+    ParameterError,
+    RankDeficientError,
+    check,
+    check_kwargs,
+)
+from ..features.maps import as_states
+from ..selection.criteria import CRITERIA, criterion_from_llf, get_criterion
+from ..selection.select import select_model
+from .base import PolicySearch, SearchResult
+from .wlps import DiscountedReturns
+
+__all__ = ["SelectingWLPS", "SelectionResult", "compare_chains", "ChainComparison",
+           "transfer_params", "chain_scores", "chain_winner"]
+
+#: What a learner's stop reason means as an error of the selecting search.
+_STOP_ERRORS = {"negative_weights": InvalidWeightsError, "ill_conditioned": RankDeficientError,
+                "diverged": NonFiniteError}
+
+
+def transfer_params(from_model, params, to_model, X) -> np.ndarray:
+    r"""Parameters of ``to_model`` whose mean action is closest to that of ``from_model``.
+
+    Least squares of the current mean actions ``mu(x_i)`` on ``to_model``'s features over the
+    states ``X`` (unweighted): exact whenever the current mean lies in the new model's span
+    (nested polynomial models: the coefficients are padded with zeros or, going down, the
+    projection keeps the best lower-order fit). The variance of ``to_model`` is its own.
+    """
+    mu = np.asarray(from_model.mean(params, X), dtype=float)
+    Phi = to_model.features.transform(as_states(X, getattr(to_model.features, "d_x", None)))
+    coef = np.linalg.lstsq(Phi, mu, rcond=None)[0]  # (f, d_u)
+    return to_model.initial_params(coef.T.ravel())
+
+
+@dataclass(frozen=True)
+class SelectionResult(SearchResult):
+    """A :class:`~wlps.search.base.SearchResult` of a selecting search, with what it chose.
+
+    Attributes
+    ----------
+    model_index : int
+        The model of ``params`` (the last winner).
+    model : the policy model of ``params``.
+    winners : ndarray (n_iter,) of int
+        The model chosen at each iteration (-1 where the update failed).
+    scores : ndarray (n_iter, n_models)
+        The criterion of every candidate at each iteration (-inf: no fit on that sample; NaN:
+        not scored that iteration).
+    """
+
+    model_index: int = 0
+    model: object = None
+    winners: np.ndarray = None
+    scores: np.ndarray = None
+
+    def params_path(self):
+        """The start, then every update: a tuple of arrays (models may differ in size)."""
+        if not self.history:
+            return (self.params,)
+        return (self.history[0].params,) + tuple(h.new_params for h in self.history)
+
+
+class SelectingWLPS(PolicySearch):
+    """WLPS with model selection (Algorithm 2, reading (a): all candidates on the shared sample).
+
+    Parameters
+    ----------
+    models : sequence of policy models
+        The candidates ``M_1..M_K`` (e.g. ``LinearGaussianPolicy(Polynomial(k))``, or feature maps
+        of different families).
+    start : array_like
+        Initial parameters of ``models[initial]``.
+    initial : int
+        The model that generates the first sample.
+    weighting : callable(batch) -> weights, optional
+        The weights of eq. 7 that fit and score the candidates; default
+        ``DiscountedReturns(beta, reward_offset)`` (``Q_i^beta``).
+    beta, reward_offset : float
+        Of the default weighting.
+    criterion : {"ic", "wll", "aic"} or callable(fit) -> float
+        The model-selection criterion (eq. 12 is "ic"); larger is better.
+    weights : {"normalized", "raw"}
+        For a named criterion: eq. 12 on ``n Q / sum Q`` or literally on ``Q``
+        (:mod:`wlps.selection.criteria`).
+    negative_weights : {"allow", "solve", "stop"}
+        A sample with some ``Q_i < 0``: fit the candidates whose weighted likelihood still has
+        a maximum (allow), take the root of eq. 7 whenever it exists (solve), or stop (stop). A
+        candidate without a fit drops out of that iteration's selection; with none left the
+        search stops.
+    learner : callable(model, start, max_iter=...) -> PolicySearch, optional
+        None: the winner's weighted MLE is the new policy (the paper). Otherwise the update rule
+        of the selected model, e.g. ``functools.partial(ProximalWLPS, kappa=3.5)``; it is
+        rebuilt, from the transferred policy, whenever the selection changes model.
+    select_every : int >= 1
+        Consult the criterion every ``select_every`` iterations (from the first); in between the
+        current model is kept (and, with the paper's learner, refitted alone).
+    max_iter, tol : see :class:`~wlps.search.base.PolicySearch`.
+
+    Notes
+    -----
+    ``ask()`` returns the current policy (a bound model), not a parameter vector, since the
+    candidates' parameters have different sizes; samplers such as
+    :class:`~wlps.envs.lqg.LQGSampler` and :func:`~wlps.rollout.rollout` take it directly.
+    """
+
+    def __init__(self, models, start, *, initial: int = 0, weighting=None, beta: float = 0.99,
+                 reward_offset: float = 0.0, criterion="ic", weights: str = "normalized",
+                 negative_weights: str = "allow", learner=None, select_every: int = 1,
+                 names=None, max_iter: int = 200, tol: float = 0.0, **kwargs):
+        check_kwargs("SelectingWLPS", kwargs, [])
+        self.models = tuple(models)
+        if not self.models:
+            raise ParameterError("models must hold at least one candidate policy model; got none.")
+        check("initial", initial, Interval(0, len(self.models) - 1, integer=True),
+              f"Pass the index of the starting model among the {len(self.models)} candidates.")
+        super().__init__(self.models[initial], start, max_iter=max_iter, tol=tol)
+        check("negative_weights", negative_weights, OneOf(("allow", "solve", "stop")))
+        check("weights", weights, OneOf(("normalized", "raw")))
+        check("select_every", select_every, Interval(1, None, integer=True))
+        if not callable(criterion):
+            check("criterion", criterion, OneOf(tuple(CRITERIA)))
+            criterion = functools.partial(get_criterion(criterion), weights=weights)
+        if learner is not None and not callable(learner):
+            raise ParameterError(
+                "learner must be None (the paper's update) or a callable (model, start, max_iter=...) "
+                "-> PolicySearch, e.g. functools.partial(ProximalWLPS, kappa=3.5)."
+            )
+        self.weighting = weighting if weighting is not None else DiscountedReturns(beta, reward_offset)
+        self.criterion = criterion
+        self.negative_weights = negative_weights
+        # "stop" is checked on the weights before any fit; the fits themselves then see none
+        self._mle_negative = "raise" if negative_weights == "stop" else negative_weights
+        self.learner = learner
+        self.select_every = select_every
+        self.names = names
+        self.current = initial
+        self._learner = None if learner is None else learner(self.model, self._params, max_iter=max_iter)
+        self._winners: list[int] = []
+        self._scores: list[np.ndarray] = []
+
+    # ------------------------------------------------------------------ ask/tell
+    def ask(self):
+        """The policy that generates the next sample: the current model bound to its parameters."""
+        return self.model.bind(self._params)
+
+    def _select(self, batch, Q) -> tuple[int, np.ndarray, object]:
+        """Step 2-3 of Algorithm 2: fit every candidate to the batch (eq. 7), score it (eq. 12)."""
+        table = select_model(self.models, batch.X, batch.U, Q, self.criterion, names=self.names,
+                             negative_weights=self._mle_negative, on_error="skip")
+        return table.best, table.scores, table
+
+    def update(self, params, batch):
+        Q = np.asarray(self.weighting(batch), dtype=float)             # Q_i^beta, eq. 7
+        if self.negative_weights == "stop" and Q.min() < 0:
+            raise InvalidWeightsError(
+                f"{int((Q < 0).sum())} of {Q.size} weights are negative (negative_weights='stop'); "
+                "raise reward_offset or use negative_weights='allow'."
+            )
+        t = len(self._history)
+        scores = np.full(len(self.models), np.nan)
+        if t % self.select_every == 0:
+            try:
+                best, scores, table = self._select(batch, Q)          # eq. 7 and eq. 12, all models
+            except InvalidWeightsError:
+                raise
+            except (RankDeficientError, NonFiniteError):
+                if Q.min() < 0:  # no candidate has a maximum: the weights are what failed
+                    raise InvalidWeightsError(
+                        "no candidate's weighted likelihood has a maximum on this sample (some "
+                        "weights are negative); raise reward_offset.") from None
+                raise
+            fit = table.fits[best]
+        else:
+            best = self.current
+            table = select_model([self.model], batch.X, batch.U, Q, self.criterion,
+                                 negative_weights=self._mle_negative)
+            scores[best] = table.scores[0]
+            fit = table.fits[0]
+        stats = {"q_mean": float(Q.mean()), "q_min": float(Q.min()), "n_negative": int((Q < 0).sum()),
+                 "n_eff": fit.n_eff, "winner": int(best), "scores": scores.tolist(),
+                 "llf": fit.llf, "weight_sum": fit.weight_sum, "nobs": fit.nobs}
+        if self.learner is None:
+            new = np.array(fit.params)                                 # the winner's root of eq. 7
+        else:
+            if best != self.current:                                   # carry the policy over
+                start = transfer_params(self.model, params, self.models[best], batch.X)
+                self._learner = self.learner(self.models[best], start,
+                                             max_iter=self.max_iter - t)
+                params = start
+            rec = self._learner.tell(batch)                            # the learner's own rule
+            if self._learner.stop_reason in _STOP_ERRORS:
+                raise _STOP_ERRORS[self._learner.stop_reason](rec.info.get("error", "learner failed"))
+            new = np.array(self._learner._params)
+            stats.update({f"learner_{k}": v for k, v in rec.info.items()
+                          if isinstance(v, (int, float))})
+        self.current = int(best)
+        self.model = self.models[best]
+        self._winners.append(int(best))
+        self._scores.append(scores)
+        return new, stats
+
+    def _failed(self, batch, error) -> dict:
+        self._winners.append(-1)
+        self._scores.append(np.full(len(self.models), np.nan))
+        return super()._failed(batch, error)
+
+    def weight_stats(self, batch):
+        Q = np.asarray(self.weighting(batch), dtype=float)
+        return {"q_mean": float(Q.mean()), "q_min": float(Q.min()), "n_negative": int((Q < 0).sum())}
+
+    def _converged(self, old, new) -> bool:
+        return old.shape == new.shape and super()._converged(old, new)
+
+    @property
+    def estimate(self) -> np.ndarray:
+        """The reported parameters of the current model (the learner's, e.g. averaged)."""
+        if self._learner is None:
+            return self._params.copy()
+        return np.asarray(self._learner.result().params, dtype=float)
+
+    def result(self) -> SelectionResult:
+        r = super().result()
+        return SelectionResult(self.estimate, r.history, r.stop_reason, r.n_iter,
+                               model_index=self.current, model=self.model,
+                               winners=np.array(self._winners, dtype=np.int64),
+                               scores=(np.array(self._scores) if self._scores
+                                       else np.empty((0, len(self.models)))))
+
+
+# ---------------------------------------------------------------------- reading (b)
+def chain_scores(llf, n_params, nobs, weight_sum, alive, criterion: str = "ic",
+                 weights: str = "normalized") -> np.ndarray:
+    """Reading (b) on arrays: the criterion of each chain on its own sample.
+
+    ``llf``, ``weight_sum``, ``alive`` (..., C): each chain's raw weighted log-likelihood of its
+    own ``Q^beta`` fit on its own sample, ``sum Q`` and whether it is still running;
+    ``n_params`` (C,). Returns (..., C) scores, ``-inf`` for a stopped chain. The winner is
+    :func:`chain_winner` of them.
+    """
+    alive = np.asarray(alive, dtype=bool)
+    score = criterion_from_llf(criterion, np.where(alive, llf, 0.0), np.asarray(n_params), nobs,
+                               np.where(alive, weight_sum, 1.0), weights)
+    return np.where(alive, score, -np.inf)
+
+
+def chain_winner(scores) -> np.ndarray:
+    """The best chain per leading index, -1 where some chain has stopped (score ``-inf``): the
+    comparison would no longer be over all candidates."""
+    scores = np.asarray(scores, dtype=float)
+    return np.where(np.isfinite(scores).all(axis=-1), np.argmax(scores, axis=-1), -1)
+
+
+@dataclass(frozen=True)
+class ChainComparison:
+    """Reading (b): the criterion of every chain at every iteration, and the winner."""
+
+    scores: np.ndarray  # (n_iter, C), -inf for a stopped chain
+    winners: np.ndarray  # (n_iter,), -1 once a chain has stopped
+    final: int  # the winner at the last iteration (-1 if a chain stopped)
+
+
+def compare_chains(results, criterion: str = "ic", weights: str = "normalized") -> ChainComparison:
+    """Algorithm 2, reading (b): compare independent chains, each scored on its own sample.
+
+    Parameters
+    ----------
+    results : sequence of SelectionResult
+        One single-model :class:`SelectingWLPS` run per candidate (it records, every iteration,
+        the weighted log-likelihood of its model's ``Q^beta`` fit on its own sample).
+    criterion : {"ic", "wll", "aic"}
+    weights : {"normalized", "raw"}
+    """
+    results = list(results)
+    if not results:
+        raise ParameterError("results must hold one run per candidate model; got none.")
+    check("criterion", criterion, OneOf(tuple(CRITERIA)))
+    n_iter = max(r.n_iter for r in results)
+    C = len(results)
+    llf, wsum, alive = np.zeros((n_iter, C)), np.ones((n_iter, C)), np.zeros((n_iter, C), bool)
+    nobs = None
+    for j, r in enumerate(results):
+        for t, h in enumerate(r.history):
+            if "llf" in h.info:
+                llf[t, j], wsum[t, j], alive[t, j] = h.info["llf"], h.info["weight_sum"], True
+                nobs = h.info["nobs"] if nobs is None else nobs
+                if h.info["nobs"] != nobs:
+                    raise ParameterError("the chains must use samples of one size n to be compared.")
+    m = np.array([r.model.n_params for r in results])
+    if nobs is None:
+        return ChainComparison(np.full((n_iter, C), -np.inf), np.full(n_iter, -1), -1)
+    scores = chain_scores(llf, m, nobs, wsum, alive, criterion, weights)
+    winners = chain_winner(scores)
+    return ChainComparison(scores, winners, int(winners[-1]) if n_iter else -1)
