@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["weighted_solve", "weighted_moments", "MAX_COND"]
+__all__ = ["weighted_solve", "nested_weighted_solve", "weighted_moments", "MAX_COND"]
 
 #: Largest condition number of the column-scaled weighted design accepted as full rank.
 MAX_COND = 1e12
@@ -82,6 +82,19 @@ def weighted_solve(Phi, U, w, *, negative: str = "allow", max_cond: float = MAX_
     cond : ndarray (...,)
         Condition number of the column-scaled weighted design (inf where singular).
     """
+    Phi = np.asarray(Phi)
+    return nested_weighted_solve(Phi, U, w, (Phi.shape[-1],), negative=negative,
+                                 max_cond=max_cond)[0]
+
+
+def nested_weighted_solve(Phi, U, w, sizes, *, negative: str = "allow", max_cond: float = MAX_COND):
+    r""":func:`weighted_solve` for the nested designs ``Phi[..., :f]``, every ``f`` in ``sizes``.
+
+    One QR of the column-scaled full design serves every leading block: the QR of the first
+    ``f`` columns is the leading block of the full one (nested polynomial models, for example).
+    Returns a list of ``(theta, ok, cond)``, one per size, each exactly what
+    :func:`weighted_solve` returns for ``Phi[..., :f]``.
+    """
     if negative not in NEGATIVE:
         raise ValueError(f"negative must be one of {NEGATIVE}; got {negative!r}.")
     Phi = np.asarray(Phi, dtype=float)
@@ -89,36 +102,41 @@ def weighted_solve(Phi, U, w, *, negative: str = "allow", max_cond: float = MAX_
     U = np.asarray(U, dtype=float)
     single = U.ndim == Phi.ndim - 1
     Um = U[..., None] if single else U
-    lead = Phi.shape[:-2]
-    f = Phi.shape[-1]
     sw = np.sqrt(np.abs(w))
     A = sw[..., :, None] * Phi
-    scale = np.linalg.norm(A, axis=-2)
-    ok = np.all(scale > 0, axis=-1) & (np.sum(w, axis=-1) > 0)
-    scale = np.where(scale > 0, scale, 1.0)
+    scale = np.sqrt(np.einsum("...ni,...ni->...i", A, A))
+    positive = scale > 0
+    base_ok = np.sum(w, axis=-1) > 0
+    scale = np.where(positive, scale, 1.0)
     Q, R = np.linalg.qr(A / scale[..., None, :])
-    sv = np.linalg.svd(R, compute_uv=False)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        cond = np.where(sv[..., -1] > 0, sv[..., 0] / sv[..., -1], np.inf)
-    ok &= cond < max_cond
+    rhs_full = np.swapaxes(Q, -1, -2) @ ((np.sign(w) * sw)[..., :, None] * Um)
     neg = np.any(w < 0, axis=-1)
-    rhs = np.swapaxes(Q, -1, -2) @ ((np.sign(w) * sw)[..., :, None] * Um)
-    eye = np.broadcast_to(np.eye(f), lead + (f, f))
-    Rsafe = np.where(ok[..., None, None], R, eye)
+    M_full = None
     if np.any(neg):
         # sum w phi phi^T ~ R^T (Q^T S Q) R with S = diag(sign w): PD iff M = Q^T S Q is
-        M = np.swapaxes(Q, -1, -2) @ (np.sign(w)[..., :, None] * Q)
-        M = np.where(neg[..., None, None], M, eye)
-        ev = np.linalg.eigvalsh(0.5 * (M + np.swapaxes(M, -1, -2)))
-        if negative == "allow":
-            good = ev[..., 0] > 0
-        else:
-            big = np.max(np.abs(ev), axis=-1)
-            good = np.min(np.abs(ev), axis=-1) > 1e-12 * big
-        ok &= good | ~neg
-        Msafe = np.where((ok & neg)[..., None, None], M, eye)
-        rhs = np.where(neg[..., None, None], np.linalg.solve(Msafe, rhs), rhs)
-    coef = np.linalg.solve(Rsafe, rhs) / scale[..., :, None]
-    ok &= np.all(np.isfinite(coef), axis=(-2, -1))
-    theta = np.where(ok[..., None, None], coef, np.nan)
-    return (theta[..., 0] if single else theta), ok, cond
+        M_full = np.swapaxes(Q, -1, -2) @ (np.sign(w)[..., :, None] * Q)
+    out = []
+    for f in sizes:
+        Rf = R[..., :f, :f]
+        ok = base_ok & np.all(positive[..., :f], axis=-1)
+        sv = np.linalg.svd(Rf, compute_uv=False)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cond = np.where(sv[..., -1] > 0, sv[..., 0] / sv[..., -1], np.inf)
+        ok &= cond < max_cond
+        rhs = rhs_full[..., :f, :]
+        eye = np.broadcast_to(np.eye(f), Rf.shape)
+        if M_full is not None:
+            M = np.where(neg[..., None, None], M_full[..., :f, :f], eye)
+            ev = np.linalg.eigvalsh(0.5 * (M + np.swapaxes(M, -1, -2)))
+            if negative == "allow":
+                good = ev[..., 0] > 0
+            else:
+                good = np.min(np.abs(ev), axis=-1) > 1e-12 * np.max(np.abs(ev), axis=-1)
+            ok &= good | ~neg
+            Msafe = np.where((ok & neg)[..., None, None], M, eye)
+            rhs = np.where(neg[..., None, None], np.linalg.solve(Msafe, rhs), rhs)
+        coef = np.linalg.solve(np.where(ok[..., None, None], Rf, eye), rhs) / scale[..., :f, None]
+        ok &= np.all(np.isfinite(coef), axis=(-2, -1))
+        theta = np.where(ok[..., None, None], coef, np.nan)
+        out.append((theta[..., 0] if single else theta, ok, cond))
+    return out

@@ -15,9 +15,16 @@ def poly_features(X, order: int) -> np.ndarray:
     """Monomials ``(1, x, x^2, ..., x^k)`` of scalar states along a new last axis.
 
     ``X`` (...,) -> (..., k+1). The array core of :class:`Polynomial` (which applies it per state
-    dimension) and of every batched path, so the paper's basis is computed in one place.
+    dimension) and of every batched path, so the paper's basis is computed in one place. Powers
+    are running products ``x^j = x^(j-1) * x``, as in the fused kernel (and ~10x faster than
+    ``pow``).
     """
-    return np.asarray(X, dtype=float)[..., None] ** np.arange(order + 1)
+    X = np.asarray(X, dtype=float)
+    out = np.empty(X.shape + (order + 1,))
+    out[..., 0] = 1.0
+    for j in range(1, order + 1):
+        np.multiply(out[..., j - 1], X, out=out[..., j])
+    return out
 
 
 def as_states(X, d_x: int | None = None) -> np.ndarray:

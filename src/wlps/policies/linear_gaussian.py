@@ -26,9 +26,14 @@ from .._validation import (
 from ..linalg import MAX_COND, weighted_solve
 from ..features.maps import FeatureMap, as_states
 
-__all__ = ["LinearGaussianPolicy", "BoundPolicy"]
+__all__ = ["LinearGaussianPolicy", "BoundPolicy", "gaussian_log_prob"]
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+def gaussian_log_prob(E, var) -> np.ndarray:
+    """``ln N(e; 0, diag(var))`` of residuals ``E`` (..., n, d_u), summed over actions: (..., n)."""
+    return -0.5 * np.sum(_LOG_2PI + np.log(var) + E**2 / var, axis=-1)
 
 
 @dataclass(frozen=True)
@@ -131,8 +136,7 @@ class LinearGaussianPolicy:
         """``ln pi_theta(u_i | x_i)`` per sample, shape (n,)."""
         Theta, var = self.split(params)
         Phi = self._design(X)
-        E = self._actions(U, Phi.shape[0]) - Phi @ Theta
-        return -0.5 * np.sum(_LOG_2PI + np.log(var) + E**2 / var, axis=1)
+        return gaussian_log_prob(self._actions(U, Phi.shape[0]) - Phi @ Theta, var)
 
     def score(self, params, X, U) -> np.ndarray:
         """``psi_theta(x_i, u_i) = d/dtheta ln pi_theta(u_i|x_i)`` per sample, shape (n, n_params)."""

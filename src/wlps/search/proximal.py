@@ -50,15 +50,22 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._validation import Interval, OneOf, ParameterError, check, check_finite, check_kwargs
-from ..estimation.mle import weighted_mle
-from ..features.maps import as_states
+from .._validation import (
+    Interval,
+    OneOf,
+    ParameterError,
+    RankDeficientError,
+    check,
+    check_finite,
+    check_kwargs,
+)
+from ..features.maps import as_states, poly_features
+from ..linalg import weighted_moments, weighted_solve
 from .base import PolicySearch, SearchResult
-from ..features.maps import poly_features
-from .weightings import Advantages
+from .weightings import Advantages, ess_fraction
 
-__all__ = ["ProximalWLPS", "proximal_weight", "proximal_direction", "averaging_start",
-           "BatchedProximalWLPS", "RECOMMENDED"]
+__all__ = ["ProximalWLPS", "proximal_weight", "proximal_direction", "proximal_update",
+           "weight_scale", "averaging_start", "BatchedProximalWLPS", "RECOMMENDED"]
 
 #: The recommended settings (chosen on tuning trials 10000-10099, never on the bench's 0-99).
 RECOMMENDED = {"lam": 0.9, "kappa": 3.5, "average_from": 0.1, "reference": "previous"}
@@ -87,8 +94,8 @@ def proximal_direction(Phi, E, A, Gref, C):
 
     ``Phi`` (..., n, f) features, ``E`` (..., n) residuals ``u_i - theta^T phi_i``, ``A``
     (..., n) weights, ``Gref`` (..., f, f) and ``C`` (...,) as in :func:`proximal_weight`.
-    :meth:`ProximalWLPS.update` gets the same step from :func:`~wlps.estimation.weighted_mle`
-    on the augmented sample; this is its batched form.
+    :func:`proximal_update` gets the same step from the weighted MLE of the augmented sample;
+    this closed form is its test oracle.
     """
     g = np.einsum("...n,...ni,...n->...i", A, Phi, E)
     GA = np.einsum("...n,...ni,...nj->...ij", A, Phi, Phi)
@@ -96,14 +103,44 @@ def proximal_direction(Phi, E, A, Gref, C):
     return np.linalg.solve(M, g[..., None])[..., 0]
 
 
+def proximal_update(Phi, U, A, Pref, mean_ref, scale, kappa):
+    r"""One proximal WLPS step on arrays: the weighted MLE of the augmented sample.
+
+    Maximises ``sum_i A_i ln pi(u_i|x_i) + w_ref sum_j ln pi(mu_theta(x'_j)|x'_j)`` (the module
+    docstring's :math:`L(\theta')`) by :func:`wlps.linalg.weighted_solve`, with
+    ``C = proximal_weight(GA, Gref, kappa * scale)`` and ``w_ref = C n / n_ref``.
+
+    Parameters
+    ----------
+    Phi : (..., n, f) features of the batch; U : (..., n, d_u) its actions; A : (..., n) weights.
+    Pref : (..., n_ref, f) features of the reference states; mean_ref : (..., n_ref, d_u) the
+        current mean actions there.
+    scale : (...,) the weights' scale (their sd); kappa : float, the proximal strength.
+
+    Returns
+    -------
+    theta : (..., f, d_u) (NaN where not ok), ok : (...,), cond : (...,), C : (...,)
+    """
+    n, nref = Phi.shape[-2], Pref.shape[-2]
+    GA, _ = weighted_moments(Phi, U, A)
+    Gref, _ = weighted_moments(Pref, mean_ref, np.ones(Pref.shape[:-1]))
+    C = proximal_weight(GA, (n / nref) * Gref, kappa * np.asarray(scale, dtype=float))
+    w_ref = np.broadcast_to((C * n / nref)[..., None], Pref.shape[:-1])
+    theta, ok, cond = weighted_solve(np.concatenate([Phi, Pref], axis=-2),
+                                     np.concatenate([U, mean_ref], axis=-2),
+                                     np.concatenate([A, w_ref], axis=-1), negative="allow")
+    return theta, ok, cond, C
+
+
+def weight_scale(A) -> np.ndarray:
+    """The scale of the weights along the last axis: their sd, or 1 where they are constant."""
+    sd = np.std(A, axis=-1)
+    return np.where(sd > 0, sd, 1.0)
+
+
 def averaging_start(max_iter: int, average_from: float) -> int:
     """First averaged iterate: ``theta_k`` (after k updates) for ``k >= averaging_start``."""
     return min(max_iter, max(1, int(round(average_from * max_iter))))
-
-
-def _scale(A) -> float:
-    s = float(np.std(A))
-    return s if s > 0 else 1.0
 
 
 class ProximalWLPS(PolicySearch):
@@ -172,34 +209,27 @@ class ProximalWLPS(PolicySearch):
         if A.shape != (batch.n,):
             raise ParameterError(f"the weighting must return {batch.n} weights; got shape {A.shape}.")
         check_finite("weights", A)
-        feats = self.model.features
-        Phi = feats.transform(X)
         use_prev = self.reference == "previous" and self._ref_X is not None
         Xref = self._ref_X if use_prev else X
-        Pref = feats.transform(Xref)
-        Gref = (batch.n / Pref.shape[0]) * (Pref.T @ Pref)
-        GA = (Phi * A[:, None]).T @ Phi
-        scale = self._ref_scale if use_prev else _scale(A)
-        C = float(proximal_weight(GA, Gref, self.kappa * scale))
-        w_ref = C * batch.n / Pref.shape[0]
-        fit = weighted_mle(
-            self.model,
-            np.vstack([X, Xref]),
-            np.vstack([np.asarray(batch.U, dtype=float).reshape(batch.n, -1),
-                       self.model.mean(params, Xref)]),
-            np.concatenate([A, np.full(Pref.shape[0], w_ref)]),
-            negative_weights="allow",
-        )
+        Theta, ok, cond, C = proximal_update(
+            self.model.features.transform(X), np.asarray(batch.U, dtype=float).reshape(batch.n, -1), A,
+            self.model.features.transform(Xref), self.model.mean(params, Xref),
+            self._ref_scale if use_prev else weight_scale(A), self.kappa)
+        if not ok:
+            raise RankDeficientError(
+                f"the proximal fit has no solution (condition number {float(cond):.3g}); use fewer "
+                "features or more samples.")
         self._ref_X = X.copy()
-        self._ref_scale = _scale(A)
-        new = np.array(fit.params)
+        self._ref_scale = weight_scale(A)
+        new = Theta.T.ravel()
         # a non-finite step stops the search in tell(); it must not poison the reported average
         if len(self._history) + 1 >= self._avg_start and np.all(np.isfinite(new)):
             self._avg_sum = self._avg_sum + new
             self._avg_count += 1
         return new, {
             "q_mean": float(A.mean()), "q_min": float(A.min()), "n_negative": int((A < 0).sum()),
-            "n_eff": fit.n_eff, "proximal_weight": C, "llf": fit.llf, "cond": fit.cond,
+            "n_eff": float(ess_fraction(A) * A.size) if A.sum() != 0 else float("nan"),
+            "proximal_weight": float(C), "cond": float(cond),
         }
 
     @property
@@ -242,25 +272,21 @@ class BatchedProximalWLPS:
         return self.theta[:, None, :]
 
     def update(self, X, U, R, alive):
-        B, n = X.shape
         Phi = poly_features(X, self.theta.shape[1] - 1)
         A = self.weighting.from_arrays(X[..., None], R)
         use_prev = self.reference == "previous" and self._ref_Phi is not None
         Pref = self._ref_Phi if use_prev else Phi
-        Gref = np.einsum("bni,bnj->bij", Pref, Pref) * (n / Pref.shape[1])
-        GA = np.einsum("bn,bni,bnj->bij", A, Phi, Phi)
-        sd = A.std(axis=1)
-        sd = np.where(sd > 0, sd, 1.0)
-        scale = self._ref_scale if use_prev else sd
-        C = proximal_weight(GA, Gref, self.kappa * scale)
-        E = U - np.einsum("bni,bi->bn", Phi, self.theta)
-        new = self.theta + proximal_direction(Phi, E, A, Gref, C)
-        self.theta = np.where(alive[:, None], new, self.theta)
-        self._ref_Phi, self._ref_scale = Phi, sd
+        mean_ref = (Pref @ self.theta[:, :, None])
+        new, ok, _, _ = proximal_update(Phi, U[..., None], A, Pref, mean_ref,
+                                        self._ref_scale if use_prev else weight_scale(A), self.kappa)
+        ok &= alive
+        self.theta = np.where(ok[:, None], new[..., 0], self.theta)
+        self._ref_Phi, self._ref_scale = Phi, weight_scale(A)
         self.t += 1
         if self.t >= self.avg_start:
             self._avg_sum = self._avg_sum + self.theta
             self._avg_count += 1
+        return ok
 
     def estimate(self):
         return self.theta.copy() if self._avg_count == 0 else self._avg_sum / self._avg_count

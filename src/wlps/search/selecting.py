@@ -37,14 +37,15 @@ from .._validation import (
     check,
     check_kwargs,
 )
-from ..features.maps import as_states
+from ..features.maps import as_states, poly_features
+from ..linalg import nested_weighted_solve, weighted_solve
 from ..selection.criteria import CRITERIA, criterion_from_llf, get_criterion
 from ..selection.select import select_model
 from .base import PolicySearch, SearchResult
 from .wlps import DiscountedReturns
 
 __all__ = ["SelectingWLPS", "SelectionResult", "compare_chains", "ChainComparison",
-           "transfer_params", "chain_scores", "chain_winner"]
+           "transfer_params", "chain_scores", "chain_winner", "BatchedSelectingWLPS"]
 
 #: What a learner's stop reason means as an error of the selecting search.
 _STOP_ERRORS = {"negative_weights": InvalidWeightsError, "ill_conditioned": RankDeficientError,
@@ -61,7 +62,11 @@ def transfer_params(from_model, params, to_model, X) -> np.ndarray:
     """
     mu = np.asarray(from_model.mean(params, X), dtype=float)
     Phi = to_model.features.transform(as_states(X, getattr(to_model.features, "d_x", None)))
-    coef = np.linalg.lstsq(Phi, mu, rcond=None)[0]  # (f, d_u)
+    coef, ok, cond = weighted_solve(Phi, mu, np.ones(Phi.shape[0]))  # (f, d_u)
+    if not ok:
+        raise RankDeficientError(
+            f"the states of the batch do not determine {to_model!r} (condition number {cond:.3g}); "
+            "collect more varied states.")
     return to_model.initial_params(coef.T.ravel())
 
 
@@ -324,3 +329,177 @@ def compare_chains(results, criterion: str = "ic", weights: str = "normalized") 
     scores = chain_scores(llf, m, nobs, wsum, alive, criterion, weights)
     winners = chain_winner(scores)
     return ChainComparison(scores, winners, int(winners[-1]) if n_iter else -1)
+
+
+# ------------------------------------------------------------- the batched accelerator
+class BatchedSelectingWLPS:
+    """:class:`SelectingWLPS` on ``B`` independent LQG trials at once: nested polynomial models
+    of one scalar state and action, ``Q^beta`` weights, the paper's learner (``learner=None``) or
+    the proximal one (``learner="proximal"``, :class:`~wlps.search.proximal.ProximalWLPS`).
+
+    The same computation as the per-trial search through the same primitives
+    (:func:`~wlps.linalg.weighted_solve`, :func:`~wlps.features.maps.poly_features`,
+    :func:`~wlps.selection.criteria.criterion_from_llf`,
+    :func:`~wlps.search.proximal.proximal_update`), vectorised over trials; the tests run both.
+    Batched-method protocol: ``propose() -> coef (B, 1, K+1)``, ``update(X, U, R, alive) -> ok``,
+    ``estimate() -> (B, K+1)`` (coefficients padded with zeros to the largest order).
+
+    Records per iteration: ``winners`` (index into ``orders``, -1 once stopped), ``llf`` and
+    ``qsum`` of the current model's ``Q^beta`` fit (what reading (b) compares).
+    """
+
+    episodes = 1
+    action_noise = True
+
+    def __init__(self, start, orders, *, n_iter: int, beta: float = 0.99, offset: float = 0.0,
+                 variance: float = 0.5, criterion: str = "ic", weights: str = "normalized",
+                 negative_weights: str = "allow", learner=None, select_every: int = 1,
+                 kappa: float | None = None, lam: float | None = None,
+                 average_from: float | None = None, kappa_per_feature: bool = False):
+        from ..policies.linear_gaussian import gaussian_log_prob
+        from .proximal import RECOMMENDED, averaging_start
+        from .weightings import Advantages
+
+        check("criterion", criterion, OneOf(tuple(CRITERIA)))
+        check("negative_weights", negative_weights, OneOf(("allow", "solve", "stop")))
+        check("learner", learner, OneOf((None, "proximal")))
+        check("select_every", select_every, Interval(1, None, integer=True))
+        self.orders = np.asarray(orders, dtype=np.int64)
+        K = int(self.orders.max())
+        start = np.asarray(start, dtype=float)
+        self.theta = np.zeros((start.shape[0], K + 1))
+        self.theta[:, : start.shape[1]] = start
+        B = self.theta.shape[0]
+        self.cur = np.zeros(B, dtype=np.int64)  # index into orders; start in orders[0]
+        self.n_iter, self.beta, self.offset, self.var = n_iter, beta, offset, variance
+        self.criterion, self.weights, self.negative = criterion, weights, negative_weights
+        self.learner, self.select_every = learner, select_every
+        self._log_prob = gaussian_log_prob
+        self.t = 0
+        self.winners, self.llf, self.qsum = [], [], []
+        if learner == "proximal":
+            self.kappa = RECOMMENDED["kappa"] if kappa is None else float(kappa)
+            self.kappa_per_feature = kappa_per_feature
+            self.average_from = RECOMMENDED["average_from"] if average_from is None else average_from
+            self.adv = Advantages(beta, RECOMMENDED["lam"] if lam is None else lam)
+            self._avg_start_of = lambda budget: averaging_start(budget, self.average_from)
+            self.has_ref = np.zeros(B, dtype=bool)
+            self.ref_Phi = None
+            self.ref_scale = np.ones(B)
+            self.steps = np.zeros(B, dtype=np.int64)  # iterations of the current learner
+            self.avg_start = np.full(B, self._avg_start_of(n_iter))
+            self.avg_sum = np.zeros_like(self.theta)
+            self.avg_count = np.zeros(B, dtype=np.int64)
+
+    def propose(self):
+        return self.theta[:, None, :]
+
+    def _fits(self, Phi, U, Q, which):
+        """Fit order ``orders[c]`` for every c in ``which`` on every trial (eq. 7) and score it
+        (eq. 12). Returns theta (C, B, K+1), llf (C, B), score (C, B) (-inf: no fit)."""
+        B, n = U.shape
+        K = Phi.shape[-1] - 1
+        theta = np.zeros((len(self.orders), B, K + 1))
+        llf = np.zeros((len(self.orders), B))
+        score = np.full((len(self.orders), B), -np.inf)
+        qs = Q.sum(axis=-1)
+        neg = "allow" if self.negative == "stop" else self.negative
+        which = list(which)
+        sols = nested_weighted_solve(Phi, U, Q, [int(self.orders[c]) + 1 for c in which],
+                                     negative=neg)                                  # eq. 7
+        for c, (th, ok, _) in zip(which, sols):
+            k = int(self.orders[c])
+            th = np.where(ok[:, None], th, 0.0)
+            E = U - (Phi[..., : k + 1] @ th[..., None])[..., 0]
+            ll = np.einsum("bn,bn->b", Q, self._log_prob(E[..., None], self.var))
+            good = ok & np.isfinite(ll)
+            theta[c, :, : k + 1] = th
+            llf[c] = np.where(good, ll, 0.0)
+            s = criterion_from_llf(self.criterion, llf[c], k + 1, n,                # eq. 12
+                                   np.where(qs > 0, qs, 1.0), self.weights)
+            score[c] = np.where(good & (qs > 0), s, -np.inf)
+        return theta, llf, score
+
+    def update(self, X, U, R, alive):
+        from ..returns import discounted_returns
+
+        B, n = X.shape
+        K = self.theta.shape[1] - 1
+        Phi = poly_features(X, K)
+        Q = discounted_returns(R + self.offset, self.beta)                          # eq. 7
+        alive = np.asarray(alive, dtype=bool).copy()
+        if self.negative == "stop":
+            alive &= Q.min(axis=-1) >= 0
+        select = self.t % self.select_every == 0
+        which = range(len(self.orders)) if select else np.unique(self.cur)
+        theta, llf, score = self._fits(Phi, U, Q, which)
+        if not select:  # keep the model: only its own fit counts
+            keep = np.full_like(score, -np.inf)
+            keep[self.cur, np.arange(B)] = score[self.cur, np.arange(B)]
+            score = keep
+        best = np.argmax(score, axis=0)                                            # step 3
+        alive &= np.isfinite(score[best, np.arange(B)])
+        if self.learner is None:
+            new = theta[best, np.arange(B)]
+            ok = alive
+        else:
+            new, ok = self._proximal(X, U, R, Phi, best, alive)
+        self.theta = np.where(ok[:, None], new, self.theta)
+        self.cur = np.where(ok, best, self.cur)
+        self.winners.append(np.where(ok, best, -1))
+        self.llf.append(np.where(ok, llf[best, np.arange(B)], 0.0))
+        self.qsum.append(Q.sum(axis=-1))
+        self.t += 1
+        return ok
+
+    def _proximal(self, X, U, R, Phi, best, alive):
+        from .proximal import proximal_update, weight_scale
+
+        B = X.shape[0]
+        theta = self.theta.copy()
+        switch = alive & (best != self.cur)
+        for kc, kb in {(int(self.cur[b]), int(best[b])) for b in np.flatnonzero(switch)}:
+            # carry the policy into the new model: transfer_params, for every trial of this switch
+            g = np.flatnonzero(switch & (self.cur == kc) & (best == kb))
+            oc, ob = int(self.orders[kc]), int(self.orders[kb])
+            mu = (Phi[g, :, : oc + 1] @ theta[g, : oc + 1, None])[..., 0]
+            coef, ok, _ = weighted_solve(Phi[g, :, : ob + 1], mu, np.ones(mu.shape))
+            theta[g] = 0.0
+            theta[g, : ob + 1] = np.where(ok[:, None], coef, 0.0)
+            alive[g] &= ok
+        budget = self.n_iter - self.t
+        self.has_ref &= ~switch
+        self.steps = np.where(switch, 0, self.steps)
+        self.avg_start = np.where(switch, self._avg_start_of(budget), self.avg_start)
+        self.avg_sum = np.where(switch[:, None], 0.0, self.avg_sum)
+        self.avg_count = np.where(switch, 0, self.avg_count)
+        A = self.adv.from_arrays(X[..., None], R)
+        scale_now = weight_scale(A)
+        Pref = Phi if self.ref_Phi is None else np.where(self.has_ref[:, None, None], self.ref_Phi, Phi)
+        scale = np.where(self.has_ref, self.ref_scale, scale_now)
+        new = theta.copy()
+        ok = alive.copy()
+        for c in np.unique(best[alive]):
+            g = np.flatnonzero(alive & (best == c))
+            k = int(self.orders[c])
+            P = Pref[g, :, : k + 1]
+            mean_ref = P @ theta[g, : k + 1, None]
+            kap = self.kappa * (np.sqrt((k + 1) / 2.0) if self.kappa_per_feature else 1.0)
+            th, okg, _, _ = proximal_update(Phi[g, :, : k + 1], U[g, :, None], A[g], P, mean_ref,
+                                            scale[g], kap)
+            new[g, : k + 1] = np.where(okg[:, None], th[..., 0], theta[g, : k + 1])
+            ok[g] &= okg
+        self.ref_Phi = Phi
+        self.ref_scale = scale_now
+        self.has_ref = self.has_ref | ok
+        self.steps = self.steps + ok
+        avg = ok & (self.steps >= self.avg_start)
+        self.avg_sum = np.where(avg[:, None], self.avg_sum + new, self.avg_sum)
+        self.avg_count = self.avg_count + avg
+        return new, ok
+
+    def estimate(self):
+        if self.learner is None:
+            return self.theta.copy()
+        cnt = np.maximum(self.avg_count, 1)[:, None]
+        return np.where(self.avg_count[:, None] > 0, self.avg_sum / cnt, self.theta)
