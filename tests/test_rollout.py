@@ -256,3 +256,106 @@ def test_reference_rollout_continues_from_x_start():
     z = np.random.default_rng(7).standard_normal((2, 11))
     X, *_ = task.rollout(np.array([[0.0, -0.5], [0.0, -0.5]]), z, x_start=np.array([1.0, -2.0]))
     np.testing.assert_array_equal(X[:, 0], [1.0, -2.0])
+
+
+# ----------------------------------------------------------------------------- one transition
+@pytest.mark.parametrize("task", [LQGTask(), LQGTask(reset_bound=1.5, action_bound=0.8)])
+def test_transition_is_the_stated_equation(task):
+    rng = np.random.default_rng(8)
+    x, u, zw = rng.normal(0, 2, 500), rng.normal(0, 2, 500), rng.standard_normal(500)
+    xn, reset = task.transition(x, u, zw)
+    a = u if task.action_bound is None else np.clip(u, -0.8, 0.8)
+    free = x + a + 0.5 * zw
+    expect_reset = np.zeros(500, bool) if task.reset_bound is None else np.abs(free) > 1.5
+    np.testing.assert_array_equal(reset, expect_reset)
+    np.testing.assert_allclose(xn, np.where(expect_reset, zw, free), rtol=1e-15)
+    if task.reset_bound is not None:
+        assert 0 < reset.sum() < 500
+
+
+def test_env_step_and_reference_rollout_take_the_same_transition():
+    """LQGEnv.step and LQGTask.rollout both call LQGTask.transition: one noise, one chain."""
+    task = LQGTask(reset_bound=2.0, action_bound=1.0)
+    env = LQGEnv(task)
+    obs, _ = env.reset(seed=11)
+    rng, _ = seeding.np_random(11)
+    rng.standard_normal()  # the initial state
+    us = np.linspace(-3, 3, 40)
+    xs, zw = [obs[0]], []
+    for u in us:
+        obs, *_ = env.step(np.array([u]))
+        xs.append(obs[0])
+        zw.append(rng.standard_normal())
+    # the same steps through the reference rollout: mean u_i = coef_0, no action noise
+    x = xs[0]
+    for i, u in enumerate(us):
+        z = np.concatenate([[0.0], [0.0], [zw[i]]])[None]
+        _, _, _, x_next, _, _ = task.rollout(np.array([[u]]), z, np.array([x]), sigma_u=0.0)
+        assert x_next[0] == xs[i + 1]
+        x = x_next[0]
+
+
+# ----------------------------------------------------------------------------- divergence, every path
+UNSTABLE = (0.0, 0.5)  # x' = 1.5 x + w: leaves |x| <= 1e6 within ~40 steps
+
+
+def _diverging_search():
+    from wlps.search.wlps import WLPS
+
+    model = LinearGaussianPolicy(Polynomial(order=1), variance=0.5)
+    return model, WLPS(model, list(UNSTABLE), max_iter=5)
+
+
+def test_rollout_keeps_the_envs_divergence_flag():
+    batch, _ = rollout(LQGEnv(LQGTask()), _policy(UNSTABLE), 200, np.random.default_rng(9))
+    first = int(np.flatnonzero(batch.diverged)[0])
+    assert batch.truncated[first] and batch.diverged.sum() >= 1
+    assert abs(batch.X[first, 0]) > 1e5  # the step that crossed the bound
+    assert not batch.diverged[:first].any()
+
+
+def test_every_sampling_path_stops_a_diverging_search_as_diverged():
+    """From theta_1 = +0.5 the LQG sampler, the env sampler and rollout in a lambda all stop
+    the search with "diverged" before it is updated on the exploded sample (rollout used to drop
+    the env's info, and the search trained on it and stopped with "negative_weights")."""
+    from wlps.rollout import EnvSampler, GymEpisodeSampler, LQGEpisodeSampler, LQGSampler
+    from wlps.search.batched import trial_rng
+
+    model, _ = _diverging_search()
+    env = LQGEnv(LQGTask())
+    rng = np.random.default_rng(10)
+    samplers = {
+        "LQGSampler": LQGSampler(LQGTask(), model, 200, trial_rng(0, 0)),
+        "LQGEpisodeSampler": LQGEpisodeSampler(LQGTask(), model, 200, 20, trial_rng(0, 0)),
+        "EnvSampler": EnvSampler(env, model, 200, rng),
+        "GymEpisodeSampler": GymEpisodeSampler(env, model, 200, 20, rng),
+        "rollout": lambda p: rollout(env, model.bind(p), 200, rng)[0],
+    }
+    for name, sampler in samplers.items():
+        _, search = _diverging_search()
+        res = search.run(sampler)
+        assert res.stop_reason == "diverged" and res.n_iter == 0, name
+        np.testing.assert_array_equal(res.params, UNSTABLE)
+
+
+def test_samplers_act_with_a_bound_policys_own_model():
+    """A BoundPolicy brings its model: an order-2 policy through samplers built for order 1."""
+    from wlps.rollout import EnvSampler, LQGEpisodeSampler, LQGSampler
+
+    m1 = LinearGaussianPolicy(Polynomial(order=1), variance=0.5)
+    m2 = LinearGaussianPolicy(Polynomial(order=2), variance=0.5)
+    bound = m2.bind(np.array([0.1, -0.6, 0.05]))
+    b = LQGEpisodeSampler(LQGTask(), m1, 40, 10, np.random.default_rng(0), action_noise=False)(bound)
+    x = b.X[:, 0]
+    np.testing.assert_allclose(b.U[:, 0], 0.1 - 0.6 * x + 0.05 * x**2, rtol=1e-12)
+    # the plain LQG sampler with a vector of the other model refuses its shape
+    with pytest.raises(ShapeError):
+        LQGSampler(LQGTask(), m1, 40, np.random.default_rng(0))(np.array([0.1, -0.6, 0.05]))
+    # with action noise: the residual from the order-2 mean is N(0, 0.5) (4 SE bounds)
+    for sampler in (LQGSampler(LQGTask(), m1, 4000, np.random.default_rng(1)),
+                    EnvSampler(LQGEnv(LQGTask()), m1, 4000, np.random.default_rng(1))):
+        b = sampler(bound)
+        x, u = b.X[:, 0], b.U[:, 0]
+        e = u - (0.1 - 0.6 * x + 0.05 * x**2)
+        assert abs(e.mean()) < 4 * np.sqrt(0.5 / 4000)
+        assert abs(e.std() - np.sqrt(0.5)) < 4 * np.sqrt(0.5 / 8000)

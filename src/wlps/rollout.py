@@ -1,14 +1,34 @@
-"""Sample sequences: the data that flows from an environment into the estimators."""
+"""Samplers: the data that flows from an environment into the search, in one place.
+
+A *sampler* is a callable ``sampler(params) -> Batch | None`` for
+:meth:`wlps.search.base.PolicySearch.run`: it acts with ``params`` (a parameter vector of its
+model, a :class:`~wlps.policies.linear_gaussian.BoundPolicy`, whose own model is then used, or,
+for the episode samplers, a table of one vector per episode) and returns the next sample
+sequence, or None when the environment diverged. Every path reports divergence the same way:
+the search stops with reason "diverged" and is never updated on a diverged sample.
+
+- :func:`rollout`: ``n`` steps of any Gymnasium environment; the environment's
+  ``info["diverged"]`` is kept in :attr:`Batch.diverged`.
+- :class:`EnvSampler`: a carried-over chain of any Gymnasium environment (e.g.
+  :class:`~wlps.envs.lqg.LQGEnv`) through :func:`rollout`.
+- :class:`LQGSampler`: the paper's LQG in the noise convention of :mod:`wlps.envs.lqg`, which
+  reproduces the fused kernel.
+- :func:`lqg_episodes`, :class:`LQGEpisodeSampler`, :class:`GymEpisodeSampler`: ``M``
+  consecutive episodes per iteration, each marked ``truncated`` at its last row, for the
+  episodic and parameter-exploring methods.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._validation import Interval, ShapeError, check, check_finite
+from ._validation import Interval, ParameterError, ShapeError, check, check_finite
 
-__all__ = ["Batch", "rollout"]
+__all__ = ["Batch", "rollout", "EnvSampler", "LQGSampler", "LQGEpisodeSampler", "GymEpisodeSampler",
+           "lqg_episodes", "episode_shape", "episode_flags"]
 
 
 @dataclass(frozen=True)
@@ -24,6 +44,10 @@ class Batch:
         Episode boundaries (see :func:`wlps.returns.discounted_returns`).
     next_state : (d_x,)
         The state after the last step, where a carried-over chain continues.
+    diverged : (n,) bool
+        Steps after which the environment reported divergence (``info["diverged"]``); all
+        False by default. A sample with a diverged step is not fit to learn from:
+        :meth:`~wlps.search.base.PolicySearch.run` stops with reason "diverged".
     """
 
     X: np.ndarray
@@ -32,10 +56,13 @@ class Batch:
     terminated: np.ndarray
     truncated: np.ndarray
     next_state: np.ndarray
+    diverged: np.ndarray = field(default=None)
 
     def __post_init__(self):
         n = self.X.shape[0]
-        for name in ("U", "rewards", "terminated", "truncated"):
+        if self.diverged is None:
+            object.__setattr__(self, "diverged", np.zeros(n, dtype=bool))
+        for name in ("U", "rewards", "terminated", "truncated", "diverged"):
             if getattr(self, name).shape[0] != n:
                 raise ShapeError(f"{name} must have {n} rows like X; got {getattr(self, name).shape}.")
         check_finite("X", self.X, "The environment produced non-finite states.")
@@ -45,6 +72,11 @@ class Batch:
     @property
     def n(self) -> int:
         return self.X.shape[0]
+
+
+def _bound(model, params):
+    """``params`` as a policy that acts: a BoundPolicy as it is, a vector bound to ``model``."""
+    return params if hasattr(params, "model") else model.bind(params)
 
 
 def rollout(env, policy, n: int, rng: np.random.Generator, *, state=None) -> tuple[Batch, object]:
@@ -64,29 +96,258 @@ def rollout(env, policy, n: int, rng: np.random.Generator, *, state=None) -> tup
     Returns
     -------
     batch : Batch
-        With ``terminated``/``truncated`` marking episode ends.
+        With ``terminated``/``truncated`` marking episode ends and ``diverged`` the steps whose
+        ``info["diverged"]`` was set (the env is reset after them, like after any episode end).
     state : the observation to continue from, or None after a final episode end.
     """
     check("n", n, Interval(1, None, integer=True))
     if state is None:
         state, _ = env.reset(seed=int(rng.integers(2**31)))
-    xs, us, rs, term, trunc = [], [], [], [], []
+    xs, us, rs, term, trunc, div = [], [], [], [], [], []
     shape = getattr(env.action_space, "shape", None)
     for _ in range(n):
         x = np.asarray(state, dtype=float).ravel()
         u = np.asarray(policy.act(x, rng), dtype=float).ravel()
-        obs, r, te, tr, _info = env.step(u.reshape(shape) if shape else u)
+        obs, r, te, tr, info = env.step(u.reshape(shape) if shape else u)
         xs.append(x)
         us.append(u)
         rs.append(float(r))
         term.append(bool(te))
         trunc.append(bool(tr))
+        div.append(bool(info.get("diverged", False)) if isinstance(info, dict) else False)
         state = obs
         if te or tr:
             state, _ = env.reset(seed=int(rng.integers(2**31)))
     batch = Batch(
         X=np.array(xs), U=np.array(us), rewards=np.array(rs),
         terminated=np.array(term), truncated=np.array(trunc),
-        next_state=np.asarray(state, dtype=float).ravel(),
+        next_state=np.asarray(state, dtype=float).ravel(), diverged=np.array(div),
     )
     return batch, state
+
+
+class EnvSampler:
+    """A carried-over chain of a Gymnasium environment, ``n`` steps per call, for ``PolicySearch.run``.
+
+    ``sampler(params)`` acts with ``params`` (a vector of ``model`` or a BoundPolicy) through
+    :func:`rollout`, continuing from where the previous call ended, and returns the
+    :class:`Batch`, or None if the environment reported ``info["diverged"]`` at any step.
+    """
+
+    def __init__(self, env, model, n: int, rng: np.random.Generator):
+        check("n", n, Interval(1, None, integer=True))
+        self.env, self.model, self.n, self.rng = env, model, n, rng
+        self._state = None
+
+    def __call__(self, params):
+        batch, self._state = rollout(self.env, _bound(self.model, params), self.n, self.rng,
+                                     state=self._state)
+        return None if batch.diverged.any() else batch
+
+
+# ----------------------------------------------------------------------------- the paper's LQG
+def episode_shape(n: int, episode_length: int) -> int:
+    """Number of episodes ``M = n / H``; raises unless ``H`` divides ``n``."""
+    check("episode_length", episode_length, Interval(1, None, integer=True))
+    if n % episode_length:
+        raise ParameterError(
+            f"episode_length must divide the samples per iteration ({n}); got {episode_length}. "
+            f"Use a divisor such as {max(d for d in range(1, episode_length + 1) if n % d == 0)}."
+        )
+    return n // episode_length
+
+
+def episode_flags(n: int, H: int) -> np.ndarray:
+    """The ``truncated`` rows (n,) of consecutive episodes of ``H`` steps: every H-th row."""
+    t = np.zeros(n, dtype=bool)
+    t[H - 1::H] = True
+    return t
+
+
+def lqg_episodes(task, coef, z, x_start=None, sigma_u: float = math.sqrt(0.5)):
+    """Roll out ``M`` consecutive episodes per trial on the LQG, episode ``k`` with ``coef[:, k]``.
+
+    Parameters
+    ----------
+    task : LQGTask
+    coef : ndarray (B, M, k+1)
+        Polynomial coefficients of the mean action of each trial and episode.
+    z : ndarray (B, 2n+1)
+        One iteration's standard normals in the noise convention of :mod:`wlps.envs.lqg`;
+        episode ``k`` uses the action and transition noise of its rows ``kH .. (k+1)H - 1``,
+        so with ``M = 1`` this is exactly :meth:`LQGTask.rollout`.
+    x_start : ndarray (B,) or None
+        Carried-over states; None draws ``x_1`` from ``z[:, 0]``.
+    sigma_u : float >= 0
+        Action noise sd; 0 acts with the mean (deterministic) policy.
+
+    Returns
+    -------
+    X, U, R : ndarray (B, n)
+    x_next : ndarray (B,)
+    diverged : ndarray (B,) bool
+    """
+    coef = np.asarray(coef, dtype=float)
+    z = np.asarray(z, dtype=float)
+    if coef.ndim != 3 or z.ndim != 2 or coef.shape[0] != z.shape[0]:
+        raise ShapeError(f"coef must be (B, M, k+1) and z (B, 2n+1) with the same B; got {coef.shape}, {z.shape}.")
+    B, M = coef.shape[:2]
+    n = (z.shape[1] - 1) // 2
+    if n % M:
+        raise ShapeError(f"the {M} episodes of coef must split the {n} samples of z evenly.")
+    H = n // M
+    X, U, R = (np.empty((B, n)) for _ in range(3))
+    diverged = np.zeros(B, dtype=bool)
+    x = x_start
+    for k in range(M):
+        rows = slice(1 + k * H, 1 + (k + 1) * H)
+        trans = slice(1 + n + k * H, 1 + n + (k + 1) * H)
+        zk = np.concatenate([z[:, :1], z[:, rows], z[:, trans]], axis=1)
+        Xk, Uk, Rk, x, _, dk = task.rollout(coef[:, k], zk, x, sigma_u=sigma_u)
+        X[:, k * H:(k + 1) * H], U[:, k * H:(k + 1) * H], R[:, k * H:(k + 1) * H] = Xk, Uk, Rk
+        diverged |= dk
+    return X, U, R, x, diverged
+
+
+def _episode_params(params, M: int, n_params: int) -> np.ndarray:
+    """One parameter vector per episode, (M, n_params): a single vector is shared by all."""
+    p = np.asarray(params, dtype=float)
+    if p.ndim == 1:
+        p = np.broadcast_to(p, (M, p.size))
+    if p.shape != (M, n_params):
+        raise ShapeError(f"params must be ({n_params},) or ({M}, {n_params}); got {p.shape}.")
+    return p
+
+
+def _one_action(model):
+    if model.d_u != 1:
+        raise ParameterError(f"the LQG has one action; got a model with d_u = {model.d_u}.")
+    return model
+
+
+class _LQGChain:
+    """One LQG trial's carried-over chain: block t of the trial's stream at call t."""
+
+    def __init__(self, task, model, n: int, rng: np.random.Generator):
+        check("n", n, Interval(1, None, integer=True))
+        self.task, self.model, self.n, self.rng = task, _one_action(model), n, rng
+        self._x = None
+
+    def _sample(self, coef, sigma_u: float, truncated) -> Batch | None:
+        z = self.rng.standard_normal(2 * self.n + 1)
+        x0 = None if (self._x is None or not self.task.carry_over) else np.array([self._x])
+        X, U, R, xn, div = lqg_episodes(self.task, coef[None], z[None], x0, sigma_u)
+        if div[0]:
+            return None
+        self._x = float(xn[0])
+        return Batch(X=X[0][:, None], U=U[0][:, None], rewards=R[0], terminated=np.zeros(self.n, bool),
+                     truncated=truncated, next_state=np.array([self._x]))
+
+
+class LQGSampler(_LQGChain):
+    """Sample sequences of one LQG trial for ``PolicySearch.run``, in the noise convention of
+    :mod:`wlps.envs.lqg`.
+
+    ``sampler(params)`` returns the next :class:`Batch` (or None if the chain diverged),
+    drawing block t of the trial's stream at iteration t and carrying the state over if the
+    task says so. With the same stream it reproduces the fused kernel. ``params`` may also be
+    a :class:`~wlps.policies.linear_gaussian.BoundPolicy` (what a selecting search asks with):
+    its own polynomial model is used, whatever its order. The action noise is the policy's
+    variance (a learned one too).
+    """
+
+    def __init__(self, task, model, n: int, rng: np.random.Generator):
+        super().__init__(task, model, n, rng)
+        self.t = 0
+
+    def __call__(self, params):
+        model = _one_action(getattr(params, "model", self.model))
+        Theta, var = model.split(getattr(params, "params", params))
+        self.t += 1
+        return self._sample(Theta.T, math.sqrt(var[0]), np.zeros(self.n, bool))
+
+
+class LQGEpisodeSampler(_LQGChain):
+    """Sample sequences of one LQG trial, cut into ``M = n / H`` episodes, for ``PolicySearch.run``.
+
+    ``sampler(params)`` takes one parameter vector or BoundPolicy (every episode acts with it)
+    or a table ``(M, n_params)`` of one vector per episode, draws one block of the trial's
+    stream (the noise convention of :class:`LQGSampler`, so ``M = 1`` reproduces it) and
+    returns a :class:`Batch` whose episode ends are ``truncated``, or None if the chain diverged.
+
+    Parameters
+    ----------
+    task : LQGTask
+    model : LinearGaussianPolicy
+        Fixed-variance polynomial model (its variance is the action noise).
+    n : int
+        Samples per iteration.
+    episode_length : int
+        ``H``; must divide ``n``.
+    rng : numpy.random.Generator
+        The trial's stream.
+    action_noise : bool
+        False acts with the mean policy (parameter-exploring methods such as PGPE, CMA-ES).
+    """
+
+    def __init__(self, task, model, n: int, episode_length: int, rng: np.random.Generator, *,
+                 action_noise: bool = True):
+        super().__init__(task, self._fixed(model), n, rng)
+        self.M, self.H = episode_shape(n, episode_length), episode_length
+        self.action_noise = action_noise
+
+    @staticmethod
+    def _fixed(model):
+        if model.learn_variance:
+            raise ParameterError("model must be a fixed-variance, one-action LinearGaussianPolicy for the LQG.")
+        return _one_action(model)
+
+    def __call__(self, params):
+        model = self._fixed(getattr(params, "model", self.model))
+        p = _episode_params(getattr(params, "params", params), self.M, model.n_params)
+        sigma_u = math.sqrt(model.variance) if self.action_noise else 0.0
+        return self._sample(p, sigma_u, episode_flags(self.n, self.H))
+
+
+class _MeanPolicy:
+    def __init__(self, bound):
+        self.bound = bound
+
+    def act(self, x, rng):
+        return self.bound.mean(np.asarray(x, dtype=float).reshape(1, -1))[0]
+
+
+class GymEpisodeSampler:
+    """Episodic sample sequences from any Gymnasium environment (the contract of
+    :class:`LQGEpisodeSampler`).
+
+    Each of the ``M`` episodes continues from the state the previous one left (a true episode
+    end of the environment resets it, as :func:`rollout` does) and is marked ``truncated`` at
+    its last row. Returns None if the environment reported ``info["diverged"]``.
+    """
+
+    def __init__(self, env, model, n: int, episode_length: int, rng: np.random.Generator, *,
+                 action_noise: bool = True):
+        check("n", n, Interval(1, None, integer=True))
+        self.M = episode_shape(n, episode_length)
+        self.env, self.model, self.n, self.H, self.rng = env, model, n, episode_length, rng
+        self.action_noise = action_noise
+        self._state = None
+
+    def __call__(self, params):
+        model = getattr(params, "model", self.model)
+        p = _episode_params(getattr(params, "params", params), self.M, model.n_params)
+        parts = []
+        for k in range(self.M):
+            bound = model.bind(p[k])
+            policy = bound if self.action_noise else _MeanPolicy(bound)
+            b, self._state = rollout(self.env, policy, self.H, self.rng, state=self._state)
+            parts.append(b)
+        if any(b.diverged.any() for b in parts):
+            return None
+        trunc = np.concatenate([b.truncated for b in parts]) | episode_flags(self.n, self.H)
+        term = np.concatenate([b.terminated for b in parts])
+        trunc &= ~term
+        return Batch(X=np.concatenate([b.X for b in parts]), U=np.concatenate([b.U for b in parts]),
+                     rewards=np.concatenate([b.rewards for b in parts]), terminated=term,
+                     truncated=trunc, next_state=parts[-1].next_state)

@@ -29,7 +29,7 @@ import numpy as np
 
 from .._validation import Interval, check
 
-__all__ = ["LQGTask", "LQGEnv", "STATUS"]
+__all__ = ["LQGTask", "LQGEnv", "STATUS"]  # LQGSampler: see wlps.rollout
 
 #: Stop codes of a chain; 0 means still running / finished normally.
 STATUS = {
@@ -117,6 +117,23 @@ class LQGTask:
         """``r(x, u) = c - x^2 - a(u)^2`` with ``a`` the applied (possibly saturated) action."""
         return self.reward_offset - np.square(x) - np.square(self.applied(u))
 
+    def transition(self, x, u, zw):
+        """One step of the chain on arrays of any (common) shape: ``(x_next, reset)``.
+
+        ``x' = x + a(u) + sigma_w zw`` with ``a`` the applied action and ``zw`` a standard
+        normal; with a reset bound, where ``|x'|`` exceeds it the chain restarts at
+        ``x' = zw ~ N(0, 1)`` (``reset`` True there).
+        """
+        xn = x + self.applied(u) + self.sigma_w * zw
+        if self.reset_bound is None:
+            return xn, np.zeros(np.shape(xn), dtype=bool)
+        reset = np.abs(xn) > self.reset_bound
+        return np.where(reset, zw, xn), reset
+
+    def is_diverged(self, x):
+        """``|x| > divergence_bound`` or not finite: where the chain is stopped as diverged."""
+        return ~(np.abs(x) <= self.divergence_bound)
+
     def rollout(self, coef, z, x_start=None, sigma_u: float = math.sqrt(0.5)):
         """Vectorised numpy reference rollout of a batch of polynomial policies.
 
@@ -156,14 +173,9 @@ class LQGTask:
                 u = mu + sigma_u * z[:, 1 + i]
                 X[:, i] = x
                 U[:, i] = u
-                zw = z[:, 1 + n + i]
-                xn = x + self.applied(u) + self.sigma_w * zw
-                if self.reset_bound is not None:
-                    out = np.abs(xn) > self.reset_bound
-                    resets += out
-                    xn = np.where(out, zw, xn)
-                diverged |= ~(np.abs(xn) <= self.divergence_bound)
-                x = xn
+                x, reset = self.transition(x, u, z[:, 1 + n + i])
+                resets += reset
+                diverged |= self.is_diverged(x)
             R = self.reward(X, U)
         return X, U, R, x, resets, diverged
 
@@ -196,50 +208,20 @@ class LQGEnv(gym.Env):
         t = self.task
         x = self._x
         reward = float(t.reward(x, u))
-        zw = float(self.np_random.standard_normal())
-        xn = x + float(t.applied(u)) + t.sigma_w * zw
-        info = {"reset": False, "diverged": False}
-        if t.reset_bound is not None and abs(xn) > t.reset_bound:
-            xn = zw
-            info["reset"] = True
-        truncated = False
-        if not abs(xn) <= t.divergence_bound:
-            info["diverged"] = True
-            truncated = True
+        xn, reset = t.transition(x, u, float(self.np_random.standard_normal()))
+        xn = float(xn)
+        info = {"reset": bool(reset), "diverged": bool(t.is_diverged(xn))}
+        truncated = info["diverged"]
+        if truncated:  # report the divergence, pass on no inf or NaN
             xn = float(np.clip(np.nan_to_num(xn, nan=0.0), -t.divergence_bound, t.divergence_bound))
         self._x = xn
         return np.array([xn]), reward, False, truncated, info
 
 
-class LQGSampler:
-    """Sample sequences of one trial for the generic loop, in the module's noise convention.
+def __getattr__(name):
+    # the samplers live in wlps.rollout (between envs and search); the old path still works
+    if name == "LQGSampler":
+        from ..rollout import LQGSampler
 
-    ``sampler(params)`` returns the next :class:`~wlps.rollout.Batch` (or None if the chain
-    diverged), drawing block t of the trial's stream at iteration t and carrying the state
-    over if the task says so. With the same stream it reproduces the fused kernel. ``params``
-    may also be a :class:`~wlps.policies.linear_gaussian.BoundPolicy` (what a selecting search
-    asks with): its own polynomial model is used, whatever its order.
-    """
-
-    def __init__(self, task: LQGTask, model, n: int, rng: np.random.Generator):
-        self.task, self.model, self.n, self.rng = task, model, n, rng
-        self._x = None
-        self.t = 0
-
-    def __call__(self, params):
-        from ..rollout import Batch
-
-        z = self.rng.standard_normal(2 * self.n + 1)
-        model = getattr(params, "model", self.model)
-        Theta, var = model.split(getattr(params, "params", params))
-        x0 = None if (self._x is None or not self.task.carry_over) else np.array([self._x])
-        X, U, R, xn, resets, div = self.task.rollout(Theta[:, 0][None, :], z[None, :], x0,
-                                                     sigma_u=float(np.sqrt(var[0])))
-        self.t += 1
-        if div[0]:
-            return None
-        self._x = float(xn[0])
-        n = self.n
-        return Batch(X=X[0][:, None], U=U[0][:, None], rewards=R[0],
-                     terminated=np.zeros(n, bool), truncated=np.zeros(n, bool),
-                     next_state=np.array([self._x]))
+        return LQGSampler
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

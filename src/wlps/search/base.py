@@ -147,10 +147,11 @@ class PolicySearch:
                             len(self._history))
 
     def run(self, sample: Callable[[np.ndarray], Batch | None]) -> SearchResult:
-        """Drive the loop: ``sample(params)`` returns a Batch, or None if the env diverged."""
+        """Drive the loop: ``sample(params)`` returns a Batch, or None if the env diverged
+        (a Batch with a ``diverged`` step counts as None: the search is not updated on it)."""
         while not self.done:
             batch = sample(self.ask())
-            if batch is None:
+            if batch is None or np.any(getattr(batch, "diverged", False)):
                 self.stop_diverged("sampling diverged")
                 break
             self.tell(batch)
