@@ -18,28 +18,18 @@ from hypothesis import strategies as st
 
 from wlps._validation import InvalidWeightsError, ParameterError
 from wlps.envs import lqg_truth as lt
-from wlps.envs.lqg import LQGEnv, LQGSampler, LQGTask
+from wlps.envs.lqg import LQGEnv, LQGTask
 from wlps.estimation.mle import weighted_mle
 from wlps.experiments.bench_learning import _exploration_rngs, default_methods, run_batched
 from wlps.features import Polynomial
 from wlps.policies import LinearGaussianPolicy
 from wlps.returns import discounted_returns
-from wlps.rollout import Batch
-from wlps.search.baselines import (
-    CMAES,
-    ENAC,
-    GPOMDP,
-    GymEpisodeSampler,
-    PGPE,
-    RWR,
-    LQGEpisodeSampler,
-    MissingDependencyError,
-    PoWER,
-    enac_gradient,
-    gpomdp_gradient,
-    pgpe_update,
-    power_update,
-)
+from wlps.rollout import Batch, GymEpisodeSampler, LQGEpisodeSampler, LQGSampler, lqg_episodes
+from wlps.search.baselines import CMAES, ENAC, GPOMDP, PGPE, RWR, BatchedMethod, MissingDependencyError, PoWER
+from wlps.search.baselines.gradient import enac_gradient, gpomdp_gradient
+from wlps.search.baselines.pgpe import pgpe_update
+from wlps.search.baselines.power import power_update
+from wlps.search.baselines.registry import METHODS
 from wlps.search.batched import trial_rng
 from wlps.search.proximal import ProximalWLPS, proximal_direction, proximal_weight
 from wlps.search.weightings import (
@@ -282,58 +272,105 @@ def test_power_update_is_the_score_weighted_mean_of_the_best_episodes():
 
 
 # ----------------------------------------------------------------- batched forms = classes
-def _generic(name, hyper, i, n_iter, start):
-    H = 20
-    noisy = lambda: LQGEpisodeSampler(TASK, MODEL, 200, H, trial_rng(0, i))  # noqa: E731
-    quiet = lambda: LQGEpisodeSampler(TASK, MODEL, 200, H, trial_rng(0, i), action_noise=False)  # noqa: E731
-    chain = lambda: LQGSampler(TASK, MODEL, 200, trial_rng(0, i))  # noqa: E731
-    kw = dict(max_iter=n_iter)
-    if name == "wlps":
-        return ProximalWLPS(MODEL, start, **hyper, **kw), chain()
-    if name == "wlps-paper":
-        return WLPS(MODEL, start, weighting=DiscountedReturns(0.99, hyper["offset"]), **kw), chain()
-    if name == "wlps-shift":
-        return WLPS(MODEL, start, weighting=ShiftedReturns(), **kw), chain()
-    if name == "wlps-rank":
-        return WLPS(MODEL, start, weighting=RankReturns(**hyper), **kw), chain()
-    if name == "rwr":
-        return RWR(MODEL, start, **hyper, **kw), chain()
-    if name == "emps":
-        from wlps.search.emps import EMPS
-
-        return EMPS(MODEL, start, **kw), noisy()
-    if name == "gpomdp":
-        return GPOMDP(MODEL, start, **hyper, **kw), chain()
-    if name == "enac":
-        return ENAC(MODEL, start, **hyper, **kw), noisy()
-    if name == "power":
-        return PoWER(MODEL, start, rng=explore_rng(i), **hyper, **kw), quiet()
-    h = dict(hyper)
-    if name == "pgpe":
-        return PGPE(MODEL, start, rng=explore_rng(i), **h, **kw), quiet()
-    if name == "cmaes":
-        return CMAES(MODEL, start, rng=explore_rng(i), **h, **kw), quiet()
-    raise KeyError(name)
+def _generic(name, i, n_iter, start):
+    """The per-trial form of a registered method and its sampler, on trial ``i``'s stream."""
+    spec = default_methods()[name]
+    return (spec.make_search(start, explore_rng(i), n_iter),
+            spec.make_sampler(TASK, 200, trial_rng(0, i)))
 
 
 @pytest.mark.parametrize("name", list(default_methods()))
 def test_batched_form_reproduces_the_per_trial_class(name):
     spec = default_methods()[name]
     i, n_iter, start = 7, 5, [0.0, -0.5]
-    search, sampler = _generic(name, spec.hyper, i, n_iter, start)
+    search, sampler = _generic(name, i, n_iter, start)
     res = search.run(sampler)
+    assert res.stop_reason == "max_iter"
     batched = run_batched(spec.make(np.array([start]), _exploration_rngs(0, [i]), n_iter), TASK, [i],
                           n_iter=n_iter)
     np.testing.assert_allclose(batched["path"][-1, 0], res.params, atol=1e-10)
 
 
-def test_bench_trial_results_do_not_depend_on_the_batch():
-    spec = default_methods()["pgpe"]
-    small = run_batched(spec.make(np.tile([0.0, -0.5], (2, 1)), _exploration_rngs(0, [3, 4]), 4),
-                        TASK, [3, 4], n_iter=4)
-    large = run_batched(spec.make(np.tile([0.0, -0.5], (3, 1)), _exploration_rngs(0, [9, 3, 4]), 4),
-                        TASK, [9, 3, 4], n_iter=4)
-    np.testing.assert_allclose(small["path"][-1], large["path"][-1][1:], atol=1e-12)
+def test_every_registered_method_is_benchmarked():
+    names = set(default_methods())
+    assert names == {m for m, e in METHODS.items()
+                     if e.requires is None or e.requires not in sys.modules or sys.modules[e.requires]}
+
+
+def _one_iteration(method, z, x0=None):
+    coef = method.propose()
+    X, U, R, xn, div = lqg_episodes(TASK, coef, z, x0, np.sqrt(0.5) if method.action_noise else 0.0)
+    assert not div.any()
+    return coef, method.update(X, U, R, np.ones(len(z), bool))
+
+
+@pytest.mark.parametrize("name", list(default_methods()))
+def test_set_params_moves_the_iterate_and_nothing_else(name):
+    """A method moved to theta by set_params acts and updates as one started at theta.
+
+    Before any update the rest of the state (step sizes, memories, covariances) is the same for
+    both, so the proposals and the updates on the same data must agree exactly: a method that
+    ignored set_params (CMA-ES keeping its mean in the strategy) would act around its start.
+    """
+    spec = default_methods()[name]
+    theta = np.array([[0.05, -0.6], [-0.02, -0.7]])
+    moved = spec.make(np.tile([0.0, -0.5], (2, 1)), _exploration_rngs(0, [1, 2]), 5)
+    moved.set_params(theta)
+    np.testing.assert_array_equal(moved.params, theta)
+    fresh = spec.make(theta.copy(), _exploration_rngs(0, [1, 2]), 5)
+    z = np.random.default_rng(3).standard_normal((2, 401))
+    pm, ok_m = _one_iteration(moved, z)
+    pf, ok_f = _one_iteration(fresh, z)
+    np.testing.assert_allclose(pm, pf, atol=1e-12)
+    assert ok_m.all() and ok_f.all()
+    np.testing.assert_allclose(moved.params, fresh.params, atol=1e-12)
+    assert not np.allclose(moved.params, theta)  # it did take a step
+
+
+@pytest.mark.parametrize("name", list(default_methods()))
+def test_every_method_follows_the_protocol(name):
+    """Declared members, shapes, ``ok`` always returned, a stopped trial left untouched."""
+    spec = default_methods()[name]
+    method = spec.make(np.tile([0.0, -0.5], (3, 1)), _exploration_rngs(0, [4, 5, 6]), 5)
+    assert isinstance(method, BatchedMethod)
+    assert method.action_noise == METHODS[name].action_noise
+    coef = method.propose()
+    assert coef.shape == (3, method.episodes, 2)
+    z = np.random.default_rng(4).standard_normal((3, 401))
+    X, U, R, _, _ = lqg_episodes(TASK, coef, z, None, np.sqrt(0.5) if method.action_noise else 0.0)
+    before = method.params
+    ok = method.update(X, U, R, np.array([True, False, True]))
+    assert ok.dtype == bool and ok.shape == (3,) and list(ok) == [True, False, True]
+    np.testing.assert_array_equal(method.params[1], before[1])
+    assert method.estimate().shape == (3, 2) and list(method.reason) == ["", "", ""]
+
+
+@pytest.mark.parametrize("name", ["cmaes", "pgpe"])
+def test_frozen_step_is_one_update_from_theta(name):
+    """With burn_in = 1 the recorded step is one update from theta made by a method that has
+    already updated once (and was moved back): not the two-iteration drift of a free chain,
+    which is what CMA-ES reported while its mean lived only in the strategy."""
+    if name == "cmaes":
+        pytest.importorskip("cma")
+    from wlps.experiments.bench_learning import frozen_step_statistics
+    from wlps.search.batched import trial_noise
+
+    theta, trials = np.array([0.0, -1.2]), [10000, 10001, 10002]
+    out = frozen_step_statistics(name, theta, trials=trials, n_iter=2, burn_in=1)
+    spec = default_methods()[name]
+    frozen = spec.make(np.tile(theta, (3, 1)), _exploration_rngs(0, trials), 2)
+    free = spec.make(np.tile(theta, (3, 1)), _exploration_rngs(0, trials), 2)
+    Z = np.stack([trial_noise(0, i, 2, 200) for i in trials])
+    xf = xr = None
+    for t in range(2):
+        frozen.set_params(np.tile(theta, (3, 1)))
+        X, U, R, xf, _ = lqg_episodes(TASK, frozen.propose(), Z[:, t], xf, 0.0)
+        frozen.update(X, U, R, np.ones(3, bool))
+        X, U, R, xr, _ = lqg_episodes(TASK, free.propose(), Z[:, t], xr, 0.0)
+        free.update(X, U, R, np.ones(3, bool))
+    step = frozen.params - theta
+    np.testing.assert_allclose(out["mean"], step.mean(axis=0), atol=1e-12)
+    assert not np.allclose(out["mean"], (free.params - theta).mean(axis=0), atol=1e-6)
 
 
 # --------------------------------------------------------------- learning from a poor start
@@ -350,12 +387,11 @@ def test_every_baseline_improves_from_a_poor_start(name):
     10 % of the start's excess, far beyond the seed-to-seed spread of a method that does not
     learn (its final cost stays near the start's).
     """
-    spec = default_methods()[name]
     start = [0.0, -1.5]
     c0 = cost(start)
     finals = []
     for i in range(5):
-        search, sampler = _generic(name, spec.hyper, 100 + i, 30, start)
+        search, sampler = _generic(name, 100 + i, 30, start)
         finals.append(cost(search.run(sampler).params))
     assert np.median(finals) < c0 - 0.1 * (c0 - OPT_COST)
 

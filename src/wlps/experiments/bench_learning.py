@@ -11,41 +11,35 @@ chain (the optimum of a 20-step episode is theta_1 = -0.602, not -0.615).
 "Within 1 %": the mean-policy cost (:func:`wlps.envs.lqg_truth.mean_policy_cost`) of the final
 estimate is within 1 % of that of the discounted Riccati optimum (beta = 0.99).
 
-Methods run vectorised over trials (the ``Batched*`` forms, which the tests check against the
-per-trial :class:`~wlps.search.base.PolicySearch` classes). Hyper-parameters were chosen on
+Methods run vectorised over trials: each one is written once as a batched method
+(:mod:`wlps.search.baselines.protocol`); its per-trial :class:`~wlps.search.base.PolicySearch`
+form is the same code with one trial. The methods are those of
+:data:`wlps.search.baselines.registry.METHODS`. Hyper-parameters were chosen on
 the tuning trials 10000-10099 (:func:`run_tuning`), never on the benchmark's trials 0-99.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from .._validation import Interval, ParameterError, check
 from ..envs import lqg_truth
 from ..envs.lqg import LQGTask
-from ..search.baselines import (
-    BatchedCMAES,
-    BatchedENAC,
-    BatchedGPOMDP,
-    BatchedPGPE,
-    BatchedPoWER,
-    BatchedWLPS,
-    lqg_episodes,
-)
+from ..features import Polynomial
+from ..policies import LinearGaussianPolicy
+from ..rollout import LQGEpisodeSampler, LQGSampler, lqg_episodes
 from ..search.batched import trial_noise, trial_rng
-from ..search.proximal import RECOMMENDED, BatchedProximalWLPS
-from ..search.weightings import DiscountedReturns, ExponentialReturns, RankReturns, ShiftedReturns
+from ..search.proximal import RECOMMENDED
 
-__all__ = ["MethodSpec", "default_methods", "run_batched", "run_learning_bench",
-           "write_learning_outputs", "main_bench_learning", "run_tuning", "TUNING_TRIALS",
-           "TUNING_GRID", "PROTOCOL", "best_setting", "learning_table", "ABLATION",
-           "run_ablation", "frozen_step_statistics"]
+__all__ = ["MethodSpec", "default_methods", "run_batched", "run_learning_bench", "learning_table",
+           "write_learning_outputs", "main_bench_learning", "run_tuning", "run_ablation",
+           "frozen_step_statistics", "PROTOCOL", "TUNING_TRIALS", "TUNING_GRID", "ABLATION"]
 
 #: The benchmark's protocol (recorded in learning.json).
 PROTOCOL = {"n_iter": 200, "n_samples": 200, "start": (0.0, -0.5), "variance": 0.5, "beta": 0.99,
@@ -56,16 +50,38 @@ TUNING_TRIALS = range(10000, 10100)
 
 @dataclass(frozen=True)
 class MethodSpec:
-    """A benchmarked method: how to build its batched form, and what it is.
+    """A benchmarked method (an entry of :data:`wlps.search.baselines.registry.METHODS`) bound to
+    the protocol's model, discount and episode length, and to its hyper-parameters.
 
-    ``make(start, rngs, n_iter)`` returns a batched method for ``start`` (B, 2) with one
-    exploration generator per trial.
+    ``make(start (B, p), rngs, n_iter)`` builds its batched form (one exploration generator per
+    trial), ``make_search(start (p,), rng, max_iter)`` its per-trial form and
+    ``make_sampler(task, n, rng)`` the sampler that per-trial form runs on.
     """
 
     name: str
     description: str
-    make: Callable = field(repr=False)
-    hyper: dict = field(default_factory=dict)
+    hyper: dict
+    method: object = field(repr=False)
+    model: object = field(repr=False)
+    beta: float = 0.99
+    episode_length: int = 20
+
+    def _settings(self, n_iter):
+        from ..search.baselines.registry import Settings
+
+        return Settings(self.beta, self.episode_length, n_iter, dict(self.hyper))
+
+    def make(self, start, rngs, n_iter: int):
+        return self.method.batched(self.model, start, rngs, self._settings(n_iter))
+
+    def make_search(self, start, rng, max_iter: int):
+        return self.method.per_trial(self.model, start, rng, self._settings(max_iter))
+
+    def make_sampler(self, task, n: int, rng):
+        if self.method.episodic:
+            return LQGEpisodeSampler(task, self.model, n, self.episode_length, rng,
+                                     action_noise=self.method.action_noise)
+        return LQGSampler(task, self.model, n, rng)
 
 
 def _exploration_rngs(seed, trials):
@@ -74,76 +90,23 @@ def _exploration_rngs(seed, trials):
 
 def default_methods(*, beta: float = 0.99, episode_length: int = 20, n: int = 200,
                     variance: float = 0.5, hyper: dict | None = None) -> dict:
-    """The benchmarked methods with their tuned hyper-parameters (override with ``hyper``)."""
+    """The registered methods with their tuned hyper-parameters (override with ``hyper``).
+
+    The hyper-parameters were chosen by :func:`run_tuning` on :data:`TUNING_TRIALS` (max share
+    within 1 %, then min median |dtheta1|); docs/learning.md lists every setting tried. A method
+    whose optional dependency is missing (CMA-ES without ``cma``) is left out.
+    """
+    from ..search.baselines.registry import METHODS
+
     M = n // episode_length
-    # Chosen by run_tuning() on TUNING_TRIALS (max share within 1 %, then min median |dtheta1|);
-    # docs/learning.md lists every setting tried.
-    h = {
-        "wlps": dict(RECOMMENDED),
-        "wlps-paper": {"offset": 0.0},
-        "wlps-shift": {},
-        "wlps-rank": {"kind": "linear"},
-        "rwr": {"rule": "ess", "target": 0.5},
-        "emps": {"episodes": M},
-        "power": {"sigma": 0.2, "keep": 5, "episodes": M},
-        "gpomdp": {"learning_rate": 0.005},
-        "enac": {"learning_rate": 0.005, "episode_length": episode_length},
-        "pgpe": {"pairs": M // 2, "sigma0": 0.15, "lr_mu": 0.05, "lr_sigma": 0.01},
-        "cmaes": {"popsize": M, "sigma0": 0.3},
-    }
-    for k, v in (hyper or {}).items():
-        h[k] = {**h.get(k, {}), **v}
-    specs = {
-        "wlps": MethodSpec(
-            "wlps", "recommended: proximal weighted MLE on GAE advantages, averaged (ProximalWLPS)",
-            lambda s, g, I, p=h["wlps"]: BatchedProximalWLPS(s, n_iter=I, beta=beta, **p), h["wlps"]),
-        "wlps-paper": MethodSpec(
-            "wlps-paper", "Algorithm 1 as written: Q^beta weights, c = 10 (WLPS)",
-            lambda s, g, I, p=h["wlps-paper"]: BatchedWLPS(s, DiscountedReturns(beta, p["offset"])),
-            h["wlps-paper"]),
-        "wlps-shift": MethodSpec(
-            "wlps-shift", "WLPS, weights Q - min Q (ShiftedReturns)",
-            lambda s, g, I: BatchedWLPS(s, ShiftedReturns(beta)), h["wlps-shift"]),
-        "wlps-rank": MethodSpec(
-            "wlps-rank", "WLPS, rank weights of Q (RankReturns)",
-            lambda s, g, I, p=h["wlps-rank"]: BatchedWLPS(s, RankReturns(beta, **p)), h["wlps-rank"]),
-        "rwr": MethodSpec(
-            "rwr", "step-based RWR, exp(Q/tau) with an ESS target (RWR)",
-            lambda s, g, I, p=h["rwr"]: BatchedWLPS(s, ExponentialReturns(beta, **p)), h["rwr"]),
-        "power": MethodSpec(
-            "power", f"PoWER, parameter exploration, best-{h['power']['keep']} memory (PoWER)",
-            lambda s, g, I, p=h["power"]: BatchedPoWER(s, g, beta=beta, **p), h["power"]),
-        "gpomdp": MethodSpec(
-            "gpomdp", "GPOMDP with the optimal baseline (GPOMDP)",
-            lambda s, g, I, p=h["gpomdp"]: BatchedGPOMDP(s, beta=beta, variance=variance, **p),
-            h["gpomdp"]),
-        "enac": MethodSpec(
-            "enac", "episodic natural actor-critic (ENAC)",
-            lambda s, g, I, p=h["enac"]: BatchedENAC(s, beta=beta, variance=variance, **p), h["enac"]),
-        "pgpe": MethodSpec(
-            "pgpe", "PGPE, symmetric sampling (PGPE)",
-            lambda s, g, I, p=h["pgpe"]: BatchedPGPE(s, g, beta=beta, **p), h["pgpe"]),
-    }
-    try:
-        from ..search.emps import EpisodeAverageReward
-    except ImportError:  # EMPS is optional in this benchmark
-        pass
-    else:
-        specs["emps"] = MethodSpec(
-            "emps", "EMPS (eq. 4): weights R_n of each 20-step episode (EMPS)",
-            lambda s, g, I, p=h["emps"]: BatchedWLPS(s, EpisodeAverageReward(), episodes=p["episodes"]),
-            h["emps"])
-    try:
-        import cma  # noqa: F401
-    except ImportError:
-        pass
-    else:
-        specs["cmaes"] = MethodSpec(
-            "cmaes", "CMA-ES on the episode return (CMAES, needs cma)",
-            lambda s, g, I, p=h["cmaes"]: BatchedCMAES(s, g, beta=beta, **p), h["cmaes"])
-    order = ["wlps", "wlps-paper", "wlps-shift", "wlps-rank", "rwr", "emps", "power", "gpomdp",
-             "enac", "pgpe", "cmaes"]
-    return {k: specs[k] for k in order if k in specs}
+    model = LinearGaussianPolicy(Polynomial(order=PROTOCOL["order"]), variance=variance)
+    out = {}
+    for name, m in METHODS.items():
+        if m.requires is not None and importlib.util.find_spec(m.requires) is None:
+            continue
+        h = {**m.tuned(M, episode_length), **(hyper or {}).get(name, {})}
+        out[name] = MethodSpec(name, m.description.format(**h), h, m, model, beta, episode_length)
+    return out
 
 
 def _benign_record(n: int):
@@ -185,9 +148,7 @@ def run_batched(method, task: LQGTask, trials, *, seed: int = 0, n_iter: int = 2
             if not alive.all():
                 X[~alive], U[~alive], R[~alive] = bx, bu, br
                 xn = np.where(alive, xn, 0.0)
-            done = method.update(X, U, R, alive)
-            if done is not None:  # trials whose update was undefined (e.g. non-positive weights)
-                alive &= done
+            alive &= method.update(X, U, R, alive)  # False where the update was undefined
             est = method.estimate()
             finite = np.all(np.isfinite(est), axis=1)
             alive &= finite
@@ -493,9 +454,10 @@ def frozen_step_statistics(name: str, theta, *, trials=TUNING_TRIALS, seed: int 
                            burn_in: int = 10, n: int = 200) -> dict:
     """Mean and sd of one update ``theta' - theta`` of a method held at fixed parameters.
 
-    Every iteration starts the method from ``theta`` again (the chain still carries over), so
-    the ``(n_iter - burn_in) * len(trials)`` steps are draws of the one-step change at
-    ``theta``: their mean is the expected step plus its finite-sample bias, their sd the
+    Every iteration moves the method's iterate back to ``theta`` (``set_params``; the rest of
+    its state, e.g. a CMA-ES covariance or a PGPE sigma, evolves, and the chain still carries
+    over), so the ``(n_iter - burn_in) * len(trials)`` steps are draws of the one-step change
+    at ``theta``: their mean is the expected step plus its finite-sample bias, their sd the
     sampling noise (docs/learning.md). ``name`` is a key of :func:`default_methods`.
     """
     spec = default_methods(n=n)[name]
@@ -508,12 +470,12 @@ def frozen_step_statistics(name: str, theta, *, trials=TUNING_TRIALS, seed: int 
     steps, x = [], None
     alive = np.ones(B, dtype=bool)
     for t in range(n_iter):
-        method.theta = theta.copy()
+        method.set_params(theta)
         X, U, R, x, _ = lqg_episodes(task, method.propose(), Z[:, t], x,
                                      math.sqrt(PROTOCOL["variance"]) if method.action_noise else 0.0)
         method.update(X, U, R, alive)
         if t >= burn_in:
-            steps.append(method.theta - theta)
+            steps.append(method.params - theta)
     d = np.concatenate(steps)
     return {"theta": theta[0].tolist(), "mean": d.mean(axis=0).tolist(), "sd": d.std(axis=0, ddof=1).tolist(),
             "se": (d.std(axis=0, ddof=1) / math.sqrt(d.shape[0])).tolist(), "n_steps": int(d.shape[0])}

@@ -139,9 +139,12 @@ class EpisodeAverageReward:
     def __post_init__(self):
         check("offset", self.offset, Interval(None, None))
 
+    def from_arrays(self, rewards, truncated=None, terminated=None) -> np.ndarray:
+        """The weights of one record ``rewards`` (n,) with its sequence ends (n,) bool."""
+        return episode_average_rewards(rewards, terminated, truncated, offset=self.offset)
+
     def __call__(self, batch: Batch) -> np.ndarray:
-        return episode_average_rewards(batch.rewards, batch.terminated, batch.truncated,
-                                       offset=self.offset)
+        return self.from_arrays(batch.rewards, batch.truncated, batch.terminated)
 
 
 class EMPS(WLPS):

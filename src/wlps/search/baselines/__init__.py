@@ -1,33 +1,29 @@
-"""Baselines on the one ask/tell loop: RWR, PoWER, GPOMDP, eNAC, PGPE and CMA-ES.
+"""Baselines: RWR, PoWER, GPOMDP, eNAC, PGPE and CMA-ES, each written once as a batched method.
 
 =========  ===============================================  ===============================
 method     what it optimizes                                form
 =========  ===============================================  ===============================
 RWR        EM bound of tau ln E[exp(Q/tau)]                  WLPS + ExponentialReturns
 PoWER      EM bound of the (positive) episode return        parameter-space EM, best-k memory
-GPOMDP     discounted reward (plain gradient)                PolicySearch.update
-ENAC       discounted episode return (natural gradient)     PolicySearch.update
-PGPE       episode return, parameter-space exploration      PolicySearch.update + ask table
-CMAES      episode return, black box (needs ``cma``)         PolicySearch.update + ask table
+GPOMDP     discounted reward (plain gradient)                likelihood-ratio gradient
+ENAC       discounted episode return (natural gradient)     likelihood-ratio natural gradient
+PGPE       episode return, parameter-space exploration      parameter-space gradient
+CMAES      episode return, black box (needs ``cma``)         evolution strategy
 =========  ===============================================  ===============================
 
-EMPS (eq. 4) lives in :mod:`wlps.search.emps`; the recommended WLPS in
-:mod:`wlps.search.proximal`. Every ``Batched*`` class is the same method on many LQG trials at
-once (the benchmarks' path; see :mod:`wlps.search.baselines._batched`).
+Each method is one batched class (``B`` trials at once, the protocol
+:class:`~wlps.search.baselines.protocol.BatchedMethod`), and the per-trial class named here
+is that class with one trial on the ask/tell loop
+(:class:`~wlps.search.baselines.protocol.BatchedSearch`). :mod:`wlps.search.baselines.registry`
+lists every benchmarked method once. EMPS (eq. 4) lives in :mod:`wlps.search.emps`; the
+recommended WLPS in :mod:`wlps.search.proximal`; the samplers in :mod:`wlps.rollout`.
 """
 
-from ._batched import BatchedWLPS, batched_weighted_fit, batched_weights
-from ._episodes import GymEpisodeSampler, LQGEpisodeSampler, episode_returns, lqg_episodes
-from .cmaes import CMAES, BatchedCMAES, MissingDependencyError
-from .gradient import ENAC, GPOMDP, BatchedENAC, BatchedGPOMDP, enac_gradient, gpomdp_gradient
-from .pgpe import PGPE, BatchedPGPE, pgpe_update
-from .power import PoWER, BatchedPoWER, power_update
+from .cmaes import CMAES, MissingDependencyError
+from .gradient import ENAC, GPOMDP
+from .pgpe import PGPE
+from .power import PoWER
+from .protocol import BatchedMethod
 from .rwr import RWR
 
-__all__ = [
-    "RWR", "PoWER", "GPOMDP", "ENAC", "PGPE", "CMAES", "MissingDependencyError",
-    "LQGEpisodeSampler", "GymEpisodeSampler", "lqg_episodes", "episode_returns",
-    "gpomdp_gradient", "enac_gradient", "pgpe_update", "power_update",
-    "BatchedWLPS", "BatchedGPOMDP", "BatchedENAC", "BatchedPGPE", "BatchedPoWER", "BatchedCMAES",
-    "batched_weighted_fit", "batched_weights",
-]
+__all__ = ["RWR", "PoWER", "GPOMDP", "ENAC", "PGPE", "CMAES", "BatchedMethod", "MissingDependencyError"]

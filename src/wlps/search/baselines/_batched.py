@@ -1,57 +1,45 @@
-"""Batched (vectorised over trials) forms of the WLPS-shaped methods, for the benchmarks.
+"""The WLPS-shaped methods (Algorithm 1 with any weighting: WLPS, RWR, EMPS, ...) on B trials at once.
 
-A *batched method* runs one method on ``B`` independent trials at once on the paper's LQG
-(polynomial mean, one action). It has ``episodes`` (M per iteration), ``action_noise``,
-``propose() -> coef (B, M, k+1)``, ``update(X, U, R, alive)`` with arrays (B, n) and
-``estimate() -> (B, k+1)``; :func:`wlps.experiments.bench_learning.run_batched` drives it.
-Each one computes what its per-trial :class:`~wlps.search.base.PolicySearch` counterpart
-computes (the tests check this on single trials).
+:class:`BatchedWLPS` is the batched method (protocol of :mod:`wlps.search.baselines.protocol`)
+of :class:`~wlps.search.wlps.WLPS` with a weighting: the weights come from the weighting's own
+array form (:func:`batched_weights`) and the M-step is :func:`wlps.linalg.weighted_solve`, the
+solver behind :func:`~wlps.estimation.weighted_mle`, so both paths compute the same numbers.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ...features.maps import poly_features
+from ..._validation import ParameterError
 from ...linalg import weighted_solve
+from ...returns import discounted_returns
+from ...rollout import episode_flags
+from ..weightings import segment_ends
 from ..wlps import DiscountedReturns
-from ._episodes import _episode_flags
+from .protocol import IterateState, trial_arrays
 
-__all__ = ["batched_weighted_fit", "batched_weights", "poly_features", "BatchedWLPS"]
-
-
-def batched_weighted_fit(Phi, U, w):
-    """The M-step of eq. (7) for every trial: :func:`wlps.linalg.weighted_solve`.
-
-    ``Phi`` (B, n, f), ``U`` (B, n), ``w`` (B, n) -> ``(coef (B, f), ok (B,))``; ``ok`` is False
-    where the per-trial fit would refuse (coef is NaN there).
-    """
-    coef, ok, _ = weighted_solve(Phi, U, w)
-    return coef, ok
+__all__ = ["BatchedWLPS", "batched_weights"]
 
 
-def _batch_flags(n: int, M: int):
-    """The ``truncated`` rows of ``M`` equal episodes, or None for one episode."""
-    return None if M == 1 else _episode_flags(n, n // M)
-
-
-def batched_weights(weighting, X, R, episodes: int = 1) -> np.ndarray:
+def batched_weights(weighting, X, R, episodes: int = 1, truncated=None) -> np.ndarray:
     """The weights a weighting gives each trial's record, ``R`` (B, n) -> (B, n).
 
     Handles :class:`~wlps.search.wlps.DiscountedReturns`, the weightings of
-    :mod:`wlps.search.weightings` (``transform`` of ``Q``, or ``from_arrays``) and any weighting
-    with a ``batched(X, R, truncated)`` method; ``episodes`` cuts every record into equal
-    episodes marked ``truncated`` at their ends.
+    :mod:`wlps.search.weightings` (``transform`` of ``Q``, or ``from_arrays``),
+    :class:`~wlps.search.emps.EpisodeAverageReward` and any weighting with a
+    ``batched(X, R, truncated)`` method; ``episodes`` cuts every record into equal episodes
+    marked ``truncated`` at their ends, or ``truncated`` (n,) gives the episode ends.
     """
-    from ...returns import discounted_returns
     from ..emps import EpisodeAverageReward, episode_average_rewards
 
     n = R.shape[1]
-    trunc = _batch_flags(n, episodes)
+    trunc = truncated if truncated is not None else (None if episodes == 1 else episode_flags(n, n // episodes))
     full = None if trunc is None else np.broadcast_to(trunc, R.shape)
     if isinstance(weighting, DiscountedReturns):
         return discounted_returns(R + weighting.offset, weighting.beta, truncated=full)
     if isinstance(weighting, EpisodeAverageReward):  # EMPS (eq. 4): one row per episode
+        if truncated is not None:
+            return np.stack([weighting.from_arrays(r, truncated) for r in R])
         B, M = R.shape[0], episodes
         return episode_average_rewards(R.reshape(B * M, n // M), offset=weighting.offset).reshape(B, n)
     if hasattr(weighting, "from_arrays"):
@@ -63,26 +51,45 @@ def batched_weights(weighting, X, R, episodes: int = 1) -> np.ndarray:
     raise TypeError(f"no batched form for the weighting {type(weighting).__name__}.")
 
 
-class BatchedWLPS:
-    """:class:`~wlps.search.wlps.WLPS` with any weighting, on B trials at once."""
+class BatchedWLPS(IterateState):
+    """:class:`~wlps.search.wlps.WLPS` with any weighting, on B trials at once.
+
+    Each iteration solves eq. (7), ``sum_i w_i psi_theta(x_i, u_i) = 0``, per trial; a trial
+    whose weighted fit is undefined (:func:`~wlps.linalg.weighted_solve` ``ok`` False) keeps
+    its parameters and reports "negative_weights" (a weight < 0 or a sum <= 0) or
+    "ill_conditioned".
+
+    Parameters
+    ----------
+    model : LinearGaussianPolicy
+        Fixed variance; any feature map and action dimension.
+    start : array_like (B, p)
+    weighting : a weighting with an array form (see :func:`batched_weights`)
+    episodes : int
+        Episodes per iteration: the weights restart at each of the ``episodes`` equal parts.
+    """
 
     action_noise = True
 
-    def __init__(self, start, weighting, *, episodes: int = 1):
-        self.theta = np.array(start, dtype=float)
-        self.weighting = weighting
-        self.episodes = episodes
+    def __init__(self, model, start, weighting, *, episodes: int = 1):
+        if getattr(model, "learn_variance", False):
+            raise ParameterError("model must have a fixed variance for BatchedWLPS; use learn_variance=False.")
+        self._init_state(start)
+        self.model, self.weighting, self.episodes = model, weighting, int(episodes)
 
     def propose(self):
         return np.repeat(self.theta[:, None, :], self.episodes, axis=1)
 
-    def update(self, X, U, R, alive):
-        Phi = poly_features(X, self.theta.shape[1] - 1)
-        w = batched_weights(self.weighting, X, R, self.episodes)
-        new, ok = batched_weighted_fit(Phi, U, w)
-        ok &= alive & np.all(np.isfinite(new), axis=1)
-        self.theta = np.where(ok[:, None], new, self.theta)
-        return ok
-
-    def estimate(self):
-        return self.theta.copy()
+    def update(self, X, U, R, alive, *, terminated=None, truncated=None):
+        ends = None
+        if terminated is not None or truncated is not None:
+            ends = segment_ends(np.shape(R)[1], terminated, truncated)
+        w = batched_weights(self.weighting, np.asarray(X, dtype=float), R, self.episodes, ends)
+        X3, U3 = trial_arrays(X, U)
+        B, n, d_x = X3.shape
+        Phi = self.model.features.transform(X3.reshape(B * n, d_x)).reshape(B, n, -1)
+        Theta, solved, cond = weighted_solve(Phi, U3, w)
+        new = np.swapaxes(Theta, -1, -2).reshape(B, -1)
+        bad_w = np.any(w < 0, axis=1) | ~(w.sum(axis=1) > 0)
+        self.info = {"q_mean": w.mean(axis=1), "q_min": w.min(axis=1), "cond": cond}
+        return self._accept(new, alive, solved, np.where(bad_w, "negative_weights", "ill_conditioned"))

@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..._validation import Interval, WlpsError, check, check_kwargs
-from ..base import PolicySearch
-from ._episodes import ParameterExploringSearch, episode_returns
+from .protocol import BatchedSearch, IterateState, check_rng, episode_returns
 
 __all__ = ["CMAES", "MissingDependencyError", "import_cma", "BatchedCMAES"]
 
@@ -41,13 +40,60 @@ def _strategy(start, sigma0, popsize, rng):
     return cma.CMAEvolutionStrategy(np.asarray(start, dtype=float).tolist(), float(sigma0), opts)
 
 
-class CMAES(ParameterExploringSearch, PolicySearch):
+class BatchedCMAES(IterateState):
+    """CMA-ES on ``B`` trials: one ``cma`` strategy per trial, the rollouts batched.
+
+    The iterate of a trial (:attr:`params`) is its strategy's mean; :meth:`set_params` moves
+    that mean (the step size and covariance stay), so the next candidates are drawn around it.
+
+    Parameters
+    ----------
+    start : array_like (B, p)
+        Initial means.
+    rngs : sequence of B numpy.random.Generator
+        Feed each strategy's normal samples.
+    popsize, sigma0, beta : see :class:`CMAES`.
+    """
+
+    action_noise = False
+
+    def __init__(self, start, rngs, *, popsize: int = 10, sigma0: float = 0.1, beta: float = 0.99):
+        check("popsize", popsize, Interval(2, None, integer=True))
+        check("sigma0", sigma0, Interval(0.0, None, closed="neither"))
+        check("beta", beta, Interval(0.0, 1.0, closed="left"))
+        self._init_state(start)
+        self.es = [_strategy(s, sigma0, popsize, check_rng(g)) for s, g in zip(self.theta, rngs)]
+        self.episodes, self.beta = int(popsize), float(beta)
+
+    def set_params(self, params) -> None:
+        super().set_params(params)
+        for e, m in zip(self.es, self.theta):
+            e.mean = np.array(m, dtype=float)
+
+    def propose(self):
+        self._table = np.stack([np.array(e.ask()) for e in self.es])
+        return self._table
+
+    def update(self, X, U, R, alive, *, terminated=None, truncated=None):
+        B, n = R.shape
+        ret = episode_returns(R.reshape(B, self.episodes, n // self.episodes), self.beta)
+        told = alive & np.all(np.isfinite(ret), axis=1)
+        new = self.theta.copy()
+        for b in np.flatnonzero(told):
+            self.es[b].tell(list(self._table[b]), (-ret[b]).tolist())
+            new[b] = self.es[b].mean
+        self.info = {"sigma": np.array([e.sigma for e in self.es], dtype=float)}
+        return self._accept(new, told)
+
+
+class CMAES(BatchedSearch):
     """CMA-ES (Hansen & Ostermeier 2001) minimising minus the discounted episode return.
 
     A black-box evolution strategy on the parameters of the deterministic policy: each
     iteration evaluates ``popsize`` candidates, one episode each (``ask()`` returns the
     table), and ``params`` is the distribution mean. It optimizes the expected return of
     an episode, with no use of the actions' likelihood. Needs the optional ``cma`` package.
+    The update is :class:`BatchedCMAES` with one trial.
 
     Parameters
     ----------
@@ -67,42 +113,15 @@ class CMAES(ParameterExploringSearch, PolicySearch):
                  sigma0: float = 0.1, beta: float = 0.99, max_iter: int = 200, tol: float = 0.0,
                  **kwargs):
         check_kwargs("CMAES", kwargs, [])
+        self._settings = {"popsize": popsize, "sigma0": sigma0, "beta": beta}
+        self.rng = check_rng(rng)
         super().__init__(model, start, max_iter=max_iter, tol=tol)
-        check("popsize", popsize, Interval(2, None, integer=True))
-        check("sigma0", sigma0, Interval(0.0, None, closed="neither"))
-        check("beta", beta, Interval(0.0, 1.0, closed="left"))
-        self.es = _strategy(self._params, sigma0, popsize, self._check_rng(rng))
-        self.beta = float(beta)
+        self.beta = self._method.beta
 
-    def _propose(self):
-        return np.array(self.es.ask())
+    def _make_method(self, start):
+        return BatchedCMAES(start, [self.rng], **self._settings)
 
-    def update(self, params, batch):
-        ret = self._episode_returns(batch, self.beta)
-        self.es.tell(list(self._pending), (-ret).tolist())
-        return np.array(self.es.mean, dtype=float), {"sigma": float(self.es.sigma)}
-
-
-class BatchedCMAES:
-    """:class:`CMAES` on B LQG trials: one strategy per trial, the rollouts batched."""
-
-    action_noise = False
-
-    def __init__(self, start, rngs, *, popsize=10, sigma0=0.1, beta=0.99):
-        self.es = [_strategy(s, sigma0, popsize, g) for s, g in zip(np.asarray(start, float), rngs)]
-        self.episodes, self.beta = popsize, beta
-        self.theta = np.array(start, dtype=float)
-
-    def propose(self):
-        self._table = np.stack([np.array(e.ask()) for e in self.es])
-        return self._table
-
-    def update(self, X, U, R, alive):
-        B, n = R.shape
-        ret = episode_returns(R.reshape(B, self.episodes, n // self.episodes), self.beta)
-        for b in np.flatnonzero(alive):
-            self.es[b].tell(list(self._table[b]), (-ret[b]).tolist())
-            self.theta[b] = self.es[b].mean
-
-    def estimate(self):
-        return self.theta.copy()
+    @property
+    def es(self):
+        """The trial's ``cma.CMAEvolutionStrategy``."""
+        return self._method.es[0]

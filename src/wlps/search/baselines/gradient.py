@@ -1,9 +1,9 @@
 r"""Likelihood-ratio policy gradients: GPOMDP with the optimal baseline, and eNAC.
 
 Both keep the model's Gaussian action noise for exploration and take a gradient step of a
-fixed learning rate; they are :class:`~wlps.search.base.PolicySearch` subclasses with their
-own ``update``. The math is written once, on arrays with leading trial axes, and shared by
-the per-trial classes and their batched forms.
+fixed learning rate. Each is written once, as a batched method (:class:`BatchedGPOMDP`,
+:class:`BatchedENAC`, the protocol of :mod:`wlps.search.baselines.protocol`); the per-trial
+classes :class:`GPOMDP` and :class:`ENAC` are that method with one trial.
 """
 
 from __future__ import annotations
@@ -11,12 +11,10 @@ from __future__ import annotations
 import numpy as np
 
 from ..._validation import Interval, check, check_kwargs
-from ...features.maps import as_states
 from ...returns import discounted_returns
-from ..base import PolicySearch
-from ..weightings import _boundaries, _lstsq_rows, segment_ends
-from ...features.maps import poly_features
-from ._episodes import episode_shape
+from ...rollout import episode_shape
+from ..weightings import _lstsq_rows, segment_ends
+from .protocol import BatchedSearch, IterateState, trial_scores
 
 __all__ = ["GPOMDP", "ENAC", "gpomdp_gradient", "enac_gradient", "BatchedGPOMDP", "BatchedENAC"]
 
@@ -101,12 +99,64 @@ def enac_gradient(psi, rewards, beta) -> np.ndarray:
     return _lstsq_rows(F, ret)[..., :-1]
 
 
-class GPOMDP(PolicySearch):
+class BatchedGPOMDP(IterateState):
+    """GPOMDP on ``B`` trials at once: ``theta <- theta + learning_rate * g`` (:func:`gpomdp_gradient`).
+
+    Parameters
+    ----------
+    model : LinearGaussianPolicy
+        The policy model; its scores enter the gradient.
+    start : array_like (B, p)
+    beta : float in [0, 1)
+    learning_rate : float > 0
+    """
+
+    episodes = 1
+    action_noise = True
+
+    def __init__(self, model, start, *, beta: float = 0.99, learning_rate: float = 0.05):
+        check("beta", beta, Interval(0.0, 1.0, closed="left"))
+        check("learning_rate", learning_rate, Interval(0.0, None, closed="neither"))
+        self.model, self.beta, self.learning_rate = model, float(beta), float(learning_rate)
+        self._init_state(start)
+
+    def propose(self):
+        return np.repeat(self.theta[:, None, :], self.episodes, axis=1)
+
+    def _gradient(self, psi, R, terminated, truncated):
+        return gpomdp_gradient(psi, R, self.beta, terminated, truncated)
+
+    def update(self, X, U, R, alive, *, terminated=None, truncated=None):
+        psi = trial_scores(self.model, self.theta, X, U)
+        g = self._gradient(psi, np.asarray(R, dtype=float), terminated, truncated)
+        self.info = {"grad_norm": np.linalg.norm(g, axis=-1)}
+        return self._accept(self.theta + self.learning_rate * g, alive)
+
+
+class BatchedENAC(BatchedGPOMDP):
+    """eNAC on ``B`` trials at once: the natural gradient :func:`enac_gradient` of the
+    ``n / episode_length`` consecutive episodes of each sample."""
+
+    def __init__(self, model, start, *, beta: float = 0.99, learning_rate: float = 0.05,
+                 episode_length: int = 20):
+        check("episode_length", episode_length, Interval(1, None, integer=True))
+        super().__init__(model, start, beta=beta, learning_rate=learning_rate)
+        self.episode_length = int(episode_length)
+
+    def _gradient(self, psi, R, terminated, truncated):
+        B, n = R.shape
+        H = self.episode_length
+        M = episode_shape(n, H)
+        return enac_gradient(psi.reshape(B, M, H, -1), R.reshape(B, M, H), self.beta)
+
+
+class GPOMDP(BatchedSearch):
     """GPOMDP (Baxter & Bartlett 2001) with the optimal baseline, plain gradient ascent.
 
     Optimizes the expected discounted reward (the fixed point of WLPS, the Riccati gain on the
     paper's LQG) by ``theta <- theta + learning_rate * g`` with :func:`gpomdp_gradient` of the
-    current sample, a continuing chain as in Algorithm 1.
+    current sample, a continuing chain as in Algorithm 1. The update is :class:`BatchedGPOMDP`
+    with one trial.
 
     Parameters
     ----------
@@ -119,25 +169,23 @@ class GPOMDP(PolicySearch):
     def __init__(self, model, start, *, beta: float = 0.99, learning_rate: float = 0.05,
                  max_iter: int = 200, tol: float = 0.0, **kwargs):
         check_kwargs("GPOMDP", kwargs, [])
+        self._settings = {"beta": beta, "learning_rate": learning_rate}
         super().__init__(model, start, max_iter=max_iter, tol=tol)
-        check("beta", beta, Interval(0.0, 1.0, closed="left"))
-        check("learning_rate", learning_rate, Interval(0.0, None, closed="neither"))
-        self.beta, self.learning_rate = float(beta), float(learning_rate)
+        self.beta, self.learning_rate = self._method.beta, self._method.learning_rate
 
-    def update(self, params, batch):
-        psi = self.model.score(params, as_states(batch.X), batch.U)
-        g = gpomdp_gradient(psi, batch.rewards, self.beta, *_boundaries(batch))
-        return params + self.learning_rate * g, {"grad_norm": float(np.linalg.norm(g))}
+    def _make_method(self, start):
+        return BatchedGPOMDP(self.model, start, **self._settings)
 
 
-class ENAC(PolicySearch):
+class ENAC(BatchedSearch):
     """Episodic natural actor-critic (Peters & Schaal, Neurocomputing 2008).
 
     Optimizes the expected discounted return of an ``episode_length``-step episode (on the
     LQG: episodes of a carried-over chain, whose optimum is a slightly weaker gain than the
     Riccati one for short episodes) by ``theta <- theta + learning_rate * w`` with the natural
     gradient ``w`` of :func:`enac_gradient`. Each batch is read as ``n / episode_length``
-    consecutive episodes (e.g. from :class:`~wlps.search.baselines.LQGEpisodeSampler`).
+    consecutive episodes (e.g. from :class:`~wlps.rollout.LQGEpisodeSampler`). The update is
+    :class:`BatchedENAC` with one trial.
 
     Parameters
     ----------
@@ -151,58 +199,10 @@ class ENAC(PolicySearch):
     def __init__(self, model, start, *, beta: float = 0.99, learning_rate: float = 0.05,
                  episode_length: int = 20, max_iter: int = 200, tol: float = 0.0, **kwargs):
         check_kwargs("ENAC", kwargs, [])
+        self._settings = {"beta": beta, "learning_rate": learning_rate, "episode_length": episode_length}
         super().__init__(model, start, max_iter=max_iter, tol=tol)
-        check("beta", beta, Interval(0.0, 1.0, closed="left"))
-        check("learning_rate", learning_rate, Interval(0.0, None, closed="neither"))
-        check("episode_length", episode_length, Interval(1, None, integer=True))
-        self.beta, self.learning_rate = float(beta), float(learning_rate)
-        self.episode_length = int(episode_length)
+        m = self._method
+        self.beta, self.learning_rate, self.episode_length = m.beta, m.learning_rate, m.episode_length
 
-    def update(self, params, batch):
-        M = episode_shape(batch.n, self.episode_length)
-        psi = self.model.score(params, as_states(batch.X), batch.U)
-        w = enac_gradient(psi.reshape(M, self.episode_length, -1),
-                          batch.rewards.reshape(M, self.episode_length), self.beta)
-        return params + self.learning_rate * w, {"grad_norm": float(np.linalg.norm(w))}
-
-
-def _scores(theta, X, U, variance):
-    Phi = poly_features(X, theta.shape[-1] - 1)
-    E = U - np.einsum("bni,bi->bn", Phi, theta)
-    return (E / variance)[..., None] * Phi
-
-
-class BatchedGPOMDP:
-    """:class:`GPOMDP` on B LQG trials at once (see :mod:`wlps.search.baselines._batched`)."""
-
-    episodes = 1
-    action_noise = True
-
-    def __init__(self, start, *, beta=0.99, learning_rate=0.05, variance=0.5):
-        self.theta = np.array(start, dtype=float)
-        self.beta, self.lr, self.variance = beta, learning_rate, variance
-
-    def propose(self):
-        return self.theta[:, None, :]
-
-    def update(self, X, U, R, alive):
-        g = gpomdp_gradient(_scores(self.theta, X, U, self.variance), R, self.beta)
-        self.theta = np.where(alive[:, None], self.theta + self.lr * g, self.theta)
-
-    def estimate(self):
-        return self.theta.copy()
-
-
-class BatchedENAC(BatchedGPOMDP):
-    """:class:`ENAC` on B LQG trials at once."""
-
-    def __init__(self, start, *, beta=0.99, learning_rate=0.05, variance=0.5, episode_length=20):
-        super().__init__(start, beta=beta, learning_rate=learning_rate, variance=variance)
-        self.H = episode_length
-
-    def update(self, X, U, R, alive):
-        B, n = X.shape
-        M = episode_shape(n, self.H)
-        psi = _scores(self.theta, X, U, self.variance).reshape(B, M, self.H, -1)
-        w = enac_gradient(psi, R.reshape(B, M, self.H), self.beta)
-        self.theta = np.where(alive[:, None], self.theta + self.lr * w, self.theta)
+    def _make_method(self, start):
+        return BatchedENAC(self.model, start, **self._settings)

@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..._validation import Interval, check, check_kwargs
-from ..base import PolicySearch
-from ._episodes import ParameterExploringSearch, episode_returns
+from .protocol import BatchedSearch, IterateState, check_rng, episode_returns
 
 __all__ = ["PGPE", "pgpe_update", "BatchedPGPE"]
 
@@ -43,13 +42,61 @@ def _pairs(mu, eps):
         *eps.shape[:-2], 2 * eps.shape[-2], eps.shape[-1])
 
 
-class PGPE(ParameterExploringSearch, PolicySearch):
+class BatchedPGPE(IterateState):
+    """PGPE on ``B`` trials at once; trial b draws its perturbations from ``rngs[b]``.
+
+    The state of a trial is the mean ``mu`` (:attr:`params`, the iterate) and the sd ``sigma``
+    (B, p) of its parameter distribution; each iteration acts with ``mu + eps_1, mu - eps_1,
+    mu + eps_2, ...`` (one episode each) and takes the step :func:`pgpe_update`.
+
+    Parameters
+    ----------
+    start : array_like (B, p)
+        Initial ``mu``.
+    rngs : sequence of B numpy.random.Generator
+    pairs, sigma0, lr_mu, lr_sigma, beta : see :class:`PGPE`.
+    """
+
+    action_noise = False
+
+    def __init__(self, start, rngs, *, pairs: int = 5, sigma0: float = 0.1, lr_mu: float = 0.5,
+                 lr_sigma: float = 0.1, beta: float = 0.99):
+        check("pairs", pairs, Interval(1, None, integer=True))
+        check("sigma0", sigma0, Interval(0.0, None, closed="neither"))
+        check("lr_mu", lr_mu, Interval(0.0, None, closed="neither"))
+        check("lr_sigma", lr_sigma, Interval(0.0, None))
+        check("beta", beta, Interval(0.0, 1.0, closed="left"))
+        self._init_state(start)
+        self.sigma = np.full(self.theta.shape, float(sigma0))
+        self.rngs = [check_rng(g) for g in rngs]
+        self.pairs, self.episodes = int(pairs), 2 * int(pairs)
+        self.lr_mu, self.lr_sigma, self.beta = float(lr_mu), float(lr_sigma), float(beta)
+
+    def propose(self):
+        p = self.theta.shape[1]
+        z = np.stack([g.standard_normal((self.pairs, p)) for g in self.rngs])
+        self._eps = z * self.sigma[:, None, :]
+        return _pairs(self.theta, self._eps)
+
+    def update(self, X, U, R, alive, *, terminated=None, truncated=None):
+        B, n = R.shape
+        ret = episode_returns(R.reshape(B, self.episodes, n // self.episodes), self.beta)
+        mu, sig = pgpe_update(self.theta, self.sigma, self._eps, ret[:, 0::2], ret[:, 1::2],
+                              self.lr_mu, self.lr_sigma)
+        ok = self._accept(mu, alive)
+        self.sigma = np.where(ok[:, None], sig, self.sigma)
+        self.info = {"sigma": self.sigma.copy(), "mean_return": ret.mean(axis=1)}
+        return ok
+
+
+class PGPE(BatchedSearch):
     """PGPE with symmetric sampling (Sehnke et al., Neural Networks 2010).
 
     Optimizes the expected discounted return of an episode of the deterministic policy with
     parameters drawn from ``N(mu, diag sigma^2)``, a likelihood-ratio gradient in parameter
     space (:func:`pgpe_update`). Each iteration acts with ``M = 2 * pairs`` parameter vectors,
-    one episode each (``ask()`` returns the table); ``params`` is ``mu``.
+    one episode each (``ask()`` returns the table); ``params`` is ``mu``. The update is
+    :class:`BatchedPGPE` with one trial.
 
     Parameters
     ----------
@@ -65,58 +112,27 @@ class PGPE(ParameterExploringSearch, PolicySearch):
     beta : float in [0, 1)
         Discount of the episode returns.
     max_iter, tol : see :class:`~wlps.search.base.PolicySearch`.
+
+    Attributes
+    ----------
+    sigma_ : ndarray (p,)
+        The current exploration sd.
     """
 
     def __init__(self, model, start, *, rng: np.random.Generator, pairs: int = 5, sigma0: float = 0.1,
                  lr_mu: float = 0.5, lr_sigma: float = 0.1, beta: float = 0.99, max_iter: int = 200,
                  tol: float = 0.0, **kwargs):
         check_kwargs("PGPE", kwargs, [])
+        self._settings = {"pairs": pairs, "sigma0": sigma0, "lr_mu": lr_mu, "lr_sigma": lr_sigma,
+                          "beta": beta}
+        self.rng = check_rng(rng)
         super().__init__(model, start, max_iter=max_iter, tol=tol)
-        check("pairs", pairs, Interval(1, None, integer=True))
-        check("sigma0", sigma0, Interval(0.0, None, closed="neither"))
-        check("lr_mu", lr_mu, Interval(0.0, None, closed="neither"))
-        check("lr_sigma", lr_sigma, Interval(0.0, None))
-        check("beta", beta, Interval(0.0, 1.0, closed="left"))
-        self.rng, self.pairs, self.beta = self._check_rng(rng), int(pairs), float(beta)
-        self.lr_mu, self.lr_sigma = float(lr_mu), float(lr_sigma)
-        self.sigma_ = np.full(self._params.size, float(sigma0))
-        self._eps = None
+        m = self._method
+        self.pairs, self.beta, self.lr_mu, self.lr_sigma = m.pairs, m.beta, m.lr_mu, m.lr_sigma
 
-    def _propose(self):
-        self._eps = self.rng.standard_normal((self.pairs, self._params.size)) * self.sigma_
-        return _pairs(self._params, self._eps)
+    def _make_method(self, start):
+        return BatchedPGPE(start, [self.rng], **self._settings)
 
-    def update(self, params, batch):
-        ret = self._episode_returns(batch, self.beta)
-        mu, self.sigma_ = pgpe_update(params, self.sigma_, self._eps, ret[0::2], ret[1::2],
-                                      self.lr_mu, self.lr_sigma)
-        return mu, {"sigma": self.sigma_.copy(), "mean_return": float(ret.mean())}
-
-
-class BatchedPGPE:
-    """:class:`PGPE` on B LQG trials at once; trial b draws from ``rngs[b]`` as PGPE would."""
-
-    action_noise = False
-
-    def __init__(self, start, rngs, *, pairs=5, sigma0=0.1, lr_mu=0.5, lr_sigma=0.1, beta=0.99):
-        self.theta = np.array(start, dtype=float)
-        self.sigma = np.full(self.theta.shape, float(sigma0))
-        self.rngs, self.pairs, self.episodes = rngs, pairs, 2 * pairs
-        self.lr_mu, self.lr_sigma, self.beta = lr_mu, lr_sigma, beta
-
-    def propose(self):
-        p = self.theta.shape[1]
-        z = np.stack([g.standard_normal((self.pairs, p)) for g in self.rngs])
-        self._eps = z * self.sigma[:, None, :]
-        return _pairs(self.theta, self._eps)
-
-    def update(self, X, U, R, alive):
-        B, n = R.shape
-        ret = episode_returns(R.reshape(B, self.episodes, n // self.episodes), self.beta)
-        mu, sig = pgpe_update(self.theta, self.sigma, self._eps, ret[:, 0::2], ret[:, 1::2],
-                              self.lr_mu, self.lr_sigma)
-        self.theta = np.where(alive[:, None], mu, self.theta)
-        self.sigma = np.where(alive[:, None], sig, self.sigma)
-
-    def estimate(self):
-        return self.theta.copy()
+    @property
+    def sigma_(self) -> np.ndarray:
+        return self._method.sigma[0].copy()

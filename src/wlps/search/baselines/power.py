@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..._validation import Interval, InvalidWeightsError, check, check_kwargs
+from ..._validation import Interval, check, check_kwargs
 from ...returns import discounted_returns
-from ..base import PolicySearch
-from ._episodes import ParameterExploringSearch
+from .protocol import BatchedSearch, IterateState, check_rng
 
 __all__ = ["PoWER", "power_scores", "power_update", "BatchedPoWER"]
 
@@ -50,13 +49,64 @@ def power_update(theta, mem_params, mem_scores, new_params, new_scores, keep: in
     return np.where(ok[..., None], new_theta, theta), P, S, ok
 
 
-class PoWER(ParameterExploringSearch, PolicySearch):
+class BatchedPoWER(IterateState):
+    """PoWER on ``B`` trials at once; trial b draws its exploration from ``rngs[b]``.
+
+    Each iteration acts with ``theta + sigma * eps`` (``eps ~ N(0, I)``) in each of ``episodes``
+    episodes and moves to :func:`power_update` of the ``keep`` best explored parameters so far.
+
+    Parameters
+    ----------
+    start : array_like (B, p)
+    rngs : sequence of B numpy.random.Generator
+    episodes, sigma, keep, beta : see :class:`PoWER`.
+    """
+
+    action_noise = False
+    failure = "negative_weights"
+
+    def __init__(self, start, rngs, *, episodes: int = 10, sigma: float = 0.1, keep: int = 10,
+                 beta: float = 0.99):
+        check("episodes", episodes, Interval(1, None, integer=True))
+        check("sigma", sigma, Interval(0.0, None, closed="neither"))
+        check("keep", keep, Interval(1, None, integer=True))
+        check("beta", beta, Interval(0.0, 1.0, closed="left"))
+        self._init_state(start)
+        self.rngs = [check_rng(g) for g in rngs]
+        self.episodes, self.sigma, self.keep, self.beta = int(episodes), float(sigma), int(keep), float(beta)
+        B, p = self.theta.shape
+        self.mem_p = np.zeros((B, 0, p))
+        self.mem_s = np.zeros((B, 0))
+
+    def propose(self):
+        p = self.theta.shape[1]
+        z = np.stack([g.standard_normal((self.episodes, p)) for g in self.rngs])
+        self._table = self.theta[:, None, :] + self.sigma * z
+        return self._table
+
+    def update(self, X, U, R, alive, *, terminated=None, truncated=None):
+        B, n = R.shape
+        s = power_scores(R.reshape(B, self.episodes, n // self.episodes), self.beta)
+        s = np.where(alive[:, None], s, 1.0)  # a stopped trial's placeholder data must not fail
+        new, mp, ms, valid = power_update(self.theta, self.mem_p, self.mem_s, self._table, s, self.keep)
+        ok = self._accept(new, alive, valid)
+        if self.mem_p.shape[1] == mp.shape[1]:
+            self.mem_p = np.where(ok[:, None, None], mp, self.mem_p)
+            self.mem_s = np.where(ok[:, None], ms, self.mem_s)
+        else:  # the memory is still filling up: every trial grows it
+            self.mem_p, self.mem_s = mp, ms
+        self.info = {"best_score": self.mem_s[:, 0]}
+        return ok
+
+
+class PoWER(BatchedSearch):
     """PoWER with parameter exploration constant over each episode (Kober & Peters, NIPS 2008/MLJ 2011).
 
     An EM method like WLPS, in parameter space: each episode acts with ``theta + eps``,
     ``eps ~ N(0, sigma^2 I)``, and the new parameters are the return-weighted mean of the
     ``keep`` best explored parameters so far (:func:`power_update`). It optimizes the EM bound
-    on the expected (positive) return of an episode.
+    on the expected (positive) return of an episode. The update is :class:`BatchedPoWER` with
+    one trial; ``ask()`` returns the table of one parameter vector per episode.
 
     Parameters
     ----------
@@ -73,69 +123,19 @@ class PoWER(ParameterExploringSearch, PolicySearch):
     max_iter, tol : see :class:`~wlps.search.base.PolicySearch`.
     """
 
+    hints = {"negative_weights": (
+        "PoWER weights (sum of Q over an episode) must be positive; add a reward offset "
+        "such as the paper's c so that the rewards are positive, or explore less.")}
+
     def __init__(self, model, start, *, rng: np.random.Generator, episodes: int = 10,
                  sigma: float = 0.1, keep: int = 10, beta: float = 0.99, max_iter: int = 200,
                  tol: float = 0.0, **kwargs):
         check_kwargs("PoWER", kwargs, [])
+        self._settings = {"episodes": episodes, "sigma": sigma, "keep": keep, "beta": beta}
+        self.rng = check_rng(rng)
         super().__init__(model, start, max_iter=max_iter, tol=tol)
-        check("episodes", episodes, Interval(1, None, integer=True))
-        check("sigma", sigma, Interval(0.0, None, closed="neither"))
-        check("keep", keep, Interval(1, None, integer=True))
-        check("beta", beta, Interval(0.0, 1.0, closed="left"))
-        self.rng, self.episodes, self.sigma = self._check_rng(rng), int(episodes), float(sigma)
-        self.keep, self.beta = int(keep), float(beta)
-        p = self._params.size
-        self._mem_params = np.zeros((0, p))
-        self._mem_scores = np.zeros(0)
+        m = self._method
+        self.episodes, self.sigma, self.keep, self.beta = m.episodes, m.sigma, m.keep, m.beta
 
-    def _propose(self):
-        return self._params + self.sigma * self.rng.standard_normal((self.episodes, self._params.size))
-
-    def update(self, params, batch):
-        M = self._pending.shape[0]
-        s = power_scores(batch.rewards.reshape(M, batch.n // M), self.beta)
-        new, mem_p, mem_s, ok = power_update(params, self._mem_params, self._mem_scores,
-                                             self._pending, s, self.keep)
-        if not ok:
-            raise InvalidWeightsError(
-                "PoWER weights (sum of Q over an episode) must be positive; add a reward offset "
-                "such as the paper's c so that the rewards are positive, or explore less."
-            )
-        self._mem_params, self._mem_scores = mem_p, mem_s
-        return new, {"best_score": float(self._mem_scores[0])}
-
-
-class BatchedPoWER:
-    """:class:`PoWER` on B LQG trials at once; trial b draws from ``rngs[b]``."""
-
-    action_noise = False
-
-    def __init__(self, start, rngs, *, episodes=10, sigma=0.1, keep=10, beta=0.99):
-        self.theta = np.array(start, dtype=float)
-        self.rngs, self.episodes, self.sigma, self.keep, self.beta = rngs, episodes, sigma, keep, beta
-        B, p = self.theta.shape
-        self.mem_p = np.zeros((B, 0, p))
-        self.mem_s = np.zeros((B, 0))
-
-    def propose(self):
-        p = self.theta.shape[1]
-        z = np.stack([g.standard_normal((self.episodes, p)) for g in self.rngs])
-        self._table = self.theta[:, None, :] + self.sigma * z
-        return self._table
-
-    def update(self, X, U, R, alive):
-        B, n = R.shape
-        s = power_scores(R.reshape(B, self.episodes, n // self.episodes), self.beta)
-        s = np.where(alive[:, None], s, 1.0)
-        new, mp, ms, ok = power_update(self.theta, self.mem_p, self.mem_s, self._table, s, self.keep)
-        keep = (alive & ok)[:, None]
-        self.theta = np.where(keep, new, self.theta)
-        if self.mem_p.shape[1] == mp.shape[1]:
-            self.mem_p = np.where(keep[..., None], mp, self.mem_p)
-            self.mem_s = np.where(keep, ms, self.mem_s)
-        else:
-            self.mem_p, self.mem_s = mp, ms
-        return alive & ok
-
-    def estimate(self):
-        return self.theta.copy()
+    def _make_method(self, start):
+        return BatchedPoWER(start, [self.rng], **self._settings)
