@@ -211,14 +211,29 @@ def sensitivity_markdown(rows, cfg) -> str:
 
 
 def cmd_verify(args) -> int:
-    from .experiments.verify import main_verify
+    from .experiments.verify import CHECKS, VerifyConfig, run_verify
+    from .store import manifest, read_json, write_json, write_text
+    from .verify_report import verify_figures, verify_markdown
 
-    step, close = _progress(5, "wlps verify")
+    check("seed", args.seed, Interval(0, None, integer=True))
+    cfg = VerifyConfig.quick(seed=args.seed) if args.quick else VerifyConfig.default(seed=args.seed)
+    step, close = _progress(len(CHECKS), "wlps verify")
     t0 = time.perf_counter()
     try:
-        data = main_verify(args.out, quick=args.quick, seed=args.seed, progress=step)
+        data = run_verify(cfg, progress=step).to_dict()
     finally:
         close()
+    out = args.out
+    paths = [write_json(out / "verify.json", data)]
+    saved = read_json(paths[0])  # the report is drawn from the file, as any later one would be
+    paths.append(write_text(out / "verify.md", verify_markdown(saved)))
+    for name, fig in verify_figures(saved).items():
+        fig.savefig(out / name)
+        paths.append(out / name)
+    write_json(out / "manifest.json",
+               manifest(command="verify", config=cfg.to_dict(), seed=args.seed,
+                        wall_time_s=time.perf_counter() - t0,
+                        extra={"quick": bool(args.quick), "outputs": [p.name for p in paths]}))
     checks = data["checks"]
     for name, c in checks.items():
         print(f"  {'PASS' if c['passed'] else 'FAIL'}  {name}")

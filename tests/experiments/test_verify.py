@@ -1,7 +1,7 @@
 """Tests of ``wlps verify``: each check's figures against the paper's theory, at a fast seeded size.
 
-The quick configuration runs once per module (through ``main_verify``, which also writes the
-files). Each test asserts the figures of one check against independently derived values and
+The quick configuration runs once per module, through the command line (``wlps verify
+--quick``), which also writes the files; the figures are read back from ``verify.json``. Each test asserts the figures of one check against independently derived values and
 tolerances from standard errors: -1/2 rates, binomial tolerances, g* = (0, -4/99) at the
 behaviour policy (0, -0.5), ln E[Q] = ln(eta / (1 - beta)) for the Laplace offsets, the
 Riccati and golden-ratio gains for the monotonicity band. Passing flags alone are not enough.
@@ -9,16 +9,25 @@ Riccati and golden-ratio gains for the monotonicity band. Passing flags alone ar
 
 from __future__ import annotations
 
+import json
 import math
-from dataclasses import replace
+import subprocess
+import sys
+from dataclasses import FrozenInstanceError, replace
 
 import numpy as np
 import pytest
 from scipy import integrate
 
-from wlps._validation import ParameterError
+from wlps import cli
+from wlps._validation import ParameterError, ParameterTypeError
 from wlps.experiments import verify as V
-from wlps.store import read_json
+from wlps.experiments.verify import lemma2_rate as L2
+from wlps.experiments.verify import lemma3_coverage as L3
+from wlps.experiments.verify import monotone_improvement as MI
+from wlps.experiments.verify import theorem1_emps as T1
+from wlps.experiments.verify import theorem2_laplace as T2
+from wlps.store import read_json, to_jsonable
 
 BETA, C = 0.99, 10.0
 ETA = 8.25  # eta(0, -0.5) = c - 0.5 - 0.75 * (1 + 0.25) / (1 - 0.25)
@@ -30,22 +39,24 @@ K_AVG = (math.sqrt(5.0) - 1.0) / 2.0
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("verify")
-    data = V.main_verify(out, quick=True, seed=0)
-    return out, data
+    code = cli.main(["verify", "--quick", "--seed", "0", "--out", str(out)])
+    return out, code, read_json(out / "verify.json")
 
 
 @pytest.fixture(scope="module")
 def checks(run):
-    return run[1]["checks"]
+    return run[2]["checks"]
 
 
 # ------------------------------------------------------------------------- the files
 def test_outputs_are_written_and_readable(run):
-    out, data = run
-    saved = read_json(out / "verify.json")
+    out, code, saved = run
+    assert set(saved) == {"config", "checks", "passed", "timings"}
     assert set(saved["checks"]) == set(V.CHECKS)
     assert all(isinstance(c["passed"], bool) for c in saved["checks"].values())
-    assert saved["passed"] == all(c["passed"] for c in saved["checks"].values()) == data["passed"]
+    assert saved["passed"] == all(c["passed"] for c in saved["checks"].values())
+    assert code == (0 if saved["passed"] else 1)
+    assert V.VerifyConfig.from_dict(saved["config"]) == V.VerifyConfig.quick(seed=0)
     md = (out / "verify.md").read_text()
     assert "| check | passed | figures | time (s) |" in md
     for name in V.CHECKS:
@@ -148,7 +159,7 @@ def test_grid_log_integral_matches_adaptive_quadrature():
     """The grid integral of exp(-(t - th)^T H (t - th)/2) N(t; 0, s^2 I) against scipy.integrate."""
     H = np.array([[[180.0, 12.0], [12.0, 150.0]]])
     th = np.array([[0.05, -0.45]])
-    grid = V._log_integral(H, th, 1.0, 121, 8.0)[0]
+    grid = T2.log_integral(H, th, 1.0, 121, 8.0)[0]
     sd = 1 / math.sqrt(140.0)
 
     def f(t1, t0):
@@ -158,7 +169,7 @@ def test_grid_log_integral_matches_adaptive_quadrature():
     val, _err = integrate.dblquad(f, th[0, 0] - 12 * sd, th[0, 0] + 12 * sd,
                                  th[0, 1] - 12 * sd, th[0, 1] + 12 * sd, epsabs=1e-13, epsrel=1e-10)
     assert grid == pytest.approx(math.log(val), abs=1e-7)
-    assert V._log_integral_exact(H, th, 1.0)[0] == pytest.approx(math.log(val), abs=1e-7)
+    assert T2.log_integral_exact(H, th, 1.0)[0] == pytest.approx(math.log(val), abs=1e-7)
 
 
 # -------------------------------------------------------------- monotone_improvement
@@ -187,17 +198,147 @@ TINY = {"rate_ns": (100, 200), "rate_replications": 20, "coverage_n": 200, "cove
             "monotone_iterations": 2, "monotone_population_iterations": 5}
 
 
-def test_run_verify_structure_progress_and_determinism():
+@pytest.fixture(scope="module")
+def tiny():
     cfg = V.VerifyConfig.quick(**TINY)
     calls = []
-    data = V.run_verify(cfg, progress=calls.append)
+    return cfg, V.run_verify(cfg, progress=calls.append), calls
+
+
+def test_run_verify_structure_progress_and_determinism(tiny):
+    cfg, result, calls = tiny
     assert calls == [1] * 5
+    data = result.to_dict()
     assert set(data) == {"config", "checks", "passed", "timings"}
     assert data["config"]["rate_replications"] == 20
-    again = V.lemma2_rate(replace(cfg, chunk_elements=1000))  # other block sizes, same streams
-    assert again["by_n"] == data["checks"]["lemma2_rate"]["by_n"]
-    other = V.lemma2_rate(replace(cfg, seed=1))
-    assert other["by_n"][0]["rmse"] != again["by_n"][0]["rmse"]
+    assert set(data["timings"]["by_check_s"]) == set(V.CHECKS)
+    # other block sizes, same streams: the typed rows are equal, float for float
+    again = L2.run(replace(cfg.setting, chunk_elements=1000), cfg.lemma2_rate)
+    assert again.by_n == result.checks["lemma2_rate"].by_n
+    other = L2.run(replace(cfg.setting, seed=1), cfg.lemma2_rate)
+    assert other.by_n[0].rmse != again.by_n[0].rmse
+
+
+def test_run_verify_writes_no_file(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    V.run_verify(V.VerifyConfig.quick(**{**TINY, "laplace_orders": (0,), "emps_betas": (0.9, 0.99)}))
+    assert list(tmp_path.iterdir()) == []
+
+
+# ------------------------------------------------------------- the frozen result objects
+RESULTS = {"lemma2_rate": L2.Lemma2Result, "lemma3_coverage": L3.Lemma3Result,
+           "theorem1_emps": T1.Theorem1Result, "theorem2_laplace": T2.Theorem2Result,
+           "monotone_improvement": MI.MonotoneResult}
+
+
+def test_results_are_frozen_typed_objects(tiny):
+    _, result, _ = tiny
+    assert list(result.checks) == list(V.CHECKS) == list(RESULTS)
+    for name, res in result.checks.items():
+        assert type(res) is RESULTS[name]
+        assert isinstance(res.passed, bool) and isinstance(res.criterion, str)
+        with pytest.raises(FrozenInstanceError):
+            res.passed = not res.passed
+    with pytest.raises(FrozenInstanceError):
+        result.passed = False
+    with pytest.raises(TypeError):  # keyed entries are read-only too
+        result.checks["lemma2_rate"] = None
+    row = result.checks["lemma3_coverage"].by_n[0]
+    assert isinstance(row, L3.CoverageBlock) and not isinstance(row, L3.ContrastBlock)
+    with pytest.raises(TypeError):
+        row.by_cov_type["sandwich"] = None
+    assert result.passed == all(r.passed for r in result.checks.values())
+
+
+def test_result_to_dict_is_the_json_of_verify_json(tiny):
+    """to_dict() is plain JSON data (dicts, lists, numbers, strings, bools, None) and survives a
+    round trip through the file format; the keys the report reads are there."""
+    _, result, _ = tiny
+    data = result.to_dict()
+    assert json.loads(json.dumps(to_jsonable(data), allow_nan=False)) == to_jsonable(data)
+
+    def plain(x):
+        if isinstance(x, dict):
+            return all(isinstance(k, str) and plain(v) for k, v in x.items())
+        if isinstance(x, list):
+            return all(plain(v) for v in x)
+        return x is None or isinstance(x, (bool, int, float, str))
+
+    assert plain(data["checks"])
+    c = data["checks"]
+    assert {"slope", "slope_se", "slope_n_ge_1000", "by_n"} <= set(c["lemma2_rate"])
+    assert {"n", "coverage", "coverage_tolerance", "sd_ratio", "level", "by_n", "contrast"} <= set(c["lemma3_coverage"])
+    assert c["lemma3_coverage"]["contrast"] is None  # TINY has no contrast
+    assert set(c["lemma3_coverage"]["by_n"][0]["by_cov_type"]) == {"sandwich", "hc0", "fisher"}
+    assert "beta" not in c["lemma3_coverage"]["by_n"][0]  # the report tells the contrast by it
+    assert {"by_beta", "natural_gradient", "emps_normalized_step", "truth_n"} <= set(c["theorem1_emps"])
+    assert set(c["theorem2_laplace"]["by_order"][0]["variants"]) == set(T2.VARIANTS)
+    assert {"by_n", "population_to_fixed_point", "band_theta1", "eta_optimum"} <= set(c["monotone_improvement"])
+
+
+def test_verify_markdown_and_figures_from_the_data(tiny):
+    from wlps.verify_report import verify_figures, verify_markdown
+
+    _, result, _ = tiny
+    data = json.loads(json.dumps(to_jsonable(result.to_dict())))
+    md = verify_markdown(data)
+    for name in V.CHECKS:
+        assert f"| {name} |" in md and f"## {name}" in md
+    assert set(verify_figures(data)) == {"verify_rate.png", "verify_coverage.png", "verify_emps.png",
+                                         "verify_laplace.png", "verify_monotone.png"}
+
+
+def test_verify_report_imports_matplotlib_only_when_drawing():
+    code = "import sys, wlps.verify_report; print('matplotlib' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+# ------------------------------------------------------------------------ the configs
+def test_config_round_trips_through_its_flat_dict():
+    cfg = V.VerifyConfig.quick(seed=3)
+    flat = cfg.to_dict()
+    assert V.VerifyConfig.from_dict(flat) == cfg
+    # JSON turns tuples into lists; the configs store tuples again (hashable, immutable)
+    back = V.VerifyConfig.from_dict(json.loads(json.dumps(flat)))
+    assert back == cfg and hash(back) == hash(cfg)
+    assert cfg.replace(seed=4).setting.seed == 4 and cfg.setting.seed == 3
+    assert V.VerifyConfig.default().to_dict() == V.VerifyConfig().to_dict()
+    with pytest.raises(FrozenInstanceError):
+        cfg.setting.seed = 1
+    with pytest.raises(FrozenInstanceError):
+        cfg.lemma2_rate = L2.Lemma2Config()
+
+
+def test_config_rejects_unknown_keys_and_wrong_parts():
+    with pytest.raises(ParameterTypeError, match="unexpected keyword argument 'rate_replication'.*Did you mean 'rate_replications'"):
+        V.VerifyConfig.from_dict({"rate_replication": 10})
+    with pytest.raises(ParameterTypeError, match="lemma2_rate must be a Lemma2Config"):
+        V.VerifyConfig(lemma2_rate={"rate_ns": (100, 200)})
+
+
+@pytest.mark.parametrize("cls, kwargs, match", [
+    (V.Setting, {"seed": -1}, "seed must be"),
+    (V.Setting, {"z": 0.0}, "z must be"),
+    (V.Setting, {"chunk_elements": 10}, "chunk_elements must be"),
+    (V.Lemma2Config, {"rate_ns": (5, 100)}, "rate_ns must be"),
+    (V.Lemma2Config, {"rate_ns": ()}, "rate_ns must hold at least one value"),
+    (V.Lemma3Config, {"coverage_level": 1.0}, "coverage_level must be"),
+    (V.Lemma3Config, {"coverage_extra_ns": (5,)}, "coverage_extra_ns must be"),
+    (V.Lemma3Config, {"coverage_contrast": (0.5,)}, "coverage_contrast must be"),
+    (V.Lemma3Config, {"coverage_contrast": (1.0, 6.0)}, "coverage_contrast beta must be"),
+    (V.Lemma3Config, {"sd_tolerance": 0.0}, "sd_tolerance must be"),
+    (V.Theorem1Config, {"emps_betas": (0.9,)}, "emps_betas must be"),
+    (V.Theorem1Config, {"emps_sequences": 1}, "emps_sequences must be"),
+    (V.Theorem2Config, {"laplace_grid": 5}, "laplace_grid must be"),
+    (V.Theorem2Config, {"laplace_scales": (-1.0,)}, "laplace_scales must be"),
+    (V.MonotoneConfig, {"monotone_start": (0.0, 0.3)}, "monotone_start must be"),
+    (V.MonotoneConfig, {"monotone_population_start": (0.0,)}, "monotone_population_start must be"),
+    (V.MonotoneConfig, {"monotone_iterations": 0}, "monotone_iterations must be"),
+])
+def test_each_check_config_validates_its_own_values(cls, kwargs, match):
+    with pytest.raises(ParameterError, match=match):
+        cls(**kwargs)
 
 
 @pytest.mark.parametrize("kwargs, match", [
@@ -211,7 +352,7 @@ def test_run_verify_structure_progress_and_determinism():
 ])
 def test_config_validation(kwargs, match):
     with pytest.raises(ParameterError, match=match):
-        V.VerifyConfig(**kwargs)
+        V.VerifyConfig.from_dict(kwargs)
 
 
 def test_run_verify_rejects_other_configs():

@@ -1,0 +1,265 @@
+r"""``monotone_improvement``: does the analytic :math:`\eta(\theta_t)` rise along WLPS iterations?
+
+Along WLPS iterations at large n, the share of improving steps and its standard error, and the
+population map :math:`\theta_{t+1} = \bar\theta(\theta_t)` beside it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..._validation import Interval, check
+from ...envs import lqg_truth
+from ...envs.lqg import LQGTask
+from ...search.batched import ChainSpec, run_lqg_chains
+from .shared import MAX_REPS, Record, Setting, check_lengths, check_stable, stream_index
+
+__all__ = ["MonotoneConfig", "MonotoneResult", "MonotoneRow", "PopulationRun", "improvement_band",
+           "population_map", "run"]
+
+NAME = "monotone_improvement"
+
+
+@dataclass(frozen=True)
+class MonotoneConfig:
+    """Sizes of ``monotone_improvement``.
+
+    Parameters
+    ----------
+    monotone_ns : tuple of int >= 10
+        Samples per iteration.
+    monotone_trials : int in [2, 10^6)
+        Independent chains per n.
+    monotone_iterations : int >= 1
+        Iterations of every chain.
+    monotone_start : (theta_0, theta_1)
+        Start of the chains (a stable policy).
+    monotone_population_start : (theta_0, theta_1)
+        Start of the untruncated population map run to its fixed point -K_beta (from the side
+        where it crosses the average-reward optimum).
+    monotone_population_iterations : int >= 1
+        Length of that run.
+    """
+
+    monotone_ns: tuple = (5000, 20000)
+    monotone_trials: int = 200
+    monotone_iterations: int = 100
+    monotone_start: tuple = (0.0, -0.3)
+    monotone_population_start: tuple = (0.0, -1.2)
+    monotone_population_iterations: int = 3000
+
+    def __post_init__(self):
+        object.__setattr__(self, "monotone_ns", check_lengths("monotone_ns", self.monotone_ns, 10))
+        check("monotone_trials", self.monotone_trials, Interval(2, MAX_REPS - 1, integer=True))
+        check("monotone_iterations", self.monotone_iterations, Interval(1, None, integer=True))
+        check("monotone_population_iterations", self.monotone_population_iterations,
+              Interval(1, None, integer=True))
+        for name in ("monotone_start", "monotone_population_start"):
+            object.__setattr__(self, name, check_stable(name, getattr(self, name)))
+
+
+@dataclass(frozen=True)
+class MonotoneRow(Record):
+    """The figures of one n (samples per iteration)."""
+
+    n: int
+    trials_used: int  #: chains that never stopped and stayed stable
+    trials_stopped: int
+    share_improving: float  #: mean over chains of the share of steps with eta(theta_t+1) > eta(theta_t)
+    share_improving_se: float
+    share_improving_first_quarter: float
+    share_improving_last_quarter: float
+    share_gain_part_improving: float  #: the same for the theta_1 part of eta alone
+    eta_start: float
+    eta_end_mean: float
+    eta_rise_mean: float
+    eta_rise_se: float
+    share_trials_eta_rose: float
+    eta_mean_path: tuple  #: mean eta(theta_t) over chains, per iteration
+    theta1_median_end: float
+    population_eta_path: tuple  #: eta along the population map with horizon n
+    population_theta1_end: float
+    population_share_improving: float
+    population_ok: bool  #: every population step outside the band improves
+    share_ok: bool
+    rise_ok: bool
+
+
+@dataclass(frozen=True)
+class PopulationRun(Record):
+    """The untruncated population map from ``monotone_population_start`` to its fixed point."""
+
+    start: tuple
+    iterations: int
+    theta1_end: float
+    fixed_point_theta1: float  #: -K_beta
+    share_improving: float
+    non_improving_steps: int
+    non_improving_all_inside_band: bool
+    first_non_improving_step: int | None
+    theta1_at_first_non_improving: float | None
+    eta_loss_inside_band: float
+    eta_end: float
+
+
+@dataclass(frozen=True)
+class MonotoneResult(Record):
+    """Outcome of ``monotone_improvement``: ``passed`` iff every row and the population run pass."""
+
+    passed: bool
+    criterion: str
+    start: tuple
+    iterations: int
+    eta_optimum: float  #: eta at the average-reward optimum
+    band_theta1: tuple  #: [-K_avg, -K_beta]
+    share_gain_with_n: float  #: share_improving at the largest n minus that at the smallest
+    share_gain_with_n_se: float
+    population_to_fixed_point: PopulationRun
+    by_n: tuple  #: of MonotoneRow
+
+
+def improvement_band(beta) -> tuple[float, float]:
+    """``(-K_avg, -K_beta)`` sorted: where WLPS's fixed point and eta's maximiser disagree."""
+    k_beta = -float(lqg_truth.optimal_params(beta)[1])
+    k_avg = float(lqg_truth.average_reward_gain())
+    lo, hi = sorted((-k_avg, -k_beta))
+    return lo, hi
+
+
+def population_map(start, beta, c, horizon, iterations):
+    r"""Iterates of :math:`\theta_{t+1} = \bar\theta(\theta_t)` (``wlps_root``) from ``start``, and their eta.
+
+    Returns ``(pop, eta)``: shape (iterations + 1, 2) and (iterations + 1,).
+    """
+    p = np.array([float(v) for v in start])
+    pop = [p]
+    for _ in range(iterations):
+        p = lqg_truth.wlps_root(p, beta, c, horizon=horizon)
+        pop.append(p)
+    pop = np.array(pop)
+    return pop, lqg_truth.stationary_reward(pop[:, 0], pop[:, 1], c)
+
+
+def _in_band(theta1, band):
+    """Whether each theta_1 lies in ``band = [lo, hi]`` (with a 1e-12 margin)."""
+    return (theta1 >= band[0] - 1e-12) & (theta1 <= band[1] + 1e-12)
+
+
+def run(setting: Setting, config: MonotoneConfig) -> MonotoneResult:
+    r"""Does the analytic :math:`\eta(\theta_t)` rise along WLPS iterations (§3, "monotonically")?
+
+    For each n in ``monotone_ns``, ``monotone_trials`` independent WLPS chains (Algorithm 1,
+    raw ``Q^beta``, state carried over, the fused kernel) run ``monotone_iterations``
+    iterations from ``monotone_start``; :math:`\eta(\theta_t)` is
+    ``lqg_truth.stationary_reward``. A step improves if :math:`\eta(\theta_{t+1}) > \eta(\theta_t)`.
+    Beside it, the *population* map :math:`\theta_{t+1} = \bar\theta(\theta_t)` (``wlps_root``
+    with horizon n), whose steps all improve except, possibly, between the discounted optimum
+    :math:`-K_\beta` and the average-reward optimum, where WLPS's fixed point is not
+    :math:`\eta`'s maximiser.
+
+    Returns
+    -------
+    MonotoneResult
+        ``passed`` iff for every n: the share of improving steps exceeds 1/2 by ``z`` SEs (SE
+        across chains), the mean :math:`\eta` of the last iterate exceeds that of the start by
+        ``z`` SEs, and every population step outside the band improves; and along the
+        untruncated population map from ``monotone_population_start`` to its fixed point, every
+        non-improving step lies inside the band.
+    """
+    beta, c = setting.beta, setting.reward_offset
+    task = LQGTask(reward_offset=float(c))
+    start = config.monotone_start
+    band = improvement_band(beta)
+    rows = []
+    ok = True
+    for j, n in enumerate(config.monotone_ns):
+        base = stream_index(NAME, j)
+        # the kernel draws a trial's noise for all iterations at once: bound the chunk's memory
+        chunk = max(2, min(256, 8 * setting.chunk_elements // (config.monotone_iterations * (2 * n + 1))))
+        rec = run_lqg_chains(task, [ChainSpec(start=start, orders=(1,))],
+                             trials=range(base, base + config.monotone_trials),
+                             n_iter=config.monotone_iterations, n_samples=n, beta=beta,
+                             seed=setting.seed, chunk_size=chunk)
+        theta = rec.theta[:, 0]
+        good = (rec.status[:, 0] == 0) & np.all((theta[..., 1] > -2) & (theta[..., 1] < 0), axis=1)
+        th = theta[good]
+        eta = lqg_truth.stationary_reward(th[..., 0], th[..., 1], c)
+        imp = np.diff(eta, axis=1) > 0
+        share_t = imp.mean(axis=1)
+        T = share_t.size
+        share, share_se = float(share_t.mean()), float(share_t.std(ddof=1) / math.sqrt(T))
+        eta_gain = lqg_truth.stationary_reward(np.zeros_like(th[..., 1]), th[..., 1], c)
+        imp_gain = np.diff(eta_gain, axis=1) > 0
+        d_eta = eta[:, -1] - eta[:, 0]
+        rise_se = float(d_eta.std(ddof=1) / math.sqrt(T))
+        # population map from the same start
+        pop, eta_pop = population_map(start, beta, c, n, config.monotone_iterations)
+        pop_imp = np.diff(eta_pop) > 0
+        outside = ~_in_band(pop[1:, 1], band)
+        pop_ok = bool(np.all(pop_imp | ~outside))
+        share_ok = share - 0.5 > setting.z * share_se
+        rise_ok = float(d_eta.mean()) > setting.z * rise_se
+        ok &= bool(share_ok and rise_ok and pop_ok)
+        quarter = max(1, imp.shape[1] // 4)
+        rows.append(MonotoneRow(
+            n=n,
+            trials_used=int(T),
+            trials_stopped=int((~good).sum()),
+            share_improving=share,
+            share_improving_se=share_se,
+            share_improving_first_quarter=float(imp[:, :quarter].mean()),
+            share_improving_last_quarter=float(imp[:, -quarter:].mean()),
+            share_gain_part_improving=float(imp_gain.mean()),
+            eta_start=float(eta[:, 0].mean()),
+            eta_end_mean=float(eta[:, -1].mean()),
+            eta_rise_mean=float(d_eta.mean()),
+            eta_rise_se=rise_se,
+            share_trials_eta_rose=float(np.mean(d_eta > 0)),
+            eta_mean_path=tuple(eta.mean(axis=0).tolist()),
+            theta1_median_end=float(np.median(th[:, -1, 1])),
+            population_eta_path=tuple(eta_pop.tolist()),
+            population_theta1_end=float(pop[-1, 1]),
+            population_share_improving=float(pop_imp.mean()),
+            population_ok=pop_ok,
+            share_ok=bool(share_ok),
+            rise_ok=bool(rise_ok),
+        ))
+    # the untruncated population map to its fixed point, crossing the average-reward optimum
+    pop, eta_pop = population_map(config.monotone_population_start, beta, c, None,
+                                  config.monotone_population_iterations)
+    d_pop = np.diff(eta_pop)
+    inside = _in_band(pop[1:, 1], band)
+    worse = d_pop <= 0
+    demo_ok = bool(np.all(~worse | inside))
+    ok &= demo_ok
+    first_bad = int(np.flatnonzero(worse)[0]) if worse.any() else None
+    demo = PopulationRun(
+        start=tuple(pop[0].tolist()),
+        iterations=config.monotone_population_iterations,
+        theta1_end=float(pop[-1, 1]),
+        fixed_point_theta1=float(lqg_truth.optimal_params(beta)[1]),
+        share_improving=float(np.mean(~worse)),
+        non_improving_steps=int(worse.sum()),
+        non_improving_all_inside_band=demo_ok,
+        first_non_improving_step=first_bad,
+        theta1_at_first_non_improving=None if first_bad is None else float(pop[first_bad, 1]),
+        eta_loss_inside_band=float(-d_pop[worse].sum()) if worse.any() else 0.0,
+        eta_end=float(eta_pop[-1]),
+    )
+    return MonotoneResult(
+        passed=bool(ok),
+        criterion=("for every n: share of improving steps > 1/2 by z SEs, mean eta rises from start to end "
+                   "by z SEs, and every population step outside [-K_avg, -K_beta] improves (also along the "
+                   "untruncated population map to its fixed point)"),
+        start=start,
+        iterations=config.monotone_iterations,
+        eta_optimum=float(lqg_truth.stationary_reward(0.0, -lqg_truth.average_reward_gain(), c)),
+        band_theta1=band,
+        share_gain_with_n=rows[-1].share_improving - rows[0].share_improving,
+        share_gain_with_n_se=math.hypot(rows[-1].share_improving_se, rows[0].share_improving_se),
+        population_to_fixed_point=demo,
+        by_n=tuple(rows),
+    )

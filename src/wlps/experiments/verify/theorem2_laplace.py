@@ -1,0 +1,335 @@
+r"""``theorem2_laplace``: the log marginal weighted likelihood (eq. 10) against its Laplace form.
+
+The marginal is integrated numerically and compared with :math:`L(\hat\theta) - (m/2)\ln n`
+(Theorem 2) and two variants, each against its closed-form limit.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import logsumexp
+
+from ..._validation import Interval, check
+from ...envs import lqg_truth
+from ...features.maps import poly_features
+from ...linalg import weighted_moments
+from ...returns import discounted_returns
+from .shared import MAX_REPS, Record, Setting, check_lengths, frozen_map, sequences, solve_sequences
+
+__all__ = ["OrderFigures", "Theorem2Config", "Theorem2Result", "VARIANTS", "VariantFigures",
+           "laplace_prediction", "log_integral", "log_integral_exact", "run"]
+
+NAME = "theorem2_laplace"
+#: The three differences: the paper's (``raw``), ln(sum Q) in the penalty, normalised weights.
+VARIANTS = ("raw", "sum_q", "normalized")
+
+
+@dataclass(frozen=True)
+class Theorem2Config:
+    """Sizes of ``theorem2_laplace``.
+
+    Parameters
+    ----------
+    laplace_ns : tuple of int >= 10
+        Sequence lengths n.
+    laplace_replications : int in [2, 10^6)
+        Independent sequences per length.
+    laplace_orders : tuple of int in {0, 1}
+        Polynomial orders (m = order + 1 <= 2: the marginal is integrated on a grid).
+    laplace_prior_sd : float > 0
+        The sd s of the N(0, s^2 I) prior.
+    laplace_grid : int in [11, 2001]
+        Grid points per axis.
+    laplace_grid_halfwidth : float >= 3
+        Grid half-width in posterior sds.
+    laplace_scales : tuple of float > 0
+        Reward offsets c of the closed-form scale comparison.
+    """
+
+    laplace_ns: tuple = (100, 200, 500, 1000, 2000, 5000, 10000)
+    laplace_replications: int = 200
+    laplace_orders: tuple = (0, 1)
+    laplace_prior_sd: float = 1.0
+    laplace_grid: int = 121
+    laplace_grid_halfwidth: float = 8.0
+    laplace_scales: tuple = (10.0, 100.0, 1000.0)
+
+    def __post_init__(self):
+        object.__setattr__(self, "laplace_ns", check_lengths("laplace_ns", self.laplace_ns, 10))
+        check("laplace_replications", self.laplace_replications, Interval(2, MAX_REPS - 1, integer=True))
+        orders = tuple(self.laplace_orders)
+        for k in orders:
+            check("laplace_orders", k, Interval(0, 1, integer=True),
+                  "Theorem 2 is integrated numerically for m = order + 1 <= 2.")
+        object.__setattr__(self, "laplace_orders", orders)
+        check("laplace_prior_sd", self.laplace_prior_sd, Interval(0.0, None, closed="neither"))
+        check("laplace_grid", self.laplace_grid, Interval(11, 2001, integer=True))
+        check("laplace_grid_halfwidth", self.laplace_grid_halfwidth, Interval(3.0, None))
+        scales = tuple(self.laplace_scales)
+        for c in scales:
+            check("laplace_scales", c, Interval(0.0, None, closed="neither"))
+        object.__setattr__(self, "laplace_scales", scales)
+
+
+@dataclass(frozen=True)
+class VariantFigures(Record):
+    """One variant of the difference ln Z - [L(theta_hat) - penalty], per n."""
+
+    difference: tuple  #: mean over replications
+    difference_se: tuple
+    difference_sd: tuple
+    prediction: tuple  #: closed-form limit at each n
+    limit: float  #: closed-form limit as n -> inf
+    matches_prediction: bool
+    change_last_decade: float
+    bounded: bool
+    range: float
+
+
+@dataclass(frozen=True)
+class OrderFigures(Record):
+    """The figures of one polynomial order."""
+
+    order: int
+    m: int
+    variants: Mapping  #: variant name -> VariantFigures
+    llf: tuple  #: mean L(theta_hat) per n
+    llf_per_n: tuple
+    llf_growth_exponent_last_decade: float
+    penalty_paper: tuple  #: (m/2) ln n
+    scale_limits: Mapping  #: reward offset (as text) -> {variant: limit}
+
+
+@dataclass(frozen=True)
+class Theorem2Result(Record):
+    """Outcome of ``theorem2_laplace``: ``passed`` iff (a)-(d) of :func:`run` hold."""
+
+    passed: bool
+    criterion: str
+    quadrature_max_error: float
+    quadrature_ok: bool  #: (a)
+    predictions_ok: bool  #: (b)
+    bounded_ok: bool  #: (c)
+    llf_growth_ok: bool  #: (d)
+    ns: tuple
+    replications: int
+    prior_sd: float
+    variants: tuple
+    by_order: tuple  #: of OrderFigures
+
+
+# ------------------------------------------------------------------ the integral
+def log_integral(H, th_hat, prior_sd, npts, halfwidth):
+    r"""``log int exp(-(theta-th)^T H (theta-th)/2) N(theta; 0, s^2 I) dtheta`` on a grid, batched.
+
+    The grid is laid out in whitened coordinates of the integrand's own curvature
+    (``H + I/s^2``) around its mode, ``halfwidth`` sds each way, so it resolves the peak at
+    any n; the integrand is evaluated exactly there and summed with log-sum-exp.
+    """
+    m = th_hat.shape[-1]
+    P = H + np.eye(m) / prior_sd**2
+    mode = np.linalg.solve(P, (H @ th_hat[..., None]))[..., 0]
+    # whitening C with C C^T = P^-1: C = L^-T for P = L L^T (a triangular solve, no inverse)
+    Lc = np.linalg.cholesky(P)
+    C = np.linalg.solve(np.swapaxes(Lc, -1, -2), np.broadcast_to(np.eye(m), P.shape))
+    t = np.linspace(-halfwidth, halfwidth, npts)
+    dt = t[1] - t[0]
+    T = np.stack(np.meshgrid(*([t] * m), indexing="ij"), axis=-1).reshape(-1, m)  # (K, m)
+    theta = mode[:, None, :] + np.einsum("bij,kj->bki", C, T)  # (B, K, m)
+    dev = theta - th_hat[:, None, :]
+    quad = np.sum((dev @ H) * dev, axis=-1)
+    log_prior = -0.5 * m * math.log(2 * math.pi * prior_sd**2) - 0.5 * np.sum(theta**2, axis=-1) / prior_sd**2
+    log_vol = m * math.log(dt) + np.log(np.abs(np.linalg.det(C)))
+    return logsumexp(-0.5 * quad + log_prior, axis=1) + log_vol
+
+
+def log_integral_exact(H, th_hat, prior_sd):
+    """Closed form of :func:`log_integral`: (m/2) ln 2 pi - ln|H|/2 + ln N(th; 0, s^2 I + H^-1)."""
+    m = th_hat.shape[-1]
+    # S = s^2 I + H^-1 = H^-1 (s^2 H + I): ln|S| = ln|s^2 H + I| - ln|H|, S^-1 = (s^2 H + I)^-1 H
+    T = prior_sd**2 * H + np.eye(m)
+    _, logdet_T = np.linalg.slogdet(T)
+    _, logdet_H = np.linalg.slogdet(H)
+    maha = np.einsum("bi,bi->b", th_hat, np.linalg.solve(T, (H @ th_hat[..., None]))[..., 0])
+    # (m/2) ln 2 pi - ln|H|/2 + ln N(th; 0, S); the 2 pi factors cancel
+    return -0.5 * logdet_H - 0.5 * (logdet_T - logdet_H) - 0.5 * maha
+
+
+def laplace_prediction(behaviour, beta, c, horizon, m, prior_sd, su2):
+    r"""Limit of the difference ln Z - [L(theta_hat) - (m/2) ln n] predicted from closed form.
+
+    With :math:`H \approx n M_n / \sigma^2`, :math:`M_n = \frac1n\sum_i E[Q_i\phi_i\phi_i^\top]`:
+    raw: :math:`(m/2)\ln 2\pi - \tfrac12\ln|M_n/\sigma^2| + \ln N(\bar\theta_n; 0, s^2 I)`;
+    ln(sum Q) and normalised weights: the same with :math:`M_n / E_n[Q]` in place of
+    :math:`M_n`.
+    """
+    mom = lqg_truth.expected_moments(behaviour, beta, c, horizon=horizon, sigma_u2=su2)
+    M = mom.q_phi_phi[:m, :m]
+    tbar = np.linalg.solve(M, mom.q_u_phi[:m])
+    log_prior = -0.5 * m * math.log(2 * math.pi * prior_sd**2) - 0.5 * float(tbar @ tbar) / prior_sd**2
+    raw = 0.5 * m * math.log(2 * math.pi) - 0.5 * np.linalg.slogdet(M / su2)[1] + log_prior
+    scaled = raw + 0.5 * m * math.log(M[0, 0])
+    return {"raw": float(raw), "sum_q": float(scaled), "normalized": float(scaled)}
+
+
+
+# ------------------------------------------------------------------------ the check
+def _differences(setting: Setting, config: Theorem2Config, j: int, n: int):
+    """Per order: the differences of every variant and L(theta_hat), one entry per replication."""
+    beta, su2 = setting.beta, lqg_truth.SIGMA_U2
+    s, npts, hw = config.laplace_prior_sd, config.laplace_grid, config.laplace_grid_halfwidth
+    diff = {k: {v: [] for v in VARIANTS} for k in config.laplace_orders}
+    llf = {k: [] for k in config.laplace_orders}
+    quad_err = 0.0
+    for X, U, R in sequences(setting, NAME, j, n, config.laplace_replications):
+        Q = discounted_returns(R, beta)
+        sumQ = Q.sum(axis=1)
+        for k in config.laplace_orders:
+            m = k + 1
+            Phi = poly_features(X, k)
+            for weights, kind in ((Q, "raw"), (n * Q / sumQ[:, None], "normalized")):
+                th = solve_sequences(Phi, U, weights)
+                G, h = weighted_moments(Phi, U, weights)
+                H = G / su2
+                # L(theta_hat): the policy part of eq. 6 at the maximum
+                rss = np.sum(weights * U**2, axis=1) - np.einsum("bi,bi->b", h, th)
+                L_hat = -0.5 * weights.sum(axis=1) * math.log(2 * math.pi * su2) - 0.5 * rss / su2
+                log_int = log_integral(H, th, s, npts, hw)  # ln Z - L(theta_hat)
+                quad_err = max(quad_err, float(np.max(np.abs(log_int - log_integral_exact(H, th, s)))))
+                if kind == "raw":
+                    diff[k]["raw"].append(log_int + 0.5 * m * math.log(n))
+                    diff[k]["sum_q"].append(log_int + 0.5 * m * np.log(sumQ))
+                    llf[k].append(L_hat)
+                else:
+                    diff[k]["normalized"].append(log_int + 0.5 * m * math.log(n))
+    cat = {k: {v: np.concatenate(d) for v, d in by_v.items()} for k, by_v in diff.items()}
+    return cat, {k: np.concatenate(v) for k, v in llf.items()}, quad_err
+
+
+def _mean_se_sd(d) -> tuple[float, float, float]:
+    sd = float(d.std(ddof=1))
+    return float(d.mean()), sd / math.sqrt(d.size), sd
+
+
+def run(setting: Setting, config: Theorem2Config) -> Theorem2Result:
+    r"""The log marginal weighted likelihood (eq. 10) against its Laplace form (Theorem 2).
+
+    For each order k (m = k + 1 <= 2), n and replication, with the N(0, s^2 I) prior,
+    :math:`\ln Z = \ln \int \prod_i \pi_\theta(u_i|x_i)^{w_i} p(\theta)\, d\theta` is integrated
+    numerically (a grid and log-sum-exp around the integrand's peak; the transition factors
+    of eq. 10 do not depend on theta or on the model and are left out of both sides). The
+    integrand is evaluated exactly through the weighted sufficient statistics
+    (:func:`wlps.linalg.weighted_moments`) at the estimate of :func:`wlps.linalg.weighted_solve`.
+    Three differences are reported:
+
+    - ``raw`` (the paper): :math:`D = \ln Z - [L(\hat\theta) - (m/2)\ln n]`, weights ``Q``;
+    - ``sum_q``: :math:`\ln Z - [L(\hat\theta) - (m/2)\ln \sum_i Q_i]`, weights ``Q``;
+    - ``normalized``: :math:`D` with weights :math:`n Q_i / \sum_j Q_j`.
+
+    ``pi^Q`` is extremely peaked: its curvature is :math:`\sum_i Q_i \phi_i\phi_i^\top/\sigma^2`,
+    of order :math:`\sum Q \approx n \bar Q` with :math:`\bar Q \approx 100\times` the reward,
+    not n. So the raw difference tends to a constant that contains
+    :math:`-(m/2)\ln \bar Q`: bounded in n for a fixed task, but not uniformly in the scale
+    of the rewards (c) or in 1/(1 - beta). ``prediction`` gives the closed-form limit of each
+    variant, and ``scale_limits`` its value for other reward offsets.
+
+    Returns
+    -------
+    Theorem2Result
+        ``passed`` iff (a) the grid matches the closed-form Gaussian integral (max error <
+        1e-6); (b) every variant's mean difference matches its prediction within ``z`` SEs +
+        an allowance 5 m / n for the O(1/n) terms of the expansion (Jensen gaps of
+        ln|H| and ln p(theta_hat), measured at about 3.5/n for m = 2); (c) every variant changes
+        over the last decade of n by less than 10 % of the penalty change (m/2) ln 10, i.e. it
+        stays bounded while L(theta_hat) grows; (d) ln|L| grows with slope in [0.9, 1.1]
+        against ln n over the last decade.
+
+    Weights
+    -------
+    The raw weighted likelihood treats ``Q_i`` as if they were frequency weights (row i
+    counted ``Q_i`` times); that is why its marginal concentrates at the rate of sum Q.
+    """
+    beta, c, su2 = setting.beta, setting.reward_offset, lqg_truth.SIGMA_U2
+    s = config.laplace_prior_sd
+    ns = config.laplace_ns
+    orders = config.laplace_orders
+    res = {k: {v: [] for v in VARIANTS} for k in orders}
+    llf = {k: [] for k in orders}
+    quad_err = 0.0
+    for j, n in enumerate(ns):
+        diff, L_, err = _differences(setting, config, j, n)
+        quad_err = max(quad_err, err)
+        for k in orders:
+            for v in VARIANTS:
+                res[k][v].append(_mean_se_sd(diff[k][v]))
+            llf[k].append(_mean_se_sd(L_[k])[:2])
+
+    by_order = []
+    ok_match, ok_bounded, ok_growth = True, True, True
+    i_last = len(ns) - 1
+    i_dec = int(np.argmin(np.abs(np.log(ns) - (math.log(ns[-1]) - math.log(10.0)))))
+    for k in orders:
+        m = k + 1
+        preds = [laplace_prediction(setting.behaviour, beta, c, n, m, s, su2) for n in ns]
+        limit = laplace_prediction(setting.behaviour, beta, c, None, m, s, su2)
+        scale = {f"{cc:g}": frozen_map(laplace_prediction(setting.behaviour, beta, cc, None, m, s, su2))
+                 for cc in config.laplace_scales}
+        variants = {}
+        for v in VARIANTS:
+            mean = np.array([r[0] for r in res[k][v]])
+            se = np.array([r[1] for r in res[k][v]])
+            pred = np.array([p[v] for p in preds])
+            allow = setting.z * se + 5.0 * m / np.asarray(ns, dtype=float)
+            match = bool(np.all(np.abs(mean - pred) <= allow))
+            change = float(mean[i_last] - mean[i_dec]) if i_dec != i_last else 0.0
+            bounded = bool(abs(change) < 0.1 * 0.5 * m * math.log(10.0)) if i_dec != i_last else True
+            ok_match &= match
+            ok_bounded &= bounded
+            variants[v] = VariantFigures(
+                difference=tuple(mean.tolist()),
+                difference_se=tuple(se.tolist()),
+                difference_sd=tuple(r[2] for r in res[k][v]),
+                prediction=tuple(pred.tolist()),
+                limit=limit[v],
+                matches_prediction=match,
+                change_last_decade=change,
+                bounded=bounded,
+                range=float(mean.max() - mean.min()),
+            )
+        Lm = np.array([r[0] for r in llf[k]])
+        if i_dec != i_last:
+            growth = float((math.log(-Lm[i_last]) - math.log(-Lm[i_dec])) / (math.log(ns[i_last]) - math.log(ns[i_dec])))
+            ok_growth &= bool(0.9 <= growth <= 1.1)
+        else:
+            growth = float("nan")
+        by_order.append(OrderFigures(
+            order=k,
+            m=m,
+            variants=frozen_map(variants),
+            llf=tuple(Lm.tolist()),
+            llf_per_n=tuple((Lm / np.asarray(ns)).tolist()),
+            llf_growth_exponent_last_decade=growth,
+            penalty_paper=tuple(0.5 * m * math.log(n) for n in ns),
+            scale_limits=frozen_map(scale),
+        ))
+    ok_quad = quad_err < 1e-6
+    return Theorem2Result(
+        passed=bool(ok_quad and ok_match and ok_bounded and ok_growth),
+        criterion=("(a) grid quadrature matches the closed-form Gaussian integral; (b) each difference "
+                   "matches its closed-form prediction within z SEs + 5m/n; (c) each changes over the last "
+                   "decade of n by < 10% of (m/2) ln 10; (d) ln|L| grows like n"),
+        quadrature_max_error=quad_err,
+        quadrature_ok=ok_quad,
+        predictions_ok=ok_match,
+        bounded_ok=ok_bounded,
+        llf_growth_ok=ok_growth,
+        ns=ns,
+        replications=config.laplace_replications,
+        prior_sd=s,
+        variants=VARIANTS,
+        by_order=tuple(by_order),
+    )
