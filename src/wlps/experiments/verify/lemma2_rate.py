@@ -12,11 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..._validation import Interval, ParameterError, check
+from ..._validation import ParameterError, check
 from ...envs import lqg_truth
 from ...features.maps import poly_features
 from ...returns import discounted_returns
-from .shared import MAX_REPS, Record, Setting, check_lengths, ols_slope, sequences, solve_sequences, vec
+from .shared import REPLICATIONS, Record, Setting, check_lengths, ols_slope, sequences, solve_sequences, vec
 
 __all__ = ["Lemma2Config", "Lemma2Result", "RateRow", "run"]
 
@@ -39,10 +39,10 @@ class Lemma2Config:
     rate_replications: int = 2000
 
     def __post_init__(self):
-        object.__setattr__(self, "rate_ns", check_lengths("rate_ns", self.rate_ns, 10))
+        object.__setattr__(self, "rate_ns", check_lengths("rate_ns", self.rate_ns))
         if len(self.rate_ns) < 2:
             raise ParameterError(f"rate_ns must hold at least two lengths for a slope; got {self.rate_ns!r}.")
-        check("rate_replications", self.rate_replications, Interval(2, MAX_REPS - 1, integer=True))
+        check("rate_replications", self.rate_replications, REPLICATIONS)
 
 
 @dataclass(frozen=True)

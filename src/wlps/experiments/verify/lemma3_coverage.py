@@ -21,7 +21,7 @@ from ...estimation import COV_TYPES, default_maxlags, replicate_sd, weighted_mle
 from ...features.maps import Polynomial
 from ...policies.linear_gaussian import LinearGaussianPolicy
 from ...returns import discounted_returns
-from .shared import MAX_REPS, Record, Setting, check_lengths, frozen_map, sequences, vec
+from .shared import LENGTH, REPLICATIONS, Record, Setting, check_lengths, frozen_map, sequences, vec
 
 __all__ = ["CovTypeFigures", "CoverageBlock", "ContrastBlock", "Lemma3Config", "Lemma3Result", "run"]
 
@@ -62,12 +62,12 @@ class Lemma3Config:
     coverage_contrast: tuple | None = (0.5, 6.0)
 
     def __post_init__(self):
-        check("coverage_n", self.coverage_n, Interval(10, None, integer=True))
+        check("coverage_n", self.coverage_n, LENGTH)
         extra = tuple(self.coverage_extra_ns)
         if extra:
-            check_lengths("coverage_extra_ns", extra, 10)
+            check_lengths("coverage_extra_ns", extra)
         object.__setattr__(self, "coverage_extra_ns", extra)
-        check("coverage_replications", self.coverage_replications, Interval(2, MAX_REPS - 1, integer=True))
+        check("coverage_replications", self.coverage_replications, REPLICATIONS)
         check("coverage_level", self.coverage_level, Interval(0.0, 1.0, closed="neither"))
         check("coverage_z", self.coverage_z, Interval(0.0, None, closed="neither"))
         check("sd_tolerance", self.sd_tolerance, Interval(0.0, None, closed="neither"))

@@ -15,7 +15,7 @@ from ..._validation import Interval, check
 from ...envs import lqg_truth
 from ...envs.lqg import LQGTask
 from ...search.batched import ChainSpec, run_lqg_chains
-from .shared import MAX_REPS, Record, Setting, check_lengths, check_stable, stream_index
+from .shared import REPLICATIONS, Record, Setting, check_lengths, check_stable, stream_index
 
 __all__ = ["MonotoneConfig", "MonotoneResult", "MonotoneRow", "PopulationRun", "improvement_band",
            "population_map", "run"]
@@ -52,8 +52,8 @@ class MonotoneConfig:
     monotone_population_iterations: int = 3000
 
     def __post_init__(self):
-        object.__setattr__(self, "monotone_ns", check_lengths("monotone_ns", self.monotone_ns, 10))
-        check("monotone_trials", self.monotone_trials, Interval(2, MAX_REPS - 1, integer=True))
+        object.__setattr__(self, "monotone_ns", check_lengths("monotone_ns", self.monotone_ns))
+        check("monotone_trials", self.monotone_trials, REPLICATIONS)
         check("monotone_iterations", self.monotone_iterations, Interval(1, None, integer=True))
         check("monotone_population_iterations", self.monotone_population_iterations,
               Interval(1, None, integer=True))

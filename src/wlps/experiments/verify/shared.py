@@ -22,7 +22,9 @@ from ...linalg import weighted_solve
 from ...search.batched import trial_noise
 
 __all__ = [
+    "LENGTH",
     "MAX_REPS",
+    "REPLICATIONS",
     "STREAMS",
     "Record",
     "Setting",
@@ -41,18 +43,22 @@ STREAMS = {"lemma2_rate": 1, "lemma3_coverage": 2, "theorem1_emps": 3, "theorem2
            "monotone_improvement": 5}
 #: Replications per setting are below this, so the streams of two settings never overlap.
 MAX_REPS = 1_000_000
+#: Replications of one setting: at least two (for a standard error), fewer than ``MAX_REPS``.
+REPLICATIONS = Interval(2, MAX_REPS - 1, integer=True)
+#: A sequence length n.
+LENGTH = Interval(10, None, integer=True)
 #: Rows per call of :func:`~wlps.linalg.weighted_solve` in :func:`solve_sequences`.
 SOLVE_ROWS = 1 << 17
 
 
 # ------------------------------------------------------------------------- validation
-def check_lengths(name: str, values, low: int) -> tuple:
-    """``values`` as a tuple of integers >= ``low``; at least one."""
+def check_lengths(name: str, values) -> tuple:
+    """``values`` as a tuple of sequence lengths (:data:`LENGTH`); at least one."""
     vals = tuple(values)
     if not vals:
         raise ParameterError(f"{name} must hold at least one value; got none.")
     for v in vals:
-        check(name, v, Interval(low, None, integer=True))
+        check(name, v, LENGTH)
     return vals
 
 
@@ -62,11 +68,6 @@ def check_stable(name: str, value, why: str = "") -> tuple:
     if len(vals) != 2 or not -2.0 < float(vals[1]) < 0.0:
         raise ParameterError(f"{name} must be (theta_0, theta_1) with -2 < theta_1 < 0{why}; got {value!r}.")
     return tuple(float(v) for v in vals)
-
-
-def _set(obj, name: str, value) -> None:
-    """Store a normalised value on a frozen dataclass inside its ``__post_init__``."""
-    object.__setattr__(obj, name, value)
 
 
 @dataclass(frozen=True)
@@ -103,7 +104,7 @@ class Setting:
         check("reward_offset", self.reward_offset, Interval(0.0, None, closed="neither"),
               "The weights must be positive; the paper's LQG needs c > 0 (e.g. 10).")
         check("beta", self.beta, Interval(0.0, 1.0, closed="left"))
-        _set(self, "behaviour", check_stable("behaviour", self.behaviour, " (a stable policy)"))
+        object.__setattr__(self, "behaviour", check_stable("behaviour", self.behaviour, " (a stable policy)"))
         check("z", self.z, Interval(0.0, None, closed="neither"))
         check("chunk_elements", self.chunk_elements, Interval(1000, None, integer=True))
 

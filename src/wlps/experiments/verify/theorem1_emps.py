@@ -15,7 +15,7 @@ from ...envs import lqg_truth
 from ...features.maps import poly_features
 from ...linalg import weighted_moments
 from ...returns import discounted_returns
-from .shared import MAX_REPS, Record, Setting, sequences, vec
+from .shared import LENGTH, REPLICATIONS, Record, Setting, sequences, vec
 
 __all__ = ["EmpsRow", "Theorem1Config", "Theorem1Result", "natural_gradient", "run"]
 
@@ -50,8 +50,8 @@ class Theorem1Config:
         if len(betas) < 2 or list(betas) != sorted(betas):
             raise ParameterError(f"emps_betas must be at least two increasing discounts; got {self.emps_betas!r}.")
         object.__setattr__(self, "emps_betas", tuple(float(b) for b in betas))
-        check("emps_n", self.emps_n, Interval(10, None, integer=True))
-        check("emps_sequences", self.emps_sequences, Interval(2, MAX_REPS - 1, integer=True))
+        check("emps_n", self.emps_n, LENGTH)
+        check("emps_sequences", self.emps_sequences, REPLICATIONS)
         check("emps_truth_n", self.emps_truth_n, Interval(1, None, integer=True))
 
 

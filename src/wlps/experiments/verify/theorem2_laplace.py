@@ -18,7 +18,7 @@ from ...envs import lqg_truth
 from ...features.maps import poly_features
 from ...linalg import weighted_moments
 from ...returns import discounted_returns
-from .shared import MAX_REPS, Record, Setting, check_lengths, frozen_map, sequences, solve_sequences
+from .shared import REPLICATIONS, Record, Setting, check_lengths, frozen_map, sequences, solve_sequences
 
 __all__ = ["OrderFigures", "Theorem2Config", "Theorem2Result", "VARIANTS", "VariantFigures",
            "laplace_prediction", "log_integral", "log_integral_exact", "run"]
@@ -59,8 +59,8 @@ class Theorem2Config:
     laplace_scales: tuple = (10.0, 100.0, 1000.0)
 
     def __post_init__(self):
-        object.__setattr__(self, "laplace_ns", check_lengths("laplace_ns", self.laplace_ns, 10))
-        check("laplace_replications", self.laplace_replications, Interval(2, MAX_REPS - 1, integer=True))
+        object.__setattr__(self, "laplace_ns", check_lengths("laplace_ns", self.laplace_ns))
+        check("laplace_replications", self.laplace_replications, REPLICATIONS)
         orders = tuple(self.laplace_orders)
         for k in orders:
             check("laplace_orders", k, Interval(0, 1, integer=True),
