@@ -2,37 +2,66 @@
 
 Ueno, Hayashi, Washio and Kawahara, "Weighted Likelihood Policy Search with Model Selection",
 NIPS 2012. Data flows one way: env -> rollout -> returns -> estimation -> selection -> search.
+
+The public names below are imported on first use (PEP 562): ``import wlps`` has no global side
+effect and imports neither scipy, matplotlib, numba nor joblib.
+
+>>> from wlps import WLPS, SelectingWLPS, LQGEnv, LinearGaussianPolicy, Polynomial
 """
+
+from typing import TYPE_CHECKING
+
+from ._lazy import attach
 
 __version__ = "0.1.0"
 
-from ._validation import (  # noqa: E402
-    InvalidWeightsError,
-    NonFiniteError,
-    ParameterError,
-    ParameterTypeError,
-    RankDeficientError,
-    ShapeError,
-    WlpsError,
-)
-from .estimation import WeightedFitResult, weighted_mle  # noqa: E402
-from .features import Identity, Polynomial  # noqa: E402
-from .policies import LinearGaussianPolicy  # noqa: E402
-from .returns import discounted_returns  # noqa: E402
+_EXPORTS = {
+    # search: Algorithms 1 and 2 and their relatives, on one ask/tell loop
+    ".search.base": ("PolicySearch", "SearchResult", "IterationRecord"),
+    ".search.wlps": ("WLPS", "DiscountedReturns"),
+    ".search.proximal": ("ProximalWLPS",),
+    ".search.selecting": ("SelectingWLPS", "compare_chains"),
+    ".search.emps": ("EMPS",),
+    # selection (eq. 12) and estimation (eq. 7, Lemma 3)
+    ".selection.select": ("select_model", "SelectionTable"),
+    ".selection.criteria": ("ic", "wll", "aic"),
+    ".estimation.mle": ("weighted_mle", "WeightedFitResult"),
+    ".linalg": ("weighted_solve",),
+    ".returns": ("discounted_returns",),
+    # models, features, environments, sampling
+    ".policies.linear_gaussian": ("LinearGaussianPolicy", "BoundPolicy"),
+    ".features.maps": ("FeatureMap", "Polynomial", "Identity", "poly_features"),
+    ".envs.lqg": ("LQGEnv", "LQGTask"),
+    ".rollout": ("Batch", "rollout", "LQGSampler"),
+    # errors
+    "._validation": ("WlpsError", "ParameterError", "ParameterTypeError", "ShapeError",
+                     "NonFiniteError", "InvalidWeightsError", "RankDeficientError"),
+}
 
-__all__ = [
-    "__version__",
-    "discounted_returns",
-    "weighted_mle",
-    "WeightedFitResult",
-    "LinearGaussianPolicy",
-    "Polynomial",
-    "Identity",
-    "WlpsError",
-    "ParameterError",
-    "ParameterTypeError",
-    "ShapeError",
-    "NonFiniteError",
-    "InvalidWeightsError",
-    "RankDeficientError",
-]
+__getattr__, __dir__, _names = attach(__name__, _EXPORTS)
+__all__ = ["__version__", *_names]
+
+if TYPE_CHECKING:  # what static tools and IDEs see; at run time __getattr__ imports on demand
+    from ._validation import (
+        InvalidWeightsError,
+        NonFiniteError,
+        ParameterError,
+        ParameterTypeError,
+        RankDeficientError,
+        ShapeError,
+        WlpsError,
+    )
+    from .envs.lqg import LQGEnv, LQGTask
+    from .estimation.mle import WeightedFitResult, weighted_mle
+    from .features.maps import FeatureMap, Identity, Polynomial, poly_features
+    from .linalg import weighted_solve
+    from .policies.linear_gaussian import BoundPolicy, LinearGaussianPolicy
+    from .returns import discounted_returns
+    from .rollout import Batch, LQGSampler, rollout
+    from .search.base import IterationRecord, PolicySearch, SearchResult
+    from .search.emps import EMPS
+    from .search.proximal import ProximalWLPS
+    from .search.selecting import SelectingWLPS, compare_chains
+    from .search.wlps import WLPS, DiscountedReturns
+    from .selection.criteria import aic, ic, wll
+    from .selection.select import SelectionTable, select_model

@@ -1,10 +1,28 @@
-"""Policy search: one ask/tell loop base; WLPS, EMPS and baselines as configurations of it."""
+"""Policy search: one ask/tell loop base; WLPS, EMPS and baselines as configurations of it.
 
-from .base import IterationRecord, PolicySearch, SearchResult
-from .emps import EMPS
-from .proximal import ProximalWLPS
-from .weightings import Advantages, ExponentialReturns, RankReturns, ShiftedReturns
-from .wlps import WLPS, DiscountedReturns
+Names are imported on first use (PEP 562), so importing this package costs nothing until a
+method is used (the weightings need scipy; the batched kernel needs numba).
+"""
 
-__all__ = ["PolicySearch", "IterationRecord", "SearchResult", "WLPS", "DiscountedReturns", "EMPS",
-           "ProximalWLPS", "Advantages", "ExponentialReturns", "RankReturns", "ShiftedReturns"]
+from typing import TYPE_CHECKING
+
+from .._lazy import attach
+
+_EXPORTS = {
+    ".base": ("PolicySearch", "IterationRecord", "SearchResult"),
+    ".wlps": ("WLPS", "DiscountedReturns"),
+    ".emps": ("EMPS",),
+    ".proximal": ("ProximalWLPS",),
+    ".selecting": ("SelectingWLPS", "compare_chains"),
+    ".weightings": ("Advantages", "ExponentialReturns", "RankReturns", "ShiftedReturns"),
+}
+
+__getattr__, __dir__, __all__ = attach(__name__, _EXPORTS)
+
+if TYPE_CHECKING:
+    from .base import IterationRecord, PolicySearch, SearchResult
+    from .emps import EMPS
+    from .proximal import ProximalWLPS
+    from .selecting import SelectingWLPS, compare_chains
+    from .weightings import Advantages, ExponentialReturns, RankReturns, ShiftedReturns
+    from .wlps import WLPS, DiscountedReturns

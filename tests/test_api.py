@@ -1,0 +1,91 @@
+"""The public API: every exported name resolves, and importing wlps has no heavy or global effect."""
+
+import importlib
+import json
+import subprocess
+import sys
+
+import pytest
+
+import wlps
+
+HEAVY = ("scipy", "matplotlib", "numba", "joblib")
+PACKAGES = ("wlps", "wlps.search", "wlps.estimation", "wlps.selection")
+
+
+def _fresh_import(code: str) -> dict:
+    """Run ``code`` in a new interpreter; return which heavy modules it imported and the
+    matplotlib backend setting it left behind."""
+    probe = (
+        "import json, sys\n" + code + "\n"
+        f"print(json.dumps({{'loaded': [m for m in {HEAVY!r} if m in sys.modules]}}))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_import_loads_no_heavy_dependency(package):
+    assert _fresh_import(f"import {package}")["loaded"] == []
+
+
+def test_cli_import_loads_no_heavy_dependency():
+    # what `wlps --help` pays for
+    assert _fresh_import("import wlps.cli; wlps.cli.build_parser()")["loaded"] == []
+
+
+def test_plotting_import_sets_no_backend():
+    code = ("import matplotlib\n"
+            "before = matplotlib.rcParams._get_backend_or_none()\n"
+            "import wlps.plotting\n"
+            "assert 'matplotlib.pyplot' not in sys.modules, 'plotting imported pyplot'\n"
+            "assert matplotlib.rcParams._get_backend_or_none() == before, 'plotting chose a backend'\n")
+    _fresh_import(code)
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_every_exported_name_resolves(package):
+    mod = importlib.import_module(package)
+    assert len(mod.__all__) == len(set(mod.__all__)), "duplicate names in __all__"
+    missing = []
+    for name in mod.__all__:
+        try:
+            getattr(mod, name)
+        except (AttributeError, ImportError) as e:
+            missing.append(f"{name}: {e}")
+    assert not missing, missing
+    assert set(mod.__all__) <= set(dir(mod))
+
+
+def test_paper_methods_at_top_level():
+    from wlps import (EMPS, WLPS, LQGEnv, LQGTask, ProximalWLPS, SelectingWLPS,  # noqa: F401
+                      compare_chains, select_model)
+    from wlps.search.wlps import WLPS as WLPS_
+
+    assert WLPS is WLPS_
+
+
+def test_private_helpers_stay_private():
+    public = set(wlps.__all__)
+    assert not any(n.startswith("_") and n != "__version__" for n in public)
+    for name in ("attach", "check", "Interval", "run_chunk", "trial_noise"):
+        assert name not in public
+
+
+def test_unknown_attribute_raises_attribute_error():
+    with pytest.raises(AttributeError, match="no attribute 'nosuch'"):
+        wlps.nosuch  # noqa: B018
+    # the fallback of `from package import submodule` still works
+    from wlps.search import batched  # noqa: F401
+
+
+def test_batched_run_leaves_numba_threads_alone():
+    # the kernel runs on the caller's threads; numba's process-wide thread count is never set
+    numba = pytest.importorskip("numba")
+    from wlps.envs.lqg import LQGTask
+    from wlps.search.batched import ChainSpec, run_lqg_chains
+
+    before = numba.get_num_threads()
+    run_lqg_chains(LQGTask(), [ChainSpec((0.0, -0.5), (1,))], trials=3, n_iter=2, n_samples=20,
+                   n_threads=1)
+    assert numba.get_num_threads() == before
