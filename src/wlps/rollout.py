@@ -299,7 +299,8 @@ class LQGEpisodeSampler(_LQGChain):
     @staticmethod
     def _fixed(model):
         if model.learn_variance:
-            raise ParameterError("model must be a fixed-variance, one-action LinearGaussianPolicy for the LQG.")
+            raise ParameterError("model must have a fixed variance for the episode sampler (its "
+                                 "variance is the action noise); use learn_variance=False.")
         return _one_action(model)
 
     def __call__(self, params):

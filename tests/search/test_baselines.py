@@ -292,9 +292,11 @@ def test_batched_form_reproduces_the_per_trial_class(name):
 
 
 def test_every_registered_method_is_benchmarked():
-    names = set(default_methods())
-    assert names == {m for m, e in METHODS.items()
-                     if e.requires is None or e.requires not in sys.modules or sys.modules[e.requires]}
+    import importlib.util
+
+    have = {m for m, e in METHODS.items() if e.requires is None or importlib.util.find_spec(e.requires)}
+    assert list(default_methods()) == [m for m in METHODS if m in have]
+    assert {"wlps", "wlps-paper", "rwr", "emps", "power", "gpomdp", "enac", "pgpe"} <= have
 
 
 def _one_iteration(method, z, x0=None):
@@ -409,13 +411,6 @@ def test_seeded_parameter_exploration_is_reproducible(cls):
     np.testing.assert_array_equal(once(1), once(2))
 
 
-def test_power_stops_on_non_positive_weights():
-    neg = LQGTask(reward_offset=-5.0)
-    s = PoWER(MODEL, [0.0, -0.5], rng=explore_rng(0), max_iter=3)
-    r = s.run(LQGEpisodeSampler(neg, MODEL, 200, 20, trial_rng(0, 0), action_noise=False))
-    assert r.stop_reason == "negative_weights"
-
-
 def test_rwr_weights_are_positive():
     s = RWR(MODEL, [0.0, -0.5], max_iter=3)
     r = s.run(LQGSampler(LQGTask(reward_offset=-50.0), MODEL, 200, trial_rng(0, 0)))
@@ -475,3 +470,29 @@ def test_batched_wlps_stops_where_the_per_trial_fit_refuses_negative_weights():
     out = run_batched(spec.make(np.array([[0.0, -0.5]]), None, 50), TASK, [289], n_iter=50)
     assert out["stopped"][0]
     np.testing.assert_allclose(out["path"][-1, 0], res.params, atol=1e-10)
+
+
+def test_batched_wlps_reports_why_a_trial_failed():
+    """Per trial: a fine fit, negative weights that leave the fit undefined, a singular design."""
+    from wlps.search.baselines._batched import BatchedWLPS
+
+    method = BatchedWLPS(MODEL, np.tile([0.0, -0.5], (3, 1)), DiscountedReturns(0.99, 0.0))
+    b = lqg_batch(seed=5)
+    X = np.stack([b.X[:, 0], b.X[:, 0], np.zeros(b.n)])
+    U = np.stack([b.U[:, 0], b.U[:, 0], b.U[:, 0]])
+    R = np.stack([b.rewards, b.rewards - 100.0, b.rewards])  # all weights < 0 in trial 1
+    ok = method.update(X, U, R, np.ones(3, bool))
+    assert list(ok) == [True, False, False]
+    assert list(method.reason) == ["", "negative_weights", "ill_conditioned"]
+    np.testing.assert_array_equal(method.params[1:], [[0.0, -0.5], [0.0, -0.5]])
+    # trial 0 is the per-trial WLPS update on the same batch
+    np.testing.assert_allclose(method.params[0], WLPS(MODEL, [0.0, -0.5]).tell(b).new_params, atol=1e-12)
+
+
+def test_a_failed_batched_update_is_the_per_trial_stop_reason_with_its_hint():
+    neg = LQGTask(reward_offset=-5.0)
+    s = PoWER(MODEL, [0.0, -0.5], rng=explore_rng(0), max_iter=3)
+    r = s.run(LQGEpisodeSampler(neg, MODEL, 200, 20, trial_rng(0, 0), action_noise=False))
+    assert r.stop_reason == "negative_weights" and r.n_iter == 1
+    assert "reward offset" in r.history[0].info["error"]
+    np.testing.assert_array_equal(r.params, [0.0, -0.5])

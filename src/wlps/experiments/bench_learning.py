@@ -34,6 +34,7 @@ from ..envs.lqg import LQGTask
 from ..features import Polynomial
 from ..policies import LinearGaussianPolicy
 from ..rollout import LQGEpisodeSampler, LQGSampler, lqg_episodes
+from ..search.baselines.registry import METHODS, Settings
 from ..search.batched import trial_noise, trial_rng
 from ..search.proximal import RECOMMENDED
 
@@ -67,8 +68,6 @@ class MethodSpec:
     episode_length: int = 20
 
     def _settings(self, n_iter):
-        from ..search.baselines.registry import Settings
-
         return Settings(self.beta, self.episode_length, n_iter, dict(self.hyper))
 
     def make(self, start, rngs, n_iter: int):
@@ -96,8 +95,6 @@ def default_methods(*, beta: float = 0.99, episode_length: int = 20, n: int = 20
     within 1 %, then min median |dtheta1|); docs/learning.md lists every setting tried. A method
     whose optional dependency is missing (CMA-ES without ``cma``) is left out.
     """
-    from ..search.baselines.registry import METHODS
-
     M = n // episode_length
     model = LinearGaussianPolicy(Polynomial(order=PROTOCOL["order"]), variance=variance)
     out = {}

@@ -33,7 +33,9 @@ def batched_weights(weighting, X, R, episodes: int = 1, truncated=None) -> np.nd
     from ..emps import EpisodeAverageReward, episode_average_rewards
 
     n = R.shape[1]
-    trunc = truncated if truncated is not None else (None if episodes == 1 else episode_flags(n, n // episodes))
+    trunc = truncated
+    if trunc is None and episodes > 1:
+        trunc = episode_flags(n, n // episodes)
     full = None if trunc is None else np.broadcast_to(trunc, R.shape)
     if isinstance(weighting, DiscountedReturns):
         return discounted_returns(R + weighting.offset, weighting.beta, truncated=full)
@@ -73,7 +75,8 @@ class BatchedWLPS(IterateState):
 
     def __init__(self, model, start, weighting, *, episodes: int = 1):
         if getattr(model, "learn_variance", False):
-            raise ParameterError("model must have a fixed variance for BatchedWLPS; use learn_variance=False.")
+            raise ParameterError("model must have a fixed variance for BatchedWLPS; "
+                                 "use learn_variance=False.")
         self._init_state(start)
         self.model, self.weighting, self.episodes = model, weighting, int(episodes)
 

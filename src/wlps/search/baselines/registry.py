@@ -128,7 +128,8 @@ def _wlps(weighting):
 
 register(RegisteredMethod(
     "wlps", "recommended: proximal weighted MLE on GAE advantages, averaged (ProximalWLPS)",
-    batched=lambda m, s, g, c: _ProximalProtocol(BatchedProximalWLPS(s, n_iter=c.n_iter, beta=c.beta, **c.hyper)),
+    batched=lambda m, s, g, c: _ProximalProtocol(
+        BatchedProximalWLPS(s, n_iter=c.n_iter, beta=c.beta, **c.hyper)),
     per_trial=lambda m, s, g, c: ProximalWLPS(m, s, beta=c.beta, max_iter=c.n_iter, **c.hyper),
     tuned=lambda M, H: dict(RECOMMENDED)))
 register(RegisteredMethod(
