@@ -8,10 +8,20 @@ it against the generic path.
 Nested polynomial models share one weighted Gram matrix: the order-k design is the leading
 block of the order-K one, whose entries are the Hankel moments ``M_p = sum_i w_i x_i^p``, and
 the weighted residual sum of squares is ``S_uu - theta^T b`` at the solution, so every
-candidate's weighted log-likelihood follows from 3K+2 sums.
+candidate's weighted log-likelihood follows from 3K+2 sums. The Cholesky factor of the order-k
+block is the leading block of the order-K factor, so one factorization serves every candidate.
+
+Where the time goes (default Figure 1, per trial of 2 chains x 200 x 200 samples): the rollout
+is a serial chain (x_{i+1} needs x_i through the order-5 Horner sum), so the chains of
+``LANE_TRIALS`` trials run as interleaved *lanes* whose dependencies overlap in the CPU; the
+moments keep their sums in registers for 3 <= K <= 5. Every lane still does exactly the
+floating-point operations of a lone chain, in the same order: the numbers are bit-identical
+to a chain-by-chain loop and do not depend on the grouping.
 
 Each chain is independent and consumes only its trial's noise, so results do not depend on
-chunking or on the number of threads (``prange`` over trials).
+chunking or on the number of threads. Every function is compiled without the GIL and without
+numba's ``parallel`` machinery (whose thread pool is process-global and whose cached code is
+slower to load): the caller runs blocks of trials on its own threads.
 """
 
 from __future__ import annotations
@@ -36,59 +46,16 @@ PIVOT_TOL = 1e-12  # relative Cholesky pivot of the unit-diagonal Gram: cond ~> 
 
 
 @numba.njit(cache=True, nogil=True)
-def _solve_order(M, b, k, theta_out):
-    """Solve the scaled (k+1)x(k+1) Hankel system; return min relative pivot (<=0: singular)."""
-    p = k + 1
-    d = np.empty(p)
-    for a in range(p):
-        if not M[2 * a] > 0.0:
-            return -1.0
-        d[a] = math.sqrt(M[2 * a])
-    L = np.zeros((p, p))
-    minpiv = 1.0
-    for i in range(p):
-        for j in range(i + 1):
-            s = M[i + j] / (d[i] * d[j])
-            for q in range(j):
-                s -= L[i, q] * L[j, q]
-            if i == j:
-                if not s > PIVOT_TOL:
-                    return -1.0
-                if s < minpiv:
-                    minpiv = s
-                L[i, i] = math.sqrt(s)
-            else:
-                L[i, j] = s / L[j, j]
-    y = np.empty(p)
-    for i in range(p):
-        s = b[i] / d[i]
-        for q in range(i):
-            s -= L[i, q] * y[q]
-        y[i] = s / L[i, i]
-    for i in range(p - 1, -1, -1):
-        s = y[i]
-        for q in range(i + 1, p):
-            s -= L[q, i] * y[q]
-        y[i] = s / L[i, i]
-    for i in range(p):
-        theta_out[i] = y[i] / d[i]
-    return minpiv
-
-
-@numba.njit(cache=True, nogil=True)
-def _solve_order_lu(M, b, k, theta_out):
+def _solve_order_lu(M, b, k, theta_out, d, A, y):
     """Root of the (k+1)x(k+1) system whatever the sign of the weights (partial pivoting on the
     matrix scaled by sqrt|diag|); return the smallest |pivot| relative to the largest (<=0:
     singular)."""
     p = k + 1
-    d = np.empty(p)
     for a in range(p):
         v = abs(M[2 * a])
         if not v > 0.0:
             return -1.0
         d[a] = math.sqrt(v)
-    A = np.empty((p, p))
-    y = np.empty(p)
     for i in range(p):
         y[i] = b[i] / d[i]
         for j in range(p):
@@ -134,48 +101,215 @@ def _solve_order_lu(M, b, k, theta_out):
 
 
 @numba.njit(cache=True, nogil=True)
-def _run_trial(
+def _moments(w, x, u, K, M, bb):
+    """Weighted Hankel moments ``M_p = sum_i w_i x_i^p`` (p <= 2K), ``b_p = sum_i w_i u_i x_i^p``
+    (p <= K); returns ``sum_i w_i u_i^2``. Sums run over i in order (the result is bit-exact)."""
+    for p in range(2 * K + 1):
+        M[p] = 0.0
+    for p in range(K + 1):
+        bb[p] = 0.0
+    suu = 0.0
+    for i in range(w.shape[0]):
+        wi = w[i]
+        xi = x[i]
+        wu = wi * u[i]
+        suu += wu * u[i]
+        xp = 1.0
+        for p in range(K + 1):
+            M[p] += wi * xp
+            bb[p] += wu * xp
+            xp *= xi
+        for p in range(K + 1, 2 * K + 1):
+            M[p] += wi * xp
+            xp *= xi
+    return suu
+
+
+@numba.njit(cache=True, nogil=True)
+def _moments_upto5(w, x, u, K, M, bb):
+    """:func:`_moments` for 3 <= K <= 5 with every sum in a register (about twice as fast): the
+    same operations in the same order, plus the moments up to order 5 that K < 5 ignores."""
+    m0 = m1 = m2 = m3 = m4 = m5 = m6 = m7 = m8 = m9 = m10 = 0.0
+    b0 = b1 = b2 = b3 = b4 = b5 = 0.0
+    suu = 0.0
+    for i in range(w.shape[0]):
+        wi = w[i]
+        xi = x[i]
+        wu = wi * u[i]
+        suu += wu * u[i]
+        xp = 1.0
+        m0 += wi * xp
+        b0 += wu * xp
+        xp *= xi
+        m1 += wi * xp
+        b1 += wu * xp
+        xp *= xi
+        m2 += wi * xp
+        b2 += wu * xp
+        xp *= xi
+        m3 += wi * xp
+        b3 += wu * xp
+        xp *= xi
+        m4 += wi * xp
+        b4 += wu * xp
+        xp *= xi
+        m5 += wi * xp
+        b5 += wu * xp
+        xp *= xi
+        m6 += wi * xp
+        xp *= xi
+        m7 += wi * xp
+        xp *= xi
+        m8 += wi * xp
+        xp *= xi
+        m9 += wi * xp
+        xp *= xi
+        m10 += wi * xp
+    mm = (m0, m1, m2, m3, m4, m5, m6, m7, m8, m9, m10)
+    bs = (b0, b1, b2, b3, b4, b5)
+    for p in range(2 * K + 1):
+        M[p] = mm[p]
+    for p in range(K + 1):
+        bb[p] = bs[p]
+    return suu
+
+
+@numba.njit(cache=True, nogil=True)
+def _cholesky_nested(M, kmax, d, L):
+    """Cholesky factor of the scaled Hankel Gram of order ``kmax``, row by row.
+
+    Row i of the factor uses only rows <= i, so the order-k factor of every nested model is the
+    leading block: one factorization serves all candidates, with the same numbers as a separate
+    factorization per order. Returns the largest order k whose leading block is
+    positive definite (every pivot above PIVOT_TOL; -1 if none).
+    """
+    for i in range(kmax + 1):
+        if not M[2 * i] > 0.0:
+            return i - 1
+        d[i] = math.sqrt(M[2 * i])
+        for j in range(i + 1):
+            s = M[i + j] / (d[i] * d[j])
+            for q in range(j):
+                s -= L[i, q] * L[j, q]
+            if i == j:
+                if not s > PIVOT_TOL:
+                    return i - 1
+                L[i, i] = math.sqrt(s)
+            else:
+                L[i, j] = s / L[j, j]
+    return kmax
+
+
+@numba.njit(cache=True, nogil=True)
+def _forward_nested(L, d, b, kok, yf):
+    """Forward substitution ``L yf = b / d`` up to order ``kok`` (a prefix of every order's)."""
+    for i in range(kok + 1):
+        s = b[i] / d[i]
+        for q in range(i):
+            s -= L[i, q] * yf[q]
+        yf[i] = s / L[i, i]
+
+
+@numba.njit(cache=True, nogil=True)
+def _back_nested(L, d, yf, k, y, theta_out):
+    """Back substitution of the order-k model from the shared forward solution."""
+    for i in range(k + 1):
+        y[i] = yf[i]
+    for i in range(k, -1, -1):
+        s = y[i]
+        for q in range(i + 1, k + 1):
+            s -= L[q, i] * y[q]
+        y[i] = s / L[i, i]
+    for i in range(k + 1):
+        theta_out[i] = y[i] / d[i]
+
+
+@numba.njit(cache=True, nogil=True)
+def _run_block(
     z, theta0, cand, crit, n, beta, c, sigma_u, sigma_w, init_mean, init_sd, carry,
     reset_bound, action_bound, div_bound, neg_mode, ln_n,
     theta_hist, chosen, wll, qsum, rmean, qmin, nreset, nfail, status, stop_iter,
 ):
+    """Every chain of every trial of the block, as interleaved lanes.
+
+    A lane is one (trial, chain). The rollouts and the Q recursions of all lanes advance one
+    sample at a time together: each lane's serial dependency (x_{i+1} on x_i, Q_i on Q_{i+1})
+    is long, and independent lanes overlap in the CPU. Every lane does exactly the operations
+    of a lone chain, in the same order, so the numbers do not depend on the grouping.
+    """
+    n_trials = z.shape[0]
     n_chains = theta0.shape[0]
+    nl = n_trials * n_chains
     P = theta0.shape[1]
     K = P - 1
-    n_iter = z.shape[0]
+    n_iter = z.shape[1]
     sigma2 = sigma_u * sigma_u
-    X = np.empty(n)
-    U = np.empty(n)
-    R = np.empty(n)
+    X = np.empty((nl, n))
+    U = np.empty((nl, n))
+    R = np.empty((nl, n))
     M = np.empty(2 * K + 1)
     bb = np.empty(K + 1)
     th = np.empty(P)
-    cur = np.empty(P)
+    cur = np.empty((nl, P))
     best = np.empty(P)
-    for ch in range(n_chains):
+    sd = np.empty(P)  # scratch of the solves
+    sA = np.empty((P, P))
+    sy = np.empty(P)
+    yf = np.empty(P)
+    order = np.empty(nl, dtype=np.int64)
+    kc = np.empty(nl, dtype=np.int64)  # largest candidate order of the lane's chain
+    alive = np.empty(nl, dtype=np.bool_)
+    running = np.empty(nl, dtype=np.bool_)
+    xs = np.empty(nl)  # the state of each lane (carried over between iterations)
+    resets = np.empty(nl, dtype=np.int64)
+    rs = np.empty(nl)
+    qv = np.empty(nl)
+    qm = np.empty(nl)
+    ltr = np.empty(nl, dtype=np.int64)  # the trial and chain of each lane (no division in loops)
+    lch = np.empty(nl, dtype=np.int64)
+    for l in range(nl):
+        ltr[l] = l // n_chains
+        lch[l] = l - ltr[l] * n_chains
+    for l in range(nl):
+        tr = ltr[l]
+        ch = lch[l]
         for j in range(P):
-            cur[j] = theta0[ch, j]
-            theta_hist[ch, 0, j] = cur[j]
-        order = K
-        while order > 0 and cur[order] == 0.0:
-            order -= 1
-        x_carry = 0.0
-        for t in range(n_iter):
-            zt = z[t]
-            if carry and t > 0:
-                x = x_carry
-            else:
-                x = init_mean + init_sd * zt[0]
-            resets = 0
-            bad = False
-            rs = 0.0
-            for i in range(n):
-                mu = cur[order]
-                for j in range(order - 1, -1, -1):
-                    mu = mu * x + cur[j]
-                u = mu + sigma_u * zt[1 + i]
-                X[i] = x
-                U[i] = u
+            cur[l, j] = theta0[ch, j]
+            theta_hist[tr, ch, 0, j] = cur[l, j]
+        o = K
+        while o > 0 and cur[l, o] == 0.0:
+            o -= 1
+        order[l] = o
+        k_ = K
+        while k_ > 0 and not cand[ch, k_]:
+            k_ -= 1
+        kc[l] = k_
+        alive[l] = True
+        xs[l] = 0.0
+    n_alive = nl
+    for t in range(n_iter):
+        if n_alive == 0:
+            break
+        for l in range(nl):
+            tr = ltr[l]
+            running[l] = alive[l]
+            if not (carry and t > 0):
+                xs[l] = init_mean + init_sd * z[tr, t, 0]
+            resets[l] = 0
+            rs[l] = 0.0
+        for i in range(n):
+            for l in range(nl):
+                if not running[l]:
+                    continue
+                tr = ltr[l]
+                x = xs[l]
+                o = order[l]
+                mu = cur[l, o]
+                for j in range(o - 1, -1, -1):
+                    mu = mu * x + cur[l, j]
+                u = mu + sigma_u * z[tr, t, 1 + i]
+                X[l, i] = x
+                U[l, i] = u
                 ua = u  # the applied action (saturated when an action bound is set)
                 if action_bound > 0.0:
                     if ua > action_bound:
@@ -183,74 +317,81 @@ def _run_trial(
                     elif ua < -action_bound:
                         ua = -action_bound
                 r = c - x * x - ua * ua
-                R[i] = r
-                rs += r
-                zw = zt[1 + n + i]
+                R[l, i] = r
+                rs[l] += r
+                zw = z[tr, t, 1 + n + i]
                 xn = x + ua + sigma_w * zw
                 if reset_bound > 0.0 and abs(xn) > reset_bound:
                     xn = zw
-                    resets += 1
+                    resets[l] += 1
                 if not abs(xn) <= div_bound:
-                    bad = True
-                    break
-                x = xn
-            if bad:
-                status[ch] = 1
-                stop_iter[ch] = t
-                break
-            x_carry = x
-            # Q_i = r_i + beta Q_{i+1}, reusing R in place
-            q = 0.0
-            qm = np.inf
-            for i in range(n - 1, -1, -1):
-                q = R[i] + beta * q
-                R[i] = q
-                if q < qm:
-                    qm = q
-            nreset[ch, t] = resets
-            rmean[ch, t] = rs / n
-            qmin[ch, t] = qm
-            if not (qm >= 0.0 or neg_mode > 0):
-                status[ch] = 2
-                stop_iter[ch] = t
-                break
-            for p in range(2 * K + 1):
-                M[p] = 0.0
-            for p in range(K + 1):
-                bb[p] = 0.0
-            suu = 0.0
-            for i in range(n):
-                w = R[i]
-                xi = X[i]
-                wu = w * U[i]
-                suu += wu * U[i]
-                xp = 1.0
-                for p in range(K + 1):
-                    M[p] += w * xp
-                    bb[p] += wu * xp
-                    xp *= xi
-                for p in range(K + 1, 2 * K + 1):
-                    M[p] += w * xp
-                    xp *= xi
+                    running[l] = False
+                    continue
+                xs[l] = xn
+        # Q_i = r_i + beta Q_{i+1}, reusing R in place
+        for l in range(nl):
+            qv[l] = 0.0
+            qm[l] = np.inf
+        for i in range(n - 1, -1, -1):
+            for l in range(nl):
+                if running[l]:
+                    q = R[l, i] + beta * qv[l]
+                    qv[l] = q
+                    R[l, i] = q
+                    if q < qm[l]:
+                        qm[l] = q
+        for l in range(nl):
+            if not alive[l]:
+                continue
+            tr = ltr[l]
+            ch = lch[l]
+            if not running[l]:  # diverged in this rollout
+                status[tr, ch] = 1
+                stop_iter[tr, ch] = t
+                alive[l] = False
+                n_alive -= 1
+                continue
+            nreset[tr, ch, t] = resets[l]
+            rmean[tr, ch, t] = rs[l] / n
+            qmin[tr, ch, t] = qm[l]
+            if not (qm[l] >= 0.0 or neg_mode > 0):
+                status[tr, ch] = 2
+                stop_iter[tr, ch] = t
+                alive[l] = False
+                n_alive -= 1
+                continue
+            kl = kc[l]
+            if 3 <= kl <= 5:
+                suu = _moments_upto5(R[l], X[l], U[l], kl, M, bb)
+            else:
+                suu = _moments(R[l], X[l], U[l], kl, M, bb)
             qs = M[0]
-            qsum[ch, t] = qs
+            qsum[tr, ch, t] = qs
             if not qs > 0.0:
-                status[ch] = 2
-                stop_iter[ch] = t
-                break
+                status[tr, ch] = 2
+                stop_iter[tr, ch] = t
+                alive[l] = False
+                n_alive -= 1
+                continue
+            lu = neg_mode == 2 and qm[l] < 0.0
+            if not lu:
+                kok = _cholesky_nested(M, kl, sd, sA)
+                _forward_nested(sA, sd, bb, kok, yf)
             best_score = -np.inf
             best_k = -1
-            for k in range(K + 1):
+            for k in range(kl + 1):
                 if not cand[ch, k]:
                     continue
-                if neg_mode == 2 and qm < 0.0:
-                    piv = _solve_order_lu(M, bb, k, th)
+                if lu:
+                    ok = _solve_order_lu(M, bb, k, th, sd, sA, sy) > 0.0
                 else:
-                    piv = _solve_order(M, bb, k, th)
-                if piv <= 0.0:
+                    ok = k <= kok
+                    if ok:
+                        _back_nested(sA, sd, yf, k, sy, th)
+                if not ok:
                     # no maximiser of this candidate's weighted likelihood on this sample: it
                     # cannot be selected this iteration
-                    nfail[ch, t] += 1
+                    nfail[tr, ch, t] += 1
                     continue
                 rss = suu
                 for j in range(k + 1):
@@ -258,7 +399,7 @@ def _run_trial(
                 if rss < 0.0:
                     rss = 0.0
                 ll = -0.5 * (qs * (_LOG_2PI + math.log(sigma2)) + rss / sigma2)
-                wll[ch, t, k] = ll
+                wll[tr, ch, t, k] = ll
                 m = k + 1
                 if crit[ch] == CRIT_IC_RAW:
                     score = ll - 0.5 * m * ln_n
@@ -273,37 +414,48 @@ def _run_trial(
                         best[j] = th[j] if j <= k else 0.0
             if best_k < 0:
                 # with negative weights a singular Gram means the weighted likelihood is unbounded
-                status[ch] = 2 if qm < 0.0 else 3
-                stop_iter[ch] = t
-                break
-            chosen[ch, t] = best_k
-            order = best_k
+                status[tr, ch] = 2 if qm[l] < 0.0 else 3
+                stop_iter[tr, ch] = t
+                alive[l] = False
+                n_alive -= 1
+                continue
+            chosen[tr, ch, t] = best_k
+            order[l] = best_k
             for j in range(P):
-                cur[j] = best[j]
-                theta_hist[ch, t + 1, j] = cur[j]
-        if status[ch] != 0:
+                cur[l, j] = best[j]
+                theta_hist[tr, ch, t + 1, j] = best[j]
+    for l in range(nl):
+        tr = ltr[l]
+        ch = lch[l]
+        if status[tr, ch] != 0:
             # freeze the history at the last valid parameters
-            for tt in range(stop_iter[ch] + 1, n_iter + 1):
+            for tt in range(stop_iter[tr, ch] + 1, n_iter + 1):
                 for j in range(P):
-                    theta_hist[ch, tt, j] = cur[j]
+                    theta_hist[tr, ch, tt, j] = cur[l, j]
 
 
-@numba.njit(cache=True, nogil=True, parallel=True)
+#: Trials whose chains run as interleaved lanes of one :func:`_run_block` call.
+LANE_TRIALS = 2
+
+
+@numba.njit(cache=True, nogil=True)
 def run_chunk(
     z, theta0, cand, crit, n, beta, c, sigma_u, sigma_w, init_mean, init_sd, carry,
     reset_bound, action_bound, div_bound, neg_mode,
     theta_hist, chosen, wll, qsum, rmean, qmin, nreset, nfail, status, stop_iter,
 ):
-    """Run every chain of every trial in the chunk.
+    """Run every chain of every trial in the chunk, LANE_TRIALS trials at a time.
 
     z: (T, I, 2n+1) noise; theta0: (C, K+1) start of each chain; cand: (C, K+1) bool candidate
     orders of each chain; crit: (C,) criterion codes. Outputs lead with the trial axis T.
     """
     ln_n = math.log(n)
-    for b in numba.prange(z.shape[0]):
-        _run_trial(
-            z[b], theta0, cand, crit, n, beta, c, sigma_u, sigma_w, init_mean, init_sd, carry,
+    T = z.shape[0]
+    for b0 in range(0, T, LANE_TRIALS):
+        b1 = min(b0 + LANE_TRIALS, T)
+        _run_block(
+            z[b0:b1], theta0, cand, crit, n, beta, c, sigma_u, sigma_w, init_mean, init_sd, carry,
             reset_bound, action_bound, div_bound, neg_mode, ln_n,
-            theta_hist[b], chosen[b], wll[b], qsum[b], rmean[b], qmin[b], nreset[b], nfail[b],
-            status[b], stop_iter[b],
+            theta_hist[b0:b1], chosen[b0:b1], wll[b0:b1], qsum[b0:b1], rmean[b0:b1],
+            qmin[b0:b1], nreset[b0:b1], nfail[b0:b1], status[b0:b1], stop_iter[b0:b1],
         )

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -31,6 +32,10 @@ CRITERIA = {
 
 
 NEGATIVE_WEIGHTS = {"stop": _fused.NEG_STOP, "allow": _fused.NEG_ALLOW, "solve": _fused.NEG_SOLVE}
+
+#: Trials per kernel call, run as one group of interleaved lanes: their noise (2 x 200 x 401
+#: doubles at the defaults, 1.3 MiB) stays in cache from draw to use. Results do not depend on it.
+_BLOCK = _fused.LANE_TRIALS
 
 
 def trial_rng(seed: int, index: int) -> np.random.Generator:
@@ -149,6 +154,11 @@ def run_lqg_chains(
         root of eq. 7 whenever it exists, even where it is a saddle of the weighted likelihood;
         "stop" stops the chain at the first negative weight. ``qmin`` records every sample's
         smallest weight either way.
+    chunk_size : int
+        Trials between two ``progress`` calls.
+    n_threads : int or None
+        Worker threads (default: up to 2). Each draws its trials' noise and runs the kernel on
+        them; the result does not depend on it.
     progress : callable(n_done) or None
         Called after each chunk with the number of trials it finished.
     """
@@ -187,39 +197,47 @@ def run_lqg_chains(
         if not np.all(np.isfinite(s)):
             raise ParameterError(f"start of chain {ci} must be finite; got {tuple(s)}.")
 
-    import numba
+    workers = max(1, n_threads or min(2, os.cpu_count() or 1))
+    indices = np.asarray(idx, dtype=np.int64)
+    rec = _alloc(len(indices), C, n_iter, K, n_samples, indices)
+    args = (theta0, cand, crit, n_samples, float(beta), float(task.reward_offset),
+            math.sqrt(variance), float(task.sigma_w), float(task.initial_mean),
+            float(task.initial_sd), bool(task.carry_over),
+            float(task.reset_bound) if task.reset_bound is not None else -1.0,
+            float(task.action_bound) if task.action_bound is not None else -1.0,
+            float(task.divergence_bound), NEGATIVE_WEIGHTS[negative_weights])
+    out_fields = ("theta", "chosen", "wll", "qsum", "rmean", "qmin", "nreset", "nfail", "status",
+                  "stop_iter")
+    local = threading.local()
 
-    threads_before = numba.get_num_threads()
-    if n_threads is not None:
-        numba.set_num_threads(max(1, min(n_threads, numba.config.NUMBA_NUM_THREADS)))
-    workers = n_threads or min(2, os.cpu_count() or 1)
-    parts = []
-    indices = list(idx)
-    # one noise buffer for all chunks: writing into already-touched memory is ~2.5x faster
-    zbuf = np.empty((min(chunk_size, len(indices)), n_iter, 2 * n_samples + 1))
+    def run_block(lo: int, hi: int) -> None:
+        # Each worker thread owns one small noise buffer, refilled per block: the noise of a
+        # block stays in cache between its draw and its use, and no memory is page-faulted in
+        # per chunk (a (256, 200, 401) buffer was 160 MiB).
+        z = getattr(local, "z", None)
+        if z is None:
+            z = local.z = np.empty((_BLOCK, n_iter, 2 * n_samples + 1))
+        zb = z[: hi - lo]
+        for j in range(lo, hi):
+            trial_noise(seed, int(indices[j]), n_iter, n_samples, zb[j - lo])
+        _fused.run_chunk(zb, *args, *(getattr(rec, f)[lo:hi] for f in out_fields))
+
+    # Python threads, not numba's prange: the kernel releases the GIL (nogil), so each thread
+    # draws and runs its own blocks, and numba's global thread count is never touched.
     with ThreadPoolExecutor(max_workers=workers) as pool:
         for lo in range(0, len(indices), chunk_size):
-            chunk = indices[lo : lo + chunk_size]
-            T = len(chunk)
-            z = zbuf[:T]
-            list(pool.map(lambda a, z=z: trial_noise(seed, a[1], n_iter, n_samples, z[a[0]]),
-                          enumerate(chunk)))
-            rec = _alloc(T, C, n_iter, K, n_samples, np.asarray(chunk, dtype=np.int64))
-            _fused.run_chunk(
-                z, theta0, cand, crit, n_samples, float(beta), float(task.reward_offset),
-                math.sqrt(variance), float(task.sigma_w), float(task.initial_mean),
-                float(task.initial_sd), bool(task.carry_over),
-                float(task.reset_bound) if task.reset_bound is not None else -1.0,
-                float(task.action_bound) if task.action_bound is not None else -1.0,
-                float(task.divergence_bound), NEGATIVE_WEIGHTS[negative_weights],
-                rec.theta, rec.chosen, rec.wll, rec.qsum, rec.rmean, rec.qmin, rec.nreset, rec.nfail,
-                rec.status, rec.stop_iter,
-            )
-            parts.append(rec)
+            hi = min(lo + chunk_size, len(indices))
+            futures = [pool.submit(run_block, b, min(b + _BLOCK, hi)) for b in range(lo, hi, _BLOCK)]
+            try:
+                for f in futures:
+                    f.result()
+            except BaseException:  # an error or Ctrl-C: do not run the rest of the chunk
+                for f in futures:
+                    f.cancel()
+                raise
             if progress is not None:
-                progress(T)
-    numba.set_num_threads(threads_before)
-    return ChainRecords.concatenate(parts)
+                progress(hi - lo)
+    return rec
 
 
 def _alloc(T, C, I, K, n, indices) -> ChainRecords:
