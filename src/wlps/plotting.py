@@ -1,14 +1,31 @@
-"""Figures drawn from saved result data (never from live runs)."""
+"""Figures drawn from saved result data (never from live runs).
+
+Figures are built on :class:`matplotlib.figure.Figure` directly, not through pyplot: nothing here
+selects a backend or touches pyplot's global figure registry (a PNG needs neither), and
+matplotlib is imported only when a figure is drawn.
+"""
 
 from __future__ import annotations
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+__all__ = ["plot_learn", "plot_figure1", "plot_selection", "new_figure", "save_figure"]
 
-__all__ = ["plot_learn"]
+#: Resolution of every PNG written here.
+DPI = 110
+
+
+def new_figure(figsize):
+    """A standalone figure (no pyplot, no backend chosen)."""
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=figsize)
+
+
+def save_figure(fig, path) -> None:
+    """Lay out and write ``fig`` as PNG (fast zlib level: the files are plots, not archives)."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI, pil_kwargs={"compress_level": 1})
 
 
 def plot_learn(data: dict, path) -> None:
@@ -23,7 +40,8 @@ def plot_learn(data: dict, path) -> None:
     ex75 = np.array([c["excess_cost_q75"] for c in curve], dtype=float)
     opt = data["optimum"]
     cfg = data["config"]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    fig = new_figure((11, 4))
+    a, b = fig.subplots(1, 2)
     a.fill_between(it, q25, q75, alpha=0.3, label="IQR over trials")
     a.plot(it, med, label="median")
     a.axhline(opt["theta1"], color="k", ls="--", label=f"optimum -K = {opt['theta1']:.4f}")
@@ -43,9 +61,7 @@ def plot_learn(data: dict, path) -> None:
     fig.suptitle(
         f"{cfg['trials']} trials x {cfg['iterations']} iterations x {cfg['samples']} samples, "
         f"beta={cfg['beta']}, c={cfg['task']['reward_offset']}, order {cfg['order']}", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_figure1(data: dict, path) -> None:
@@ -56,7 +72,8 @@ def plot_figure1(data: dict, path) -> None:
     ic = [arms["ic"]["counts"][k] for k in orders] + [arms["ic"]["diverged"]]
     wl = [arms["wll"]["counts"][k] for k in orders] + [arms["wll"]["diverged"]]
     x = np.arange(len(labels))
-    fig, ax = plt.subplots(figsize=(7.5, 4))
+    fig = new_figure((7.5, 4))
+    ax = fig.subplots()
     ax.bar(x - 0.2, ic, width=0.4, label="IC (eq. 12)", color="tab:blue")
     ax.bar(x + 0.2, wl, width=0.4, label="weighted log-likelihood", color="tab:orange")
     for xi, v in zip(x - 0.2, ic):
@@ -73,15 +90,14 @@ def plot_figure1(data: dict, path) -> None:
         f"|x|<={t['reset_bound']}, |u|<={t['action_bound']}, beta={cfg['beta']}, n={cfg['samples']}",
         fontsize=9)
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_selection(data: dict, path) -> None:
     """selection.png: the frequency of each order k over the iterations, for both arms."""
     arms = data["arms"]
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    fig = new_figure((11, 4))
+    axes = fig.subplots(1, 2, sharey=True)
     for ax, (arm, title) in zip(axes, (("ic", "IC (eq. 12)"), ("wll", "weighted log-likelihood"))):
         freq = arms[arm]["frequency_by_iteration"]
         it = np.arange(1, len(freq) + 1)
@@ -94,6 +110,4 @@ def plot_selection(data: dict, path) -> None:
         ax.set_ylim(-0.02, 1.02)
     axes[0].set_ylabel("share of trials")
     axes[1].legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)

@@ -90,12 +90,23 @@ def _git_commit() -> str | None:
         return None
 
 
+def _dist_version(name: str) -> str | None:
+    """Installed version of a dependency, without importing it (importing scipy to read its
+    version took 0.3 s of every run)."""
+    mod = sys.modules.get(name)
+    if mod is not None:
+        return getattr(mod, "__version__", None)
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(name)
+    except PackageNotFoundError:
+        return None
+
+
 def manifest(*, command: str, config: dict, seed: int, wall_time_s: float, extra=None) -> dict:
     """Provenance of a run: version, git commit (if any), seed, wall time, platform."""
     from . import __version__
-
-    import numba
-    import scipy
 
     m = {
         "command": command,
@@ -109,8 +120,8 @@ def manifest(*, command: str, config: dict, seed: int, wall_time_s: float, extra
         "machine": platform.machine(),
         "cpu_count": os.cpu_count(),
         "numpy": np.__version__,
-        "scipy": scipy.__version__,
-        "numba": numba.__version__,
+        "scipy": _dist_version("scipy"),
+        "numba": _dist_version("numba"),
     }
     if extra:
         m.update(extra)

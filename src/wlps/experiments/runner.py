@@ -91,8 +91,6 @@ def run_trials(fn, config, n_trials: int, *, chunk_size: int = 250, out_dir: Pat
     -------
     dict of per-trial arrays for trials ``0..n_trials-1``, in order.
     """
-    from joblib import delayed
-
     from ..store import ChunkStore, concat_chunks
 
     check("n_trials", n_trials, Interval(1, None, integer=True))
@@ -118,20 +116,33 @@ def run_trials(fn, config, n_trials: int, *, chunk_size: int = 250, out_dir: Pat
         progress(sum(ranges[i][1] - ranges[i][0] for i in done))
     todo = [i for i in range(len(ranges)) if i not in done]
     threads = 1 if (n_jobs > 1 or backend not in ("sequential",)) else None
-    if todo:
-        with _backend(backend, n_jobs, address):
-            for i, arrays in _completed(todo, lambda i: delayed(_indexed)(i, fn, config, *ranges[i], threads),
-                                        n_jobs):
-                if store is not None:
-                    store.write(i, arrays)
-                done[i] = arrays
-                if store is not None:
-                    store.write_chunk_map(set(done))
-                if progress is not None:
-                    progress(ranges[i][1] - ranges[i][0])
-    elif store is not None:
+    for i, arrays in _run(todo, fn, config, ranges, threads, backend, n_jobs, address):
+        if store is not None:
+            store.write(i, arrays)
+        done[i] = arrays
+        if store is not None:
+            store.write_chunk_map(set(done))
+        if progress is not None:
+            progress(ranges[i][1] - ranges[i][0])
+    if store is not None and not todo:
         store.write_chunk_map(set(done))
     return concat_chunks([done[i] for i in range(len(ranges))])
+
+
+def _run(todo, fn, config, ranges, threads, backend, n_jobs, address):
+    """Yield ``(index, arrays)`` as chunks finish. The sequential backend runs them in this
+    process without joblib (whose import alone costs ~0.1 s of every CLI run)."""
+    if not todo:
+        return
+    if backend == "sequential":
+        for i in todo:
+            yield _indexed(i, fn, config, *ranges[i], threads)
+        return
+    from joblib import delayed
+
+    with _backend(backend, n_jobs, address):
+        yield from _completed(todo, lambda i: delayed(_indexed)(i, fn, config, *ranges[i], threads),
+                              n_jobs)
 
 
 def _completed(todo, make_task, n_jobs):
