@@ -496,3 +496,20 @@ def test_a_failed_batched_update_is_the_per_trial_stop_reason_with_its_hint():
     assert r.stop_reason == "negative_weights" and r.n_iter == 1
     assert "reward offset" in r.history[0].info["error"]
     np.testing.assert_array_equal(r.params, [0.0, -0.5])
+
+
+@pytest.mark.parametrize("weighting", [DiscountedReturns(0.95, 10.0), ShiftedReturns(), Advantages()])
+def test_batched_wlps_with_episode_flags_is_the_per_trial_update(weighting):
+    """Uneven episode ends passed as ``truncated``: the weights restart there in both forms."""
+    from wlps.search.baselines._batched import BatchedWLPS
+    from wlps.search.emps import EMPS, EpisodeAverageReward
+
+    b = lqg_batch(seed=9)
+    trunc = np.zeros(b.n, bool)
+    trunc[[36, 119, b.n - 1]] = True
+    cut = Batch(b.X, b.U, b.rewards, b.terminated, trunc, b.next_state)
+    for per_trial, wt in ((WLPS(MODEL, [0.0, -0.5], weighting=weighting), weighting),
+                          (EMPS(MODEL, [0.0, -0.5], reward_offset=10.0), EpisodeAverageReward(10.0))):
+        method = BatchedWLPS(MODEL, np.array([[0.0, -0.5]]), wt)
+        assert method.update(b.X.T, b.U.T, b.rewards[None], np.ones(1, bool), truncated=trunc)[0]
+        np.testing.assert_allclose(method.params[0], per_trial.tell(cut).new_params, atol=1e-12)

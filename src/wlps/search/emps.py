@@ -139,12 +139,16 @@ class EpisodeAverageReward:
     def __post_init__(self):
         check("offset", self.offset, Interval(None, None))
 
-    def from_arrays(self, rewards, truncated=None, terminated=None) -> np.ndarray:
-        """The weights of one record ``rewards`` (n,) with its sequence ends (n,) bool."""
-        return episode_average_rewards(rewards, terminated, truncated, offset=self.offset)
+    def from_arrays(self, X, rewards, terminated=None, truncated=None) -> np.ndarray:
+        """The weights of records ``rewards`` (..., n) whose sequences end at the flags (n,)
+        shared by all leading rows (``X`` (..., n, d_x) is not used: the weights see rewards only)."""
+        r = np.asarray(rewards, dtype=float)
+        rows = [episode_average_rewards(row, terminated, truncated, offset=self.offset)
+                for row in r.reshape(-1, r.shape[-1])]
+        return np.stack(rows).reshape(r.shape)
 
     def __call__(self, batch: Batch) -> np.ndarray:
-        return self.from_arrays(batch.rewards, batch.truncated, batch.terminated)
+        return self.from_arrays(batch.X, batch.rewards, batch.terminated, batch.truncated)
 
 
 class EMPS(WLPS):

@@ -14,6 +14,7 @@ from ..._validation import ParameterError
 from ...linalg import weighted_solve
 from ...returns import discounted_returns
 from ...rollout import episode_flags
+from ..emps import EpisodeAverageReward, episode_average_rewards
 from ..weightings import segment_ends
 from ..wlps import DiscountedReturns
 from .protocol import IterateState, trial_arrays
@@ -22,16 +23,14 @@ __all__ = ["BatchedWLPS", "batched_weights"]
 
 
 def batched_weights(weighting, X, R, episodes: int = 1, truncated=None) -> np.ndarray:
-    """The weights a weighting gives each trial's record, ``R`` (B, n) -> (B, n).
+    """The weights a weighting gives each trial's record: ``X`` (B, n, d_x), ``R`` (B, n) -> (B, n).
 
-    Handles :class:`~wlps.search.wlps.DiscountedReturns`, the weightings of
-    :mod:`wlps.search.weightings` (``transform`` of ``Q``, or ``from_arrays``),
-    :class:`~wlps.search.emps.EpisodeAverageReward` and any weighting with a
-    ``batched(X, R, truncated)`` method; ``episodes`` cuts every record into equal episodes
-    marked ``truncated`` at their ends, or ``truncated`` (n,) gives the episode ends.
+    Uses the weighting's own array form: :class:`~wlps.search.wlps.DiscountedReturns` (Q of the
+    rewards plus the offset, eq. 7), ``from_arrays`` (:class:`~wlps.search.weightings.Advantages`,
+    :class:`~wlps.search.emps.EpisodeAverageReward`) or ``transform`` of ``Q`` (the other
+    weightings of :mod:`wlps.search.weightings`). The records are cut at ``truncated`` (n,), or,
+    without it, into ``episodes`` equal episodes.
     """
-    from ..emps import EpisodeAverageReward, episode_average_rewards
-
     n = R.shape[1]
     trunc = truncated
     if trunc is None and episodes > 1:
@@ -39,18 +38,15 @@ def batched_weights(weighting, X, R, episodes: int = 1, truncated=None) -> np.nd
     full = None if trunc is None else np.broadcast_to(trunc, R.shape)
     if isinstance(weighting, DiscountedReturns):
         return discounted_returns(R + weighting.offset, weighting.beta, truncated=full)
-    if isinstance(weighting, EpisodeAverageReward):  # EMPS (eq. 4): one row per episode
-        if truncated is not None:
-            return np.stack([weighting.from_arrays(r, truncated) for r in R])
+    if isinstance(weighting, EpisodeAverageReward) and truncated is None:
+        # EMPS (eq. 4) with equal episodes: one row per episode
         B, M = R.shape[0], episodes
         return episode_average_rewards(R.reshape(B * M, n // M), offset=weighting.offset).reshape(B, n)
     if hasattr(weighting, "from_arrays"):
-        return weighting.from_arrays(X[..., None], R, truncated=trunc)
+        return weighting.from_arrays(X, R, truncated=trunc)
     if hasattr(weighting, "transform"):
         return weighting.transform(discounted_returns(R, weighting.beta, truncated=full))
-    if hasattr(weighting, "batched"):
-        return weighting.batched(X, R, trunc)
-    raise TypeError(f"no batched form for the weighting {type(weighting).__name__}.")
+    raise TypeError(f"no array form (from_arrays or transform) for the weighting {type(weighting).__name__}.")
 
 
 class BatchedWLPS(IterateState):
@@ -87,8 +83,8 @@ class BatchedWLPS(IterateState):
         ends = None
         if terminated is not None or truncated is not None:
             ends = segment_ends(np.shape(R)[1], terminated, truncated)
-        w = batched_weights(self.weighting, np.asarray(X, dtype=float), R, self.episodes, ends)
         X3, U3 = trial_arrays(X, U)
+        w = batched_weights(self.weighting, X3, R, self.episodes, ends)
         B, n, d_x = X3.shape
         Phi = self.model.features.transform(X3.reshape(B * n, d_x)).reshape(B, n, -1)
         Theta, solved, cond = weighted_solve(Phi, U3, w)

@@ -24,6 +24,7 @@ import numpy as np
 from ..._validation import InvalidWeightsError, NonFiniteError, RankDeficientError, ShapeError
 from ...features.maps import as_states
 from ..base import PolicySearch
+from ..weightings import _boundaries
 
 __all__ = ["BatchedMethod", "BatchedSearch", "IterateState", "episode_returns", "trial_scores",
            "trial_arrays", "check_rng"]
@@ -203,8 +204,7 @@ class BatchedSearch(PolicySearch):
 
     def update(self, params, batch):
         self._table()
-        te = batch.terminated if batch.terminated.any() else None
-        tr = batch.truncated if batch.truncated.any() else None
+        te, tr = _boundaries(batch)
         X = as_states(batch.X)[None]
         U = np.asarray(batch.U, dtype=float).reshape(batch.n, -1)[None]
         ok = self._method.update(X, U, batch.rewards[None], np.ones(1, dtype=bool),
