@@ -102,3 +102,46 @@ def test_bad_config(kw, match):
 
     with pytest.raises(ParameterError, match=match):
         small(**kw)
+
+
+# ----------------------------------------------------------------------------- --learner
+@pytest.mark.parametrize("reading", ["a", "b"])
+def test_the_batched_path_with_the_paper_learner_is_the_kernel_path(reading):
+    """figure1_trials on BatchedSelectingWLPS chains (learner 'paper', select_every 1) gives the
+    kernel's selections, stops and final policies. The runs are short: an order-5 chain near the
+    bounds amplifies rounding ~10x per iteration (tests/search/test_selecting.py compares whole
+    runs step by step), so after 12 iterations the two differ by ~1e-9."""
+    from wlps.experiments.figure1 import _batched_trials, figure1_trials
+
+    cfg = Figure1Config(trials=8, iterations=12, reading=reading)
+    kernel = figure1_trials(cfg, range(8))
+    batched = _batched_trials(cfg, list(range(8)))
+    assert kernel.keys() == batched.keys()
+    for k in kernel:
+        if k.startswith("final_") or k == "theta1_final":
+            np.testing.assert_allclose(batched[k], kernel[k], rtol=0, atol=1e-7)
+        else:
+            np.testing.assert_array_equal(batched[k], kernel[k], err_msg=k)
+
+
+def test_recommended_learner_is_recorded_and_scored():
+    cfg = Figure1Config(trials=6, iterations=40, learner="recommended", select_every=10)
+    d = run_figure1(cfg)
+    assert d["config"]["learner"] == "recommended" and d["config"]["select_every"] == 10
+    for arm in ("ic", "wll"):
+        assert 0.0 <= d["arms"][arm]["frac_within_1pct"] <= 1.0
+    # the WLL arm ends on order 5 (nested fits on one sample), whose cost is then estimated by
+    # Monte Carlo; the paper's learner at the same budget is far from the optimum
+    assert d["arms"]["wll"]["counts"]["5"] == 6
+    paper = run_figure1(Figure1Config(trials=6, iterations=40))
+    assert paper["arms"]["ic"]["frac_within_1pct"] <= d["arms"]["ic"]["frac_within_1pct"]
+
+
+@pytest.mark.parametrize("kw,err", [({"learner": "proximal"}, "ParameterError"),
+                                    ({"select_every": 0}, "ParameterError"),
+                                    ({"select_every": 1.5}, "ParameterTypeError")])
+def test_learner_options_are_checked(kw, err):
+    import wlps._validation as v
+
+    with pytest.raises(getattr(v, err), match=next(iter(kw))):
+        Figure1Config(**kw)

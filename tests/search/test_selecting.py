@@ -22,6 +22,7 @@ from wlps.policies import LinearGaussianPolicy
 from wlps.search.batched import ChainSpec, run_lqg_chains, trial_rng
 from wlps.search.proximal import ProximalWLPS
 from wlps.search.selecting import (
+    BatchedSelectingWLPS,
     SelectingWLPS,
     chain_scores,
     chain_winner,
@@ -225,16 +226,16 @@ def test_learner_updates_the_selected_model_by_its_own_rule():
     np.testing.assert_array_equal(np.vstack(sel.params_path()), alone.params_path())
 
 
-def test_select_every_keeps_the_model_between_selections():
-    res = SelectingWLPS(MODELS, [0.0, -0.5], criterion="wll", weights="raw", select_every=4,
-                        max_iter=9).run(LQGSampler(BOUNDED, MODELS[0], 200, trial_rng(0, 1)))
-    all_scored = np.isfinite(res.scores).all(axis=1)
-    np.testing.assert_array_equal(all_scored, [t % 4 == 0 for t in range(9)])
-    # in between, only the kept model is fitted and scored
-    np.testing.assert_array_equal(np.isfinite(res.scores).sum(axis=1), [5 if t % 4 == 0 else 1 for t in range(9)])
+def test_select_every_chooses_by_the_criterion_summed_over_the_window():
+    w = 4
+    res = SelectingWLPS(MODELS, [0.0, -0.5], select_every=w, max_iter=9).run(
+        LQGSampler(BOUNDED, MODELS[0], 200, trial_rng(0, 1)))
+    assert np.isfinite(res.scores).all()  # every candidate is scored on every batch
     for t in range(9):
-        if t % 4:
-            assert res.winners[t] == res.winners[t - 1]
+        if (t + 1) % w:
+            assert res.winners[t] == (res.winners[t - 1] if t else 0)
+        else:
+            assert res.winners[t] == np.argmax(res.scores[t + 1 - w: t + 1].sum(axis=0))
 
 
 def test_chain_scores_mark_stopped_chains():
@@ -259,3 +260,38 @@ def test_bad_arguments_get_typed_errors(kwargs, err):
     with pytest.raises(err) as e:
         SelectingWLPS(args.pop("models"), args.pop("start"), **args)
     assert "\n" not in str(e.value)
+
+
+# ----------------------------------------------------------------------------- the batched accelerator
+def _drive_batched(method, task, trials, n_iter, seed=SEED, n=200):
+    """Sample every trial's chain with LQGTask.rollout on the trial's stream (as LQGSampler)."""
+    from wlps.search.batched import trial_noise
+
+    Z = np.stack([trial_noise(seed, i, n_iter, n) for i in trials])
+    x = None
+    for t in range(n_iter):
+        X, U, R, xn, _, div = task.rollout(method.propose()[:, 0], Z[:, t], x, sigma_u=np.sqrt(0.5))
+        assert not div.any()
+        assert method.update(X, U, R, np.ones(len(trials), bool)).all()
+        x = xn
+    return method
+
+
+@pytest.mark.parametrize("learner,select_every", [(None, 1), (None, 7), ("proximal", 1), ("proximal", 7)])
+def test_batched_selecting_equals_the_readable_search_over_whole_runs(learner, select_every):
+    """BatchedSelectingWLPS is SelectingWLPS (with ProximalWLPS as the learner, or the paper's)
+    vectorised over trials: the same winners and estimates, free-running, for 60 iterations."""
+    trials, n_iter = range(3), 60
+    B = len(trials)
+    batched = _drive_batched(
+        BatchedSelectingWLPS(np.tile([0.0, -0.5], (B, 1)), ORDERS, n_iter=n_iter, learner=learner,
+                             select_every=select_every), BOUNDED, trials, n_iter)
+    for b, i in enumerate(trials):
+        res = SelectingWLPS(MODELS, [0.0, -0.5], max_iter=n_iter, select_every=select_every,
+                            learner=None if learner is None else ProximalWLPS).run(
+            LQGSampler(BOUNDED, MODELS[0], 200, trial_rng(SEED, i)))
+        np.testing.assert_array_equal([w[b] for w in batched.winners], res.winners)
+        np.testing.assert_allclose(batched.estimate()[b], _padded(res.params), rtol=0, atol=1e-12)
+    switched = [len(set(w)) > 1 for w in np.array(batched.winners).T]
+    if select_every == 1:  # these runs change model, so the transfer and the learner reset are exercised
+        assert all(switched)

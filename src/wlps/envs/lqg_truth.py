@@ -65,6 +65,7 @@ __all__ = [
     "stationary_reward",
     "mean_policy_cost",
     "excess_mean_policy_cost",
+    "excess_mean_policy_cost_mc",
     "policy_value_coefficients",
     "expected_moments",
     "expected_estimating_function",
@@ -483,6 +484,65 @@ def excess_mean_policy_cost(theta0, theta1, beta, sigma_w2=SIGMA_W2):
     a_opt = 1.0 + opt[1]
     ref = s2 * (1.0 + opt[1] ** 2) / (1.0 - a_opt * a_opt)
     return _out(np.where(stable, cost - ref, np.inf))
+
+
+def excess_mean_policy_cost_mc(coef, beta, *, n_steps: int = 20000, burn_in: int = 500,
+                               seed: int = 0, sigma_w2=SIGMA_W2, bound: float = 1e6):
+    r"""Monte Carlo excess cost of polynomial mean policies over the optimal linear one.
+
+    For policies ``u = sum_j coef_j x^j`` of any order on the pure LQG ``x' = x + u + w`` (no
+    bounds, no exploration), the average of ``x^2 + u^2`` over ``n_steps`` steps after
+    ``burn_in``, minus that of :func:`optimal_params` on the *same* noise (common random
+    numbers: the difference of two near-equal policies has a far smaller error than either
+    cost). A chain that passes ``|x| > bound`` has infinite cost. For linear policies the
+    analytic :func:`excess_mean_policy_cost` is exact and should be preferred.
+
+    Parameters
+    ----------
+    coef : array_like (B, k+1)
+        Mean-action coefficients ``theta_0..theta_k`` of each policy.
+    beta : float
+        Discount of the reference policy (the Riccati gain).
+
+    Returns
+    -------
+    excess : ndarray (B,)
+    se : ndarray (B,)
+        Batch-means standard error of the difference (20 batches).
+    """
+    from .._validation import Interval, check
+
+    beta = _beta(beta)
+    s2 = _sigma_w2(sigma_w2)
+    check("n_steps", n_steps, Interval(20, None, integer=True))
+    check("burn_in", burn_in, Interval(0, None, integer=True))
+    coef = _float_array("coef", coef)
+    if coef.ndim != 2:
+        coef = np.atleast_2d(coef)
+    opt = optimal_params(beta)
+    ref = np.zeros((1, coef.shape[1])) if coef.shape[1] >= 2 else np.zeros((1, 2))
+    ref[0, :2] = opt
+    C = np.vstack([np.pad(coef, ((0, 0), (0, max(0, 2 - coef.shape[1])))), ref])
+    from ..features.maps import poly_features
+
+    w = np.sqrt(s2) * np.random.Generator(np.random.SFC64(seed)).standard_normal(burn_in + n_steps)
+    x = np.zeros(C.shape[0])
+    alive = np.ones(C.shape[0], dtype=bool)
+    cost = np.zeros((20, C.shape[0]))
+    per = n_steps // 20
+    with np.errstate(over="ignore", invalid="ignore"):
+        for t in range(burn_in + n_steps):
+            u = np.einsum("bj,bj->b", poly_features(x, C.shape[1] - 1), C)
+            if t >= burn_in and (t - burn_in) < 20 * per:
+                cost[(t - burn_in) // per] += x * x + u * u
+            x = x + u + w[t]
+            alive &= np.abs(x) <= bound
+            x = np.where(alive, x, 0.0)
+    cost /= per
+    diff = cost[:, :-1] - cost[:, -1:]
+    excess = np.where(alive[:-1], diff.mean(axis=0), np.inf)
+    se = np.where(alive[:-1], diff.std(axis=0, ddof=1) / np.sqrt(20), np.inf)
+    return excess, se
 
 
 # --------------------------------------------------------------------------------------

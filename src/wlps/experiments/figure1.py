@@ -25,6 +25,12 @@ __all__ = ["Figure1Config", "run_figure1", "figure1_trials", "summarize_figure1"
            "SENSITIVITY_ROWS"]
 
 
+#: Update rules of the selected model: the paper's (its weighted MLE) or ProximalWLPS.
+LEARNERS = ("paper", "recommended")
+#: The selection rule used with ``learner="recommended"`` (chosen on tuning trials 10000-10999,
+#: never on the reported trials 0-999; docs/figure1.md has the table).
+RECOMMENDED_SELECTION = {"select_every": 10}
+
 #: State and action bounds of the default protocol; c = B_x^2 + B_u^2 keeps every reward in
 #: [0, c], as the paper's Assumptions (r >= 0, bounded) require.
 DEFAULT_BOUNDS = (5.0, 5.0)
@@ -49,7 +55,12 @@ class Figure1Config:
       Assumption 2). Without the bounds, polynomial policies of order >= 2 send x or u far
       out, rewards and weights turn negative and most chains fail (docs/figure1.md measures
       it). c does not move the WLPS fixed point; it only scales the step;
-    - start (0, -0.5) for every order, state carried over, x_1 ~ N(0, 1).
+    - start (0, -0.5) for every order, state carried over, x_1 ~ N(0, 1);
+    - learner "paper": the winner's weighted MLE is the next policy (Algorithm 2 as written).
+      "recommended" updates the selected model by :class:`~wlps.search.proximal.ProximalWLPS`
+      (the criterion still scores the ``Q^beta`` fits); ``select_every`` chooses the model every
+      k iterations by the criterion summed over the k batches (1: every batch, the paper).
+      ``RECOMMENDED_SELECTION`` holds the value chosen on tuning trials for that learner.
     """
 
     trials: int = 1000
@@ -63,6 +74,8 @@ class Figure1Config:
     variance: float = 0.5
     seed: int = 0
     negative_weights: str = "allow"
+    learner: str = "paper"
+    select_every: int = 1
     task: LQGTask = field(default_factory=_default_task)
 
     def __post_init__(self):
@@ -73,6 +86,9 @@ class Figure1Config:
         check("reading", self.reading, OneOf(("a", "b")))
         check("weights", self.weights, OneOf(("raw", "normalized")))
         check("seed", self.seed, Interval(0, None, integer=True))
+        check("learner", self.learner, OneOf(LEARNERS))
+        check("select_every", self.select_every, Interval(1, None, integer=True),
+              "Choose the model every k iterations by the criterion summed over the k batches.")
         if len(self.orders) == 0:
             raise ParameterError("orders must list at least one polynomial order, e.g. 1-5; got none.")
         for k in self.orders:
@@ -136,8 +152,18 @@ def figure1_trials(cfg: Figure1Config, trials: range, *, chunk_size: int = 256,
     """Per-trial results of the trials in ``trials`` (arrays leading with the trial axis).
 
     Each trial depends only on (cfg, its index, cfg.seed), so any split of the index range,
-    run anywhere, concatenates to the same arrays.
+    run anywhere, concatenates to the same arrays. The paper's learner choosing every
+    iteration runs on the fused kernel; every other configuration on
+    :class:`~wlps.search.selecting.BatchedSelectingWLPS` (the same noise either way).
     """
+    if cfg.learner != "paper" or cfg.select_every != 1:
+        idx = list(trials)
+        parts = []
+        for lo in range(0, len(idx), chunk_size):
+            parts.append(_batched_trials(cfg, idx[lo: lo + chunk_size]))
+            if progress is not None:
+                progress(len(parts[-1]["trial"]))
+        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     rec = run_lqg_chains(
         cfg.task, _chains(cfg), trials=trials, n_iter=cfg.iterations, n_samples=cfg.samples,
         beta=cfg.beta, variance=cfg.variance, seed=cfg.seed,
@@ -145,19 +171,116 @@ def figure1_trials(cfg: Figure1Config, trials: range, *, chunk_size: int = 256,
         n_threads=n_threads,
     )
     sel, failed, stop = _selected(cfg, rec)
-    out = {"trial": np.asarray(rec.trial_indices, dtype=np.int64)}
     alive = rec.chosen >= 0
-    out["neg_samples"] = (alive & (rec.qmin < 0)).sum(axis=(1, 2))
-    out["alive_samples"] = alive.sum(axis=(1, 2))
-    out["resets"] = rec.nreset.sum(axis=(1, 2))
-    out["theta1_final"] = rec.theta[:, :, -1, 1].copy()  # a copy: a view would keep all of theta alive
+    final = rec.theta[:, :, -1, :]
+    return _per_trial(cfg, rec.trial_indices, sel, failed, stop, rec.status, final,
+                      neg_samples=(alive & (rec.qmin < 0)).sum(axis=(1, 2)),
+                      alive_samples=alive.sum(axis=(1, 2)), resets=rec.nreset.sum(axis=(1, 2)))
+
+
+def _per_trial(cfg, trial, sel, failed, stop, status, final, **counts) -> dict:
+    """The per-trial arrays of both paths. ``final`` (T, C, K+1): each chain's final policy."""
+    out = {"trial": np.asarray(trial, dtype=np.int64), **counts}
+    out["theta1_final"] = final[:, :, 1].copy()  # a copy: a view would keep all of theta alive
     for arm in ("ic", "wll"):
         ci = 0 if (cfg.reading == "b" or arm == "ic") else 1
-        st = rec.status if cfg.reading == "b" else rec.status[:, [ci]]
+        st = status if cfg.reading == "b" else status[:, [ci]]
         out[f"sel_{arm}"] = sel[arm].astype(np.int8)
         out[f"failed_{arm}"] = failed[arm]
         out[f"stop_{arm}"] = stop[arm].astype(np.int64)
         out[f"stopped_by_{arm}"] = np.stack([(st == s).any(axis=1) for s in (1, 2, 3)], axis=1)
+        if cfg.reading == "a":
+            out[f"final_{arm}"] = final[:, ci, :].copy()
+        else:  # the arm's policy is its last winner's chain
+            win = np.searchsorted(np.asarray(cfg.orders), np.maximum(sel[arm][:, -1], cfg.orders[0]))
+            out[f"final_{arm}"] = final[np.arange(final.shape[0]), win, :].copy()
+    return out
+
+
+def _batched_trials(cfg: Figure1Config, trials) -> dict:
+    """``figure1_trials`` on :class:`BatchedSelectingWLPS` chains: every chain of a trial on the
+    trial's noise (common random numbers), sampled by :meth:`LQGTask.rollout` as in the kernel."""
+    from ..search.batched import trial_noise
+    from ..search.selecting import BatchedSelectingWLPS
+
+    T, I, n = len(trials), cfg.iterations, cfg.samples
+    K = max(cfg.orders)
+    learner = None if cfg.learner == "paper" else "proximal"
+    start = np.tile(np.asarray(cfg.start, dtype=float), (T, 1))
+    kw = dict(n_iter=I, beta=cfg.beta, variance=cfg.variance, weights=cfg.weights,
+              negative_weights=cfg.negative_weights, learner=learner, select_every=cfg.select_every)
+    if cfg.reading == "a":
+        chains = [BatchedSelectingWLPS(start, cfg.orders, criterion=c, **kw) for c in ("ic", "wll")]
+    else:
+        chains = [BatchedSelectingWLPS(np.pad(start, ((0, 0), (0, max(0, k + 1 - start.shape[1])))),
+                                       (k,), criterion="ic", **kw) for k in cfg.orders]
+    C = len(chains)
+    Z = np.empty((T, I, 2 * n + 1))
+    for b, i in enumerate(trials):
+        trial_noise(cfg.seed, i, I, n, out=Z[b])
+    alive = np.ones((C, T), dtype=bool)
+    status = np.zeros((T, C), dtype=np.int64)
+    stop_iter = np.full((T, C), I, dtype=np.int64)
+    chosen = np.full((T, C, I), -1, dtype=np.int64)
+    qmin = np.zeros((T, C, I))
+    resets = np.zeros(T, dtype=np.int64)
+    x = [None] * C
+    sigma_u = float(np.sqrt(cfg.variance))
+    for t in range(I):
+        for c, m in enumerate(chains):
+            x0 = x[c] if (cfg.task.carry_over and t > 0) else None
+            X, U, R, xn, nres, div = cfg.task.rollout(m.propose()[:, 0], Z[:, t], x0, sigma_u=sigma_u)
+            now = alive[c].copy()
+            newly = now & div
+            status[newly, c], stop_iter[newly, c] = 1, t
+            now &= ~div
+            X, U, R = (np.where(now[:, None], a, 0.0) for a in (X, U, R))
+            # a stopped trial gets a benign record (zero states, unit rewards) that is never used
+            ok = m.update(X, U, R + np.where(now, 0.0, 1.0)[:, None], now)
+            failed = now & ~ok
+            qm = m.qmin[-1]
+            status[failed, c] = np.where(qm[failed] < 0, 2, 3)
+            stop_iter[failed, c] = t
+            alive[c] = ok
+            chosen[ok, c, t] = np.asarray(m.orders)[m.cur[ok]]
+            qmin[:, c, t] = np.where(now, qm, 0.0)
+            resets += np.where(now, nres, 0)
+            x[c] = np.where(ok, xn, 0.0)
+    final = np.zeros((T, C, K + 1))
+    for c, m in enumerate(chains):
+        est = m.estimate()
+        final[:, c, : est.shape[1]] = est
+    if cfg.reading == "a":
+        sel = {"ic": chosen[:, 0, :], "wll": chosen[:, 1, :]}
+        failed = {"ic": status[:, 0] != 0, "wll": status[:, 1] != 0}
+        stop = {"ic": stop_iter[:, 0], "wll": stop_iter[:, 1]}
+    else:
+        orders = np.asarray(cfg.orders)
+        llf = np.stack([np.stack(m.llf, axis=1) for m in chains], axis=-1)  # (T, I, C)
+        qsum = np.stack([np.stack(m.qsum, axis=1) for m in chains], axis=-1)
+        ok = np.moveaxis(chosen, 1, -1) >= 0
+        sel = {}
+        for arm in ("ic", "wll"):
+            sc = chain_scores(llf, orders + 1, n, qsum, ok, arm, cfg.weights)
+            sc = _window_sums(sc, cfg.select_every)
+            win = chain_winner(sc)
+            sel[arm] = np.where(win >= 0, orders[np.maximum(win, 0)], -1)
+        any_failed = (status != 0).any(axis=1)
+        failed = {"ic": any_failed, "wll": any_failed}
+        stop = {"ic": stop_iter.min(axis=1), "wll": stop_iter.min(axis=1)}
+    alive_s = chosen >= 0
+    return _per_trial(cfg, trials, sel, failed, stop, status, final,
+                      neg_samples=(alive_s & (qmin < 0)).sum(axis=(1, 2)),
+                      alive_samples=alive_s.sum(axis=(1, 2)), resets=resets)
+
+
+def _window_sums(scores, w: int):
+    """Scores summed over the last ``w`` iterations (axis -2), as SelectingWLPS does."""
+    if w == 1:
+        return scores
+    c = np.cumsum(np.where(np.isfinite(scores), scores, -np.inf), axis=-2)
+    out = c.copy()
+    out[..., w:, :] = c[..., w:, :] - c[..., :-w, :]
     return out
 
 
@@ -179,6 +302,7 @@ def summarize_figure1(cfg: Figure1Config, per_trial: dict, wall_s: float) -> dic
                                        for t in range(cfg.iterations)],
             "diverged_by_iteration": [int(((stop <= t) & failed).sum()) for t in range(cfg.iterations)],
             "stopped_by": {STATUS[s]: int(per_trial[f"stopped_by_{arm}"][:, s - 1].sum()) for s in (1, 2, 3)},
+            "frac_within_1pct": _frac_within_1pct(cfg, per_trial[f"final_{arm}"], failed),
         }
     n_chains = per_trial["theta1_final"].shape[1]
     steps = T * cfg.iterations * cfg.samples * n_chains
@@ -194,6 +318,22 @@ def summarize_figure1(cfg: Figure1Config, per_trial: dict, wall_s: float) -> dic
                                 "wll": float(np.median(per_trial["theta1_final"][:, ci_wll]))},
         "timings": {"wall_s": wall_s, "env_steps": steps, "env_steps_per_s": steps / wall_s},
     }
+
+
+def _frac_within_1pct(cfg: Figure1Config, final, failed) -> float:
+    """Share of all trials whose final policy's mean-policy cost on the pure LQG is within 1 % of
+    the optimum: analytic for a linear policy, Monte Carlo (seeded by ``cfg.seed``, common random
+    numbers with the optimum) for higher orders; a stopped trial is not within."""
+    from ..envs import lqg_truth
+
+    opt = lqg_truth.optimal_params(cfg.beta)
+    tol = 0.01 * lqg_truth.mean_policy_cost(opt[0], opt[1])
+    linear = np.all(final[:, 2:] == 0.0, axis=1)
+    ex = np.full(final.shape[0], np.inf)
+    ex[linear] = lqg_truth.excess_mean_policy_cost(final[linear, 0], final[linear, 1], cfg.beta)
+    if (~linear).any():
+        ex[~linear] = lqg_truth.excess_mean_policy_cost_mc(final[~linear], cfg.beta, seed=cfg.seed)[0]
+    return float(np.mean((ex <= tol) & ~failed))
 
 
 def run_figure1(cfg: Figure1Config, progress=None, *, trials: range | None = None,

@@ -82,8 +82,8 @@ class SelectionResult(SearchResult):
     winners : ndarray (n_iter,) of int
         The model chosen at each iteration (-1 where the update failed).
     scores : ndarray (n_iter, n_models)
-        The criterion of every candidate at each iteration (-inf: no fit on that sample; NaN:
-        not scored that iteration).
+        The criterion of every candidate on each iteration's batch (-inf: no fit on that
+        sample; NaN: the update failed).
     """
 
     model_index: int = 0
@@ -130,8 +130,13 @@ class SelectingWLPS(PolicySearch):
         of the selected model, e.g. ``functools.partial(ProximalWLPS, kappa=3.5)``; it is
         rebuilt, from the transferred policy, whenever the selection changes model.
     select_every : int >= 1
-        Consult the criterion every ``select_every`` iterations (from the first); in between the
-        current model is kept (and, with the paper's learner, refitted alone).
+        Choose the model every ``select_every`` iterations, by the criterion summed over the
+        ``select_every`` batches since the last choice (1: every iteration on its own batch, the
+        paper). Every candidate is fitted and scored on every batch; in between choices the
+        current model is kept. Summing is the log posterior of the model given all the window's
+        batches (each batch with its own parameter, as each WLPS fit has its own limit
+        theta_bar); it averages the noise of the per-batch criterion down without changing its
+        fit/penalty balance.
     max_iter, tol : see :class:`~wlps.search.base.PolicySearch`.
 
     Notes
@@ -175,17 +180,17 @@ class SelectingWLPS(PolicySearch):
         self._learner = None if learner is None else learner(self.model, self._params, max_iter=max_iter)
         self._winners: list[int] = []
         self._scores: list[np.ndarray] = []
+        self._window = np.zeros(len(self.models))
 
     # ------------------------------------------------------------------ ask/tell
     def ask(self):
         """The policy that generates the next sample: the current model bound to its parameters."""
         return self.model.bind(self._params)
 
-    def _select(self, batch, Q) -> tuple[int, np.ndarray, object]:
-        """Step 2-3 of Algorithm 2: fit every candidate to the batch (eq. 7), score it (eq. 12)."""
-        table = select_model(self.models, batch.X, batch.U, Q, self.criterion, names=self.names,
-                             negative_weights=self._mle_negative, on_error="skip")
-        return table.best, table.scores, table
+    def _select(self, batch, Q):
+        """Step 2 of Algorithm 2: fit every candidate to the batch (eq. 7), score it (eq. 12)."""
+        return select_model(self.models, batch.X, batch.U, Q, self.criterion, names=self.names,
+                            negative_weights=self._mle_negative, on_error="skip")
 
     def update(self, params, batch):
         Q = np.asarray(self.weighting(batch), dtype=float)             # Q_i^beta, eq. 7
@@ -195,25 +200,25 @@ class SelectingWLPS(PolicySearch):
                 "raise reward_offset or use negative_weights='allow'."
             )
         t = len(self._history)
-        scores = np.full(len(self.models), np.nan)
-        if t % self.select_every == 0:
-            try:
-                best, scores, table = self._select(batch, Q)          # eq. 7 and eq. 12, all models
-            except InvalidWeightsError:
-                raise
-            except (RankDeficientError, NonFiniteError):
-                if Q.min() < 0:  # no candidate has a maximum: the weights are what failed
-                    raise InvalidWeightsError(
-                        "no candidate's weighted likelihood has a maximum on this sample (some "
-                        "weights are negative); raise reward_offset.") from None
-                raise
-            fit = table.fits[best]
+        try:
+            table = self._select(batch, Q)                            # eq. 7 and eq. 12, all models
+            scores = table.scores
+        except (RankDeficientError, NonFiniteError):
+            if Q.min() < 0:  # no candidate has a maximum: the weights are what failed
+                raise InvalidWeightsError(
+                    "no candidate's weighted likelihood has a maximum on this sample (some "
+                    "weights are negative); raise reward_offset.") from None
+            raise
+        self._window = self._window + scores                           # log posterior of the window
+        if (t + 1) % self.select_every == 0:
+            best = int(np.argmax(self._window))                        # Algorithm 2, step 3
+            self._window = np.zeros(len(self.models))
         else:
             best = self.current
-            table = select_model([self.model], batch.X, batch.U, Q, self.criterion,
-                                 negative_weights=self._mle_negative)
-            scores[best] = table.scores[0]
-            fit = table.fits[0]
+        fit = table.fits[best]
+        if fit is None:
+            raise InvalidWeightsError(table.errors[best]) if Q.min() < 0 else RankDeficientError(
+                table.errors[best])
         stats = {"q_mean": float(Q.mean()), "q_min": float(Q.min()), "n_negative": int((Q < 0).sum()),
                  "n_eff": fit.n_eff, "winner": int(best), "scores": scores.tolist(),
                  "llf": fit.llf, "weight_sum": fit.weight_sum, "nobs": fit.nobs}
@@ -345,7 +350,7 @@ class BatchedSelectingWLPS:
     ``estimate() -> (B, K+1)`` (coefficients padded with zeros to the largest order).
 
     Records per iteration: ``winners`` (index into ``orders``, -1 once stopped), ``llf`` and
-    ``qsum`` of the current model's ``Q^beta`` fit (what reading (b) compares).
+    ``qsum`` of the current model's ``Q^beta`` fit (what reading (b) compares), ``qmin``.
     """
 
     episodes = 1
@@ -355,7 +360,7 @@ class BatchedSelectingWLPS:
                  variance: float = 0.5, criterion: str = "ic", weights: str = "normalized",
                  negative_weights: str = "allow", learner=None, select_every: int = 1,
                  kappa: float | None = None, lam: float | None = None,
-                 average_from: float | None = None, kappa_per_feature: bool = False):
+                 average_from: float | None = None):
         from ..policies.linear_gaussian import gaussian_log_prob
         from .proximal import RECOMMENDED, averaging_start
         from .weightings import Advantages
@@ -374,12 +379,12 @@ class BatchedSelectingWLPS:
         self.n_iter, self.beta, self.offset, self.var = n_iter, beta, offset, variance
         self.criterion, self.weights, self.negative = criterion, weights, negative_weights
         self.learner, self.select_every = learner, select_every
+        self.window = np.zeros((len(self.orders), start.shape[0]))
         self._log_prob = gaussian_log_prob
         self.t = 0
-        self.winners, self.llf, self.qsum = [], [], []
+        self.winners, self.llf, self.qsum, self.qmin = [], [], [], []
         if learner == "proximal":
             self.kappa = RECOMMENDED["kappa"] if kappa is None else float(kappa)
-            self.kappa_per_feature = kappa_per_feature
             self.average_from = RECOMMENDED["average_from"] if average_from is None else average_from
             self.adv = Advantages(beta, RECOMMENDED["lam"] if lam is None else lam)
             self._avg_start_of = lambda budget: averaging_start(budget, self.average_from)
@@ -394,9 +399,10 @@ class BatchedSelectingWLPS:
     def propose(self):
         return self.theta[:, None, :]
 
-    def _fits(self, Phi, U, Q, which):
-        """Fit order ``orders[c]`` for every c in ``which`` on every trial (eq. 7) and score it
-        (eq. 12). Returns theta (C, B, K+1), llf (C, B), score (C, B) (-inf: no fit)."""
+    def _fits(self, Phi, U, Q):
+        """Fit every order on every trial (eq. 7) and score it
+        (eq. 12), as :func:`~wlps.selection.select_model` does on one trial. Returns theta
+        (C, B, K+1), llf (C, B), score (C, B) (-inf: no fit)."""
         B, n = U.shape
         K = Phi.shape[-1] - 1
         theta = np.zeros((len(self.orders), B, K + 1))
@@ -404,10 +410,9 @@ class BatchedSelectingWLPS:
         score = np.full((len(self.orders), B), -np.inf)
         qs = Q.sum(axis=-1)
         neg = "allow" if self.negative == "stop" else self.negative
-        which = list(which)
-        sols = nested_weighted_solve(Phi, U, Q, [int(self.orders[c]) + 1 for c in which],
+        sols = nested_weighted_solve(Phi, U, Q, [int(k) + 1 for k in self.orders],
                                      negative=neg)                                  # eq. 7
-        for c, (th, ok, _) in zip(which, sols):
+        for c, (th, ok, _) in enumerate(sols):
             k = int(self.orders[c])
             th = np.where(ok[:, None], th, 0.0)
             E = U - (Phi[..., : k + 1] @ th[..., None])[..., 0]
@@ -430,14 +435,13 @@ class BatchedSelectingWLPS:
         alive = np.asarray(alive, dtype=bool).copy()
         if self.negative == "stop":
             alive &= Q.min(axis=-1) >= 0
-        select = self.t % self.select_every == 0
-        which = range(len(self.orders)) if select else np.unique(self.cur)
-        theta, llf, score = self._fits(Phi, U, Q, which)
-        if not select:  # keep the model: only its own fit counts
-            keep = np.full_like(score, -np.inf)
-            keep[self.cur, np.arange(B)] = score[self.cur, np.arange(B)]
-            score = keep
-        best = np.argmax(score, axis=0)                                            # step 3
+        theta, llf, score = self._fits(Phi, U, Q)
+        self.window = self.window + score                           # log posterior of the window
+        if (self.t + 1) % self.select_every == 0:
+            best = np.argmax(self.window, axis=0)                                  # step 3
+            self.window = np.zeros_like(self.window)
+        else:
+            best = self.cur
         alive &= np.isfinite(score[best, np.arange(B)])
         if self.learner is None:
             new = theta[best, np.arange(B)]
@@ -449,6 +453,7 @@ class BatchedSelectingWLPS:
         self.winners.append(np.where(ok, best, -1))
         self.llf.append(np.where(ok, llf[best, np.arange(B)], 0.0))
         self.qsum.append(Q.sum(axis=-1))
+        self.qmin.append(Q.min(axis=-1))
         self.t += 1
         return ok
 
@@ -484,9 +489,8 @@ class BatchedSelectingWLPS:
             k = int(self.orders[c])
             P = Pref[g, :, : k + 1]
             mean_ref = P @ theta[g, : k + 1, None]
-            kap = self.kappa * (np.sqrt((k + 1) / 2.0) if self.kappa_per_feature else 1.0)
             th, okg, _, _ = proximal_update(Phi[g, :, : k + 1], U[g, :, None], A[g], P, mean_ref,
-                                            scale[g], kap)
+                                            scale[g], self.kappa)
             new[g, : k + 1] = np.where(okg[:, None], th[..., 0], theta[g, : k + 1])
             ok[g] &= okg
         self.ref_Phi = Phi
