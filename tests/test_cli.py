@@ -66,3 +66,17 @@ def test_bad_input_one_line_exit_2(argv, needle, tmp_path, capsys):
     assert len(lines) == 1, err
     assert needle in lines[0]
     assert "Traceback" not in err
+
+
+def test_help_lists_every_command(capsys):
+    code, out, err = run(["--help"], capsys)
+    assert code == 0, err
+    for command in ("learn", "figure1", "verify", "bench"):
+        assert command in out
+
+
+def test_bench_takes_repeats():
+    from wlps.cli import build_parser
+
+    args = build_parser().parse_args(["bench", "figure1", "--repeats", "3"])
+    assert (args.what, args.repeats) == ("figure1", 3)

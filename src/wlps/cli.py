@@ -250,7 +250,8 @@ def cmd_bench(args) -> int:
         bench.run_core_benchmark(trials=args.trials, iterations=args.iterations, samples=args.samples,
                                  baseline_trials=args.baseline_trials, out=print)
     elif args.what == "figure1":
-        bench.run_figure1_benchmark(baseline_trials=min(args.baseline_trials, 50), out=print)
+        bench.run_figure1_benchmark(baseline_trials=min(args.baseline_trials, 50),
+                                    repeats=args.repeats, out=print)
     else:
         from .experiments import bench_learning as bl
 
@@ -317,6 +318,8 @@ def build_parser() -> argparse.ArgumentParser:
     pb.add_argument("--trials", type=int, default=1000)
     pb.add_argument("--iterations", type=int, default=200)
     pb.add_argument("--samples", type=int, default=200)
+    pb.add_argument("--repeats", type=int, default=5,
+                    help="fresh wlps figure1 processes timed for 'figure1' (median; default 5)")
     pb.add_argument("--baseline-trials", type=int, default=100,
                     help="trials of the plain-numpy baseline run in the same process (default 100)")
     pb.set_defaults(func=cmd_bench)

@@ -21,3 +21,24 @@ def test_numpy_baseline_equals_fused_kernel(reading):
                                  cfg.iterations, cfg.samples, cfg.beta, cfg.seed)
         # normal equations of order 5 on |x| <= 5: agreement limited by cond(Gram) ~ 1e8
         np.testing.assert_allclose(got[ok], ref.theta[ok, 0, -1, : got.shape[1]], rtol=1e-5, atol=1e-6)
+
+
+def test_import_breakdown_attributes_self_time_to_package_groups():
+    from wlps.experiments.bench import import_breakdown
+
+    stderr = "\n".join([
+        "import time: self [us] | cumulative | imported package",
+        "import time:      1000 |       1000 |     numpy._core",
+        "import time:      2000 |       3000 |   numpy",
+        "import time:       500 |        500 |       llvmlite.binding",
+        "import time:      1500 |       2000 |   numba",
+        "import time:       250 |        250 | PIL.Image",
+        "import time:       100 |        100 | json",
+        "some other line",
+    ])
+    got = import_breakdown(stderr)
+    assert got["numpy"] == pytest.approx(0.003)
+    assert got["numba"] == pytest.approx(0.002)
+    assert got["matplotlib"] == pytest.approx(0.00025)
+    assert got["other"] == pytest.approx(0.0001)
+    assert got["scipy"] == 0.0

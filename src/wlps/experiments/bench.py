@@ -2,16 +2,20 @@
 baselines run in the same process on the same protocol.
 
 Baselines:
-- ``numpy``: the same Algorithm 1 vectorised across trials in plain numpy
-  (``LQGTask.rollout`` -> ``discounted_returns`` -> batched column-scaled normal equations);
+- ``numpy``: the same Algorithm 1/2 vectorised across trials in plain numpy, on the library's
+  array primitives (``LQGTask.rollout`` -> ``discounted_returns`` -> ``poly_features`` ->
+  ``nested_weighted_solve`` -> ``criterion_from_llf``);
 - ``generic``: the per-trial ask/tell loop (``WLPS`` + ``LQGSampler`` + ``weighted_mle``), the
   path any Gymnasium environment takes.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import resource
+import statistics
+import subprocess
 import time
 
 import numpy as np
@@ -33,10 +37,17 @@ def numpy_chains_batch(task: LQGTask, start, orders, criterion, trials, n_iter, 
                        variance=0.5):
     """Plain-numpy Algorithm 1 (one order) or 2 (several) over a batch of trials.
 
-    The same work as the fused kernel, vectorised across trials with numpy: rollout, Q by
-    ``discounted_returns``, nested Hankel Gram matrices from weighted moments, batched solves
-    of the column-scaled systems, and the criterion. Returns the final coefficients (B, K+1).
+    The same work as the fused kernel, vectorised across trials with the library's own array
+    primitives, so each piece of math is written once: the rollout ``LQGTask.rollout``, Q by
+    ``discounted_returns`` (eq. 7's weights), the basis by ``poly_features``, every candidate's
+    weighted fit (eq. 7) by one ``nested_weighted_solve``, its weighted log-likelihood by
+    ``gaussian_log_prob`` and the criterion (eq. 12) by ``criterion_from_llf``. A candidate
+    without a fit on a sample is not selectable, as in the kernel. Returns the final
+    coefficients (B, K+1).
     """
+    from ..features.maps import poly_features
+    from ..linalg import nested_weighted_solve
+    from ..policies.linear_gaussian import gaussian_log_prob
     from ..selection.criteria import criterion_from_llf
 
     orders = tuple(orders)
@@ -45,28 +56,23 @@ def numpy_chains_batch(task: LQGTask, start, orders, criterion, trials, n_iter, 
     coef = np.zeros((B, K + 1))
     coef[:, : len(start)] = start
     z_all = np.stack([trial_noise(seed, i, n_iter, n) for i in trials])
+    name = "wll" if criterion in ("fixed", "wll") else "ic"
+    weights = "normalized" if criterion == "ic" else "raw"
     x = None
-    log2pi_s2 = math.log(2 * math.pi * variance)
     for t in range(n_iter):
         X, U, R, xn, _, _ = task.rollout(coef, z_all[:, t], x if task.carry_over else None,
                                          sigma_u=math.sqrt(variance))
         x = xn
         Q = discounted_returns(R, beta)
-        P = X[:, :, None] ** np.arange(2 * K + 1)  # (B, n, 2K+1)
-        M = np.einsum("bn,bnp->bp", Q, P)
-        bvec = np.einsum("bn,bnp,bn->bp", Q, P[:, :, : K + 1], U)
-        suu = np.einsum("bn,bn,bn->b", Q, U, U)
-        idx = np.arange(K + 1)
-        G = M[:, idx[:, None] + idx[None, :]]
+        Phi = poly_features(X, K)  # (B, n, K+1); order k uses the first k+1 columns
+        fits = nested_weighted_solve(Phi, U, Q, [k + 1 for k in orders])
         best, best_score = np.zeros_like(coef), np.full(B, -np.inf)
-        for k in orders:
-            Gk, bk = G[:, : k + 1, : k + 1], bvec[:, : k + 1]
-            d = np.sqrt(np.einsum("bii->bi", Gk))
-            th = np.linalg.solve(Gk / (d[:, :, None] * d[:, None, :]), (bk / d)[..., None])[..., 0] / d
-            llf = -0.5 * (M[:, 0] * log2pi_s2 + (suu - np.einsum("bi,bi->b", th, bk)) / variance)
-            name = "wll" if criterion in ("fixed", "wll") else "ic"
-            score = criterion_from_llf(name, llf, k + 1, n, M[:, 0],
-                                       "raw" if criterion in ("ic-raw", "fixed", "wll") else "normalized")
+        for k, (th, ok, _) in zip(orders, fits):
+            th = np.where(ok[:, None], th, 0.0)
+            E = U - np.einsum("bnf,bf->bn", Phi[..., : k + 1], th)
+            llf = np.sum(Q * gaussian_log_prob(E[..., None], variance), axis=-1)
+            score = criterion_from_llf(name, np.where(ok, llf, 0.0), k + 1, n, Q.sum(axis=-1), weights)
+            score = np.where(ok, score, -np.inf)
             better = score > best_score
             best_score = np.where(better, score, best_score)
             best[better] = 0.0
@@ -129,13 +135,125 @@ def run_core_benchmark(trials=1000, iterations=200, samples=200, baseline_trials
             "status_counts": np.bincount(rec.status.ravel(), minlength=4).tolist()}
 
 
-def run_figure1_benchmark(baseline_trials=50, out=print) -> dict:
-    """Benchmark the full default ``wlps figure1`` work (both arms) against plain numpy."""
-    from .figure1 import Figure1Config, _chains, run_figure1
+#: Import-time attribution groups (top-level package -> group) for the fixed-cost breakdown.
+IMPORT_GROUPS = {
+    "numba": ("numba", "llvmlite"),
+    "matplotlib": ("matplotlib", "PIL", "mpl_toolkits", "pyparsing", "kiwisolver", "cycler",
+                   "fontTools", "dateutil", "contourpy"),
+    "scipy": ("scipy",),
+    "numpy": ("numpy",),
+    "gymnasium": ("gymnasium", "cloudpickle", "farama_notifications"),
+    "wlps": ("wlps",),
+}
+
+# run in a fresh interpreter: the import of the figure1 code, then its first (tiny) kernel call,
+# which loads the kernel's cached machine code
+_FIRST_CALL = """
+import json, time
+t0 = time.perf_counter()
+from wlps.experiments.figure1 import Figure1Config, figure1_trials
+t1 = time.perf_counter()
+figure1_trials(Figure1Config(trials=2, iterations=2), range(2))
+print(json.dumps({"import_s": t1 - t0, "first_call_s": time.perf_counter() - t1}))
+"""
+
+
+def _fresh(argv, repeats):
+    """Median wall and CPU time of ``repeats`` fresh processes running ``argv``; last stdout."""
+    walls, cpus = [], []
+    for _ in range(repeats):
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t = time.perf_counter()
+        done = subprocess.run(argv, check=True, capture_output=True, text=True)
+        walls.append(time.perf_counter() - t)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpus.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
+    return statistics.median(walls), statistics.median(cpus), done
+
+
+def import_breakdown(stderr: str) -> dict:
+    """Self import time (s) per group of ``IMPORT_GROUPS`` from ``python -X importtime`` output."""
+    group_of = {pkg: g for g, pkgs in IMPORT_GROUPS.items() for pkg in pkgs}
+    out = dict.fromkeys((*IMPORT_GROUPS, "other"), 0.0)
+    for line in stderr.splitlines():
+        if not line.startswith("import time:") or "self [us]" in line:
+            continue
+        self_us, _, name = line[len("import time:"):].split("|")
+        out[group_of.get(name.strip().split(".")[0], "other")] += int(self_us) / 1e6
+    return out
+
+
+def figure1_process_costs(repeats: int = 5) -> dict:
+    """Where the time of a whole ``wlps figure1`` process goes (each a median of fresh runs).
+
+    - ``whole``: the default command, interpreter start to exit;
+    - ``fixed``: the same command at 2 trials x 2 iterations: every cost that does not scale
+      with the work (interpreter, imports, loading the kernel's cached code, summary, plots,
+      files); ``whole - fixed`` is the kernel's share;
+    - ``imports``: self import time per package group of the fixed run (``-X importtime``);
+    - ``figure1_import_s`` / ``first_call_s``: importing the figure-1 code, then its first
+      kernel call (the cached machine code is loaded there), in a fresh interpreter.
+    """
+    import os
+    import sys
+    import tempfile
+
+    cli = [sys.executable, "-m", "wlps.cli", "figure1"]
+    load = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory(prefix="wlps-bench-") as tmp:
+        whole, whole_cpu, _ = _fresh(cli + ["--out", f"{tmp}/whole"], repeats)
+        tiny = ["--trials", "2", "--iterations", "2", "--out", f"{tmp}/tiny"]
+        fixed, fixed_cpu, _ = _fresh(cli + tiny, repeats)
+        _, _, traced = _fresh([sys.executable, "-X", "importtime", *cli[1:], *tiny], 1)
+        _, _, first = _fresh([sys.executable, "-c", _FIRST_CALL], repeats)
+    return {"repeats": repeats, "load_average_before": load,
+            "whole_s": whole, "whole_cpu_s": whole_cpu, "fixed_s": fixed, "fixed_cpu_s": fixed_cpu,
+            "kernel_s": whole - fixed, "imports_s": import_breakdown(traced.stderr),
+            **{k: v for k, v in json.loads(first.stdout.strip().splitlines()[-1]).items()},
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0}
+
+
+def _noise_only(cfg, workers: int) -> float:
+    """Wall time to draw every trial's noise on ``workers`` threads (the kernel's floor)."""
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    local = threading.local()
+
+    def draw(i):
+        z = getattr(local, "z", None)
+        if z is None:
+            z = local.z = np.empty((cfg.iterations, 2 * cfg.samples + 1))
+        trial_noise(cfg.seed, i, cfg.iterations, cfg.samples, z)
+
+    t = time.perf_counter()
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        list(pool.map(draw, range(cfg.trials)))
+    return time.perf_counter() - t
+
+
+def run_figure1_benchmark(baseline_trials=50, repeats=5, out=print) -> dict:
+    """Benchmark the default ``wlps figure1``: the whole process split into fixed cost and
+    kernel, then the kernel against plain numpy doing the same work in this process."""
+    import os
+    import tempfile
+
+    from ..plotting import plot_figure1, plot_selection
+    from ..store import write_json
+    from .figure1 import Figure1Config, _chains, figure1_trials, summarize_figure1
 
     cfg = Figure1Config()
-    run_figure1(Figure1Config(trials=2, iterations=2))  # compile outside the timing
-    data, dt = _time(lambda: run_figure1(cfg))
+    proc = figure1_process_costs(repeats)
+
+    figure1_trials(Figure1Config(trials=2, iterations=2), range(2))  # load the kernel first
+    c0 = time.process_time()
+    per_trial, dt = _time(lambda: figure1_trials(cfg, range(cfg.trials)))
+    cpu = time.process_time() - c0
+    noise = _noise_only(cfg, min(2, os.cpu_count() or 1))
+    data, dts = _time(lambda: summarize_figure1(cfg, per_trial, dt))
+    with tempfile.TemporaryDirectory(prefix="wlps-bench-") as tmp:
+        _, dtp = _time(lambda: (plot_figure1(data, f"{tmp}/f.png"), plot_selection(data, f"{tmp}/s.png")))
+        _, dtw = _time(lambda: write_json(f"{tmp}/figure1.json", data))
     steps = data["timings"]["env_steps"]
     rss = peak_rss_mb()
     bt = baseline_trials
@@ -151,8 +269,27 @@ def run_figure1_benchmark(baseline_trials=50, out=print) -> dict:
             ("numpy, vectorised over trials", bt, dtn, nsteps / dtn, peak_rss_mb())]
     out(f"wlps figure1 at its defaults: {cfg.trials} trials x {cfg.iterations} iterations x "
         f"{cfg.samples} samples, orders {cfg.orders}, both arms (fits of every candidate included)")
+    out(f"whole process, median of {repeats} fresh runs (1-min load average before: "
+        f"{proc['load_average_before']:.2f}; {os.cpu_count()} cores):")
+    out(f"  {'whole command':44s} {proc['whole_s']:6.2f} s wall  {proc['whole_cpu_s']:6.2f} s cpu  "
+        f"peak RSS {proc['peak_rss_mb']:.0f} MiB")
+    out(f"  {'fixed cost (the command at 2 x 2)':44s} {proc['fixed_s']:6.2f} s wall  "
+        f"{proc['fixed_cpu_s']:6.2f} s cpu")
+    out(f"  {'kernel share (whole - fixed)':44s} {proc['kernel_s']:6.2f} s wall")
+    imp = proc["imports_s"]
+    out("  fixed cost, imports (self time, -X importtime): "
+        + ", ".join(f"{k} {v:.2f}" for k, v in sorted(imp.items(), key=lambda kv: -kv[1]))
+        + f" (total {sum(imp.values()):.2f} s)")
+    out(f"  fixed cost, importing the figure-1 code {proc['import_s']:.2f} s, then its first kernel "
+        f"call (loads the cached code) {proc['first_call_s']:.2f} s")
+    out(f"in this process (warm): kernel {dt:.2f} s wall, {cpu:.2f} s cpu, of which drawing the "
+        f"{cfg.trials * cfg.iterations * (2 * cfg.samples + 1):.2g} normals alone takes {noise:.2f} s "
+        f"wall; summary {dts:.2f} s, two PNGs {dtp:.2f} s, figure1.json {dtw:.2f} s")
     out(f"{'path':34s} {'trials':>7s} {'wall s':>8s} {'M steps/s':>10s} {'x slower':>9s} {'peak RSS MiB':>13s}")
     for name, tr, w, sps, r in rows:
         out(f"{name:34s} {tr:7d} {w:8.2f} {sps / 1e6:10.2f} {rows[0][3] / sps:9.1f} {r:13.0f}")
     out(f"numpy at full scale would take ~{dtn * cfg.trials / bt:.0f} s")
-    return {"rows": [dict(zip(("path", "trials", "wall_s", "steps_per_s", "peak_rss_mb"), r)) for r in rows]}
+    return {"process": proc,
+            "in_process": {"kernel_s": dt, "kernel_cpu_s": cpu, "noise_s": noise, "summary_s": dts,
+                           "plots_s": dtp, "json_s": dtw},
+            "rows": [dict(zip(("path", "trials", "wall_s", "steps_per_s", "peak_rss_mb"), r)) for r in rows]}
