@@ -62,6 +62,7 @@ from .._validation import (
 from ..features.maps import as_states, poly_features
 from ..linalg import weighted_moments, weighted_solve
 from .base import PolicySearch, SearchResult
+from .baselines.protocol import IterateState
 from .weightings import Advantages, ess_fraction
 
 __all__ = ["ProximalWLPS", "proximal_weight", "proximal_direction", "proximal_update",
@@ -243,13 +244,16 @@ class ProximalWLPS(PolicySearch):
         return SearchResult(self.averaged_params, r.history, r.stop_reason, r.n_iter)
 
 
-class BatchedProximalWLPS:
+class BatchedProximalWLPS(IterateState):
     """:class:`ProximalWLPS` on ``B`` independent trials at once (order-k LQG, one action).
 
-    The batched path of the benchmarks (see :func:`wlps.experiments.bench_learning.run_batched`):
-    the same weights (:meth:`Advantages.from_arrays`), the same :func:`proximal_weight` and the
-    closed-form :func:`proximal_direction` in place of the per-trial weighted MLE.
+    The batched path of the benchmarks (see :func:`wlps.experiments.bench_learning.run_batched`),
+    on the batched-method protocol (:class:`~wlps.search.baselines.protocol.BatchedMethod`):
+    the same weights (:meth:`Advantages.from_arrays`) and the same step
+    (:func:`proximal_update`) as the per-trial search.
     """
+
+    failure = "ill_conditioned"
 
     episodes = 1
     action_noise = True
@@ -258,7 +262,7 @@ class BatchedProximalWLPS:
                  lam: float = RECOMMENDED["lam"], kappa: float = RECOMMENDED["kappa"],
                  reference: str = RECOMMENDED["reference"],
                  average_from: float = RECOMMENDED["average_from"], weighting=None):
-        self.theta = np.array(start, dtype=float)
+        self._init_state(start)
         self.weighting = weighting if weighting is not None else Advantages(beta, lam)
         self.kappa, self.reference = float(kappa), reference
         self.avg_start = averaging_start(n_iter, average_from)
@@ -271,16 +275,15 @@ class BatchedProximalWLPS:
     def propose(self):
         return self.theta[:, None, :]
 
-    def update(self, X, U, R, alive):
+    def update(self, X, U, R, alive, *, terminated=None, truncated=None):
         Phi = poly_features(X, self.theta.shape[1] - 1)
-        A = self.weighting.from_arrays(X[..., None], R)
+        A = self.weighting.from_arrays(X[..., None], R, terminated, truncated)
         use_prev = self.reference == "previous" and self._ref_Phi is not None
         Pref = self._ref_Phi if use_prev else Phi
         mean_ref = (Pref @ self.theta[:, :, None])
         new, ok, _, _ = proximal_update(Phi, U[..., None], A, Pref, mean_ref,
                                         self._ref_scale if use_prev else weight_scale(A), self.kappa)
-        ok &= alive
-        self.theta = np.where(ok[:, None], new[..., 0], self.theta)
+        ok = self._accept(new[..., 0], alive, valid=ok)
         self._ref_Phi, self._ref_scale = Phi, weight_scale(A)
         self.t += 1
         if self.t >= self.avg_start:

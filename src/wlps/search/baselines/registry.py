@@ -88,38 +88,6 @@ def register(method: RegisteredMethod) -> RegisteredMethod:
     return method
 
 
-class _ProximalProtocol:
-    """:class:`~wlps.search.proximal.BatchedProximalWLPS` with the full protocol: ``update``
-    returns ``ok``, ``params``/``set_params`` move the iterate (what it lacks today)."""
-
-    episodes = 1
-    action_noise = True
-
-    def __init__(self, inner):
-        self.inner = inner
-        self.info = {}
-        self.reason = np.full(inner.theta.shape[0], "", dtype=object)
-
-    def propose(self):
-        return self.inner.propose()
-
-    def update(self, X, U, R, alive, *, terminated=None, truncated=None):
-        self.inner.update(X, U, R, alive)
-        ok = alive & np.all(np.isfinite(self.inner.theta), axis=1)
-        self.reason = np.where(alive & ~ok, "diverged", "").astype(object)
-        return ok
-
-    def estimate(self):
-        return self.inner.estimate()
-
-    @property
-    def params(self):
-        return self.inner.theta.copy()
-
-    def set_params(self, params):
-        self.inner.theta = np.array(params, dtype=float)
-
-
 def _wlps(weighting):
     """The WLPS configuration with ``weighting(c)``, in both forms."""
     return dict(batched=lambda m, s, g, c: BatchedWLPS(m, s, weighting(c)),
@@ -128,8 +96,7 @@ def _wlps(weighting):
 
 register(RegisteredMethod(
     "wlps", "recommended: proximal weighted MLE on GAE advantages, averaged (ProximalWLPS)",
-    batched=lambda m, s, g, c: _ProximalProtocol(
-        BatchedProximalWLPS(s, n_iter=c.n_iter, beta=c.beta, **c.hyper)),
+    batched=lambda m, s, g, c: BatchedProximalWLPS(s, n_iter=c.n_iter, beta=c.beta, **c.hyper),
     per_trial=lambda m, s, g, c: ProximalWLPS(m, s, beta=c.beta, max_iter=c.n_iter, **c.hyper),
     tuned=lambda M, H: dict(RECOMMENDED)))
 register(RegisteredMethod(
