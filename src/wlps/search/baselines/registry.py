@@ -17,8 +17,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Callable
 
-import numpy as np
-
 from ..emps import EMPS, EpisodeAverageReward
 from ..proximal import RECOMMENDED, BatchedProximalWLPS, ProximalWLPS
 from ..weightings import ExponentialReturns, RankReturns, ShiftedReturns
