@@ -45,11 +45,21 @@ from .base import PolicySearch, SearchResult
 from .wlps import DiscountedReturns
 
 __all__ = ["SelectingWLPS", "SelectionResult", "compare_chains", "ChainComparison",
-           "transfer_params", "chain_scores", "chain_winner", "BatchedSelectingWLPS"]
+           "transfer_params", "project_mean", "chain_scores", "chain_winner",
+           "BatchedSelectingWLPS"]
 
 #: What a learner's stop reason means as an error of the selecting search.
 _STOP_ERRORS = {"negative_weights": InvalidWeightsError, "ill_conditioned": RankDeficientError,
                 "diverged": NonFiniteError}
+
+
+def project_mean(Phi_from, coef_from, Phi_to):
+    """Coefficients on ``Phi_to`` (..., n, g) of the mean actions ``Phi_from @ coef_from``
+    ((..., n, f) @ (..., f, d_u)), by least squares with unit weights. Returns
+    ``(coef (..., g, d_u), ok (...,))``; the array core of :func:`transfer_params`."""
+    mu = np.asarray(Phi_from, dtype=float) @ np.asarray(coef_from, dtype=float)
+    coef, ok, _ = weighted_solve(Phi_to, mu, np.ones(np.shape(Phi_to)[:-1]))
+    return coef, ok
 
 
 def transfer_params(from_model, params, to_model, X) -> np.ndarray:
@@ -60,13 +70,12 @@ def transfer_params(from_model, params, to_model, X) -> np.ndarray:
     (nested polynomial models: the coefficients are padded with zeros or, going down, the
     projection keeps the best lower-order fit). The variance of ``to_model`` is its own.
     """
-    mu = np.asarray(from_model.mean(params, X), dtype=float)
-    Phi = to_model.features.transform(as_states(X, getattr(to_model.features, "d_x", None)))
-    coef, ok, cond = weighted_solve(Phi, mu, np.ones(Phi.shape[0]))  # (f, d_u)
+    design = lambda m: m.features.transform(as_states(X, getattr(m.features, "d_x", None)))  # noqa: E731
+    Theta, _ = from_model.split(params)
+    coef, ok = project_mean(design(from_model), Theta, design(to_model))  # (f, d_u)
     if not ok:
         raise RankDeficientError(
-            f"the states of the batch do not determine {to_model!r} (condition number {cond:.3g}); "
-            "collect more varied states.")
+            f"the states of the batch do not determine {to_model!r}; collect more varied states.")
     return to_model.initial_params(coef.T.ravel())
 
 
@@ -467,10 +476,9 @@ class BatchedSelectingWLPS:
             # carry the policy into the new model: transfer_params, for every trial of this switch
             g = np.flatnonzero(switch & (self.cur == kc) & (best == kb))
             oc, ob = int(self.orders[kc]), int(self.orders[kb])
-            mu = (Phi[g, :, : oc + 1] @ theta[g, : oc + 1, None])[..., 0]
-            coef, ok, _ = weighted_solve(Phi[g, :, : ob + 1], mu, np.ones(mu.shape))
+            coef, ok = project_mean(Phi[g, :, : oc + 1], theta[g, : oc + 1, None], Phi[g, :, : ob + 1])
             theta[g] = 0.0
-            theta[g, : ob + 1] = np.where(ok[:, None], coef, 0.0)
+            theta[g, : ob + 1] = np.where(ok[:, None], coef[..., 0], 0.0)
             alive[g] &= ok
         budget = self.n_iter - self.t
         self.has_ref &= ~switch
