@@ -46,6 +46,20 @@ PIVOT_TOL = 1e-12  # relative Cholesky pivot of the unit-diagonal Gram: cond ~> 
 
 
 @numba.njit(cache=True, nogil=True)
+def draw_normals(rng, out):
+    """Fill the 1-D ``out`` with standard normals from the ``np.random.Generator`` ``rng``.
+
+    The same numbers, in the same order, as ``rng.standard_normal(out=out)``, and the
+    generator advances the same way: numba's ``standard_normal`` is a port of numpy's ziggurat
+    on the same bit generator. It runs ~2.7x faster (inlined; numpy's fill calls a C function
+    per draw), which matters because the noise is half of the work of ``wlps figure1``.
+    ``tests/search/test_fused_noise.py`` checks bit-equality.
+    """
+    for i in range(out.shape[0]):
+        out[i] = rng.standard_normal()
+
+
+@numba.njit(cache=True, nogil=True)
 def _solve_order_lu(M, b, k, theta_out, d, A, y):
     """Root of the (k+1)x(k+1) system whatever the sign of the weights (partial pivoting on the
     matrix scaled by sqrt|diag|); return the smallest |pivot| relative to the largest (<=0:
