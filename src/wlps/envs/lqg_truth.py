@@ -523,8 +523,6 @@ def excess_mean_policy_cost_mc(coef, beta, *, n_steps: int = 20000, burn_in: int
     ref = np.zeros((1, coef.shape[1])) if coef.shape[1] >= 2 else np.zeros((1, 2))
     ref[0, :2] = opt
     C = np.vstack([np.pad(coef, ((0, 0), (0, max(0, 2 - coef.shape[1])))), ref])
-    from ..features.maps import poly_features
-
     w = np.sqrt(s2) * np.random.Generator(np.random.SFC64(seed)).standard_normal(burn_in + n_steps)
     x = np.zeros(C.shape[0])
     alive = np.ones(C.shape[0], dtype=bool)
@@ -532,7 +530,9 @@ def excess_mean_policy_cost_mc(coef, beta, *, n_steps: int = 20000, burn_in: int
     per = n_steps // 20
     with np.errstate(over="ignore", invalid="ignore"):
         for t in range(burn_in + n_steps):
-            u = np.einsum("bj,bj->b", poly_features(x, C.shape[1] - 1), C)
+            u = C[:, -1].copy()  # Horner: the mean action sum_j coef_j x^j
+            for j in range(C.shape[1] - 2, -1, -1):
+                u = u * x + C[:, j]
             if t >= burn_in and (t - burn_in) < 20 * per:
                 cost[(t - burn_in) // per] += x * x + u * u
             x = x + u + w[t]

@@ -322,8 +322,9 @@ def summarize_figure1(cfg: Figure1Config, per_trial: dict, wall_s: float) -> dic
 
 def _frac_within_1pct(cfg: Figure1Config, final, failed) -> float:
     """Share of all trials whose final policy's mean-policy cost on the pure LQG is within 1 % of
-    the optimum: analytic for a linear policy, Monte Carlo (seeded by ``cfg.seed``, common random
-    numbers with the optimum) for higher orders; a stopped trial is not within."""
+    the optimum: analytic for a linear policy, Monte Carlo for higher orders (5000 steps seeded
+    by ``cfg.seed``, common random numbers with the optimum: its standard error is ~5e-5 for a
+    near-optimal policy and ~2e-3 at the 1 % line, 0.004); a stopped trial is not within."""
     from ..envs import lqg_truth
 
     opt = lqg_truth.optimal_params(cfg.beta)
@@ -332,7 +333,8 @@ def _frac_within_1pct(cfg: Figure1Config, final, failed) -> float:
     ex = np.full(final.shape[0], np.inf)
     ex[linear] = lqg_truth.excess_mean_policy_cost(final[linear, 0], final[linear, 1], cfg.beta)
     if (~linear).any():
-        ex[~linear] = lqg_truth.excess_mean_policy_cost_mc(final[~linear], cfg.beta, seed=cfg.seed)[0]
+        ex[~linear] = lqg_truth.excess_mean_policy_cost_mc(final[~linear], cfg.beta, n_steps=5000,
+                                                           burn_in=200, seed=cfg.seed)[0]
     return float(np.mean((ex <= tol) & ~failed))
 
 
