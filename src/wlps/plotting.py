@@ -22,9 +22,17 @@ def new_figure(figsize):
     return Figure(figsize=figsize)
 
 
-def save_figure(fig, path) -> None:
-    """Lay out and write ``fig`` as PNG (fast zlib level: the files are plots, not archives)."""
-    fig.tight_layout()
+def save_figure(fig, path, margins: dict | None = None) -> None:
+    """Lay out and write ``fig`` as PNG (fast zlib level: the files are plots, not archives).
+
+    ``margins`` (``Figure.subplots_adjust`` arguments) fixes the layout of a figure whose text
+    is known in advance; without it ``tight_layout`` measures the text, which costs one more
+    draw (~40 % of a figure's time).
+    """
+    if margins is None:
+        fig.tight_layout()
+    else:
+        fig.subplots_adjust(**margins)
     fig.savefig(path, dpi=DPI, pil_kwargs={"compress_level": 1})
 
 
@@ -90,7 +98,7 @@ def plot_figure1(data: dict, path) -> None:
         f"|x|<={t['reset_bound']}, |u|<={t['action_bound']}, beta={cfg['beta']}, n={cfg['samples']}",
         fontsize=9)
     ax.legend()
-    save_figure(fig, path)
+    save_figure(fig, path, margins={"left": 0.09, "right": 0.985, "bottom": 0.1, "top": 0.87})
 
 
 def plot_selection(data: dict, path) -> None:
@@ -110,4 +118,4 @@ def plot_selection(data: dict, path) -> None:
         ax.set_ylim(-0.02, 1.02)
     axes[0].set_ylabel("share of trials")
     axes[1].legend(fontsize=8)
-    save_figure(fig, path)
+    save_figure(fig, path, margins={"left": 0.06, "right": 0.99, "bottom": 0.13, "top": 0.93, "wspace": 0.05})
