@@ -150,8 +150,10 @@ def _orders(text: str) -> tuple:
 
 
 def cmd_figure1(args) -> int:
+    from .plotting import PlotHelper
+
+    plots = PlotHelper()  # imports matplotlib in a helper process while this one computes
     from .experiments.figure1 import Figure1Config, figure1_trials, run_sensitivity, summarize_figure1
-    from .plotting import plot_figure1, plot_selection
     from .store import manifest, write_json
 
     task = _task(args)
@@ -163,8 +165,8 @@ def cmd_figure1(args) -> int:
     data = summarize_figure1(cfg, _execute(figure1_trials, cfg, args, "wlps figure1"),
                              time.perf_counter() - t0)
     write_json(args.out / "figure1.json", data)
-    plot_figure1(data, args.out / "figure1.png")
-    plot_selection(data, args.out / "selection.png")
+    plots.draw([("figure1", args.out / "figure1.json", args.out / "figure1.png"),
+                ("selection", args.out / "figure1.json", args.out / "selection.png")])
     files = ["figure1.json", "figure1.png", "selection.png", "manifest.json"]
     if args.sensitivity:
         from .experiments.figure1 import SENSITIVITY_ROWS
