@@ -80,3 +80,29 @@ def test_bench_takes_repeats():
 
     args = build_parser().parse_args(["bench", "figure1", "--repeats", "3"])
     assert (args.what, args.repeats) == ("figure1", 3)
+
+
+def _figure1_json(tmp_path, capsys):
+    code, _, err = run(["figure1", "--trials", "3", "--iterations", "2", "--samples", "40",
+                        "--out", str(tmp_path)], capsys)
+    assert code == 0, err
+    return tmp_path / "figure1.json"
+
+
+def test_plot_helper_draws_from_the_saved_json(tmp_path, capsys):
+    from wlps.plotting import PlotHelper
+
+    src = _figure1_json(tmp_path, capsys)
+    PlotHelper().draw([("figure1", src, tmp_path / "a.png"), ("selection", src, tmp_path / "b.png")])
+    assert (tmp_path / "a.png").read_bytes()[:4] == b"\x89PNG"
+    assert (tmp_path / "b.png").stat().st_size > 0
+
+
+def test_plot_helper_falls_back_to_this_process_when_the_helper_dies(tmp_path, capsys):
+    from wlps.plotting import PlotHelper
+
+    src = _figure1_json(tmp_path, capsys)
+    helper = PlotHelper()
+    helper._proc.kill()
+    helper.draw([("figure1", src, tmp_path / "a.png")])
+    assert (tmp_path / "a.png").read_bytes()[:4] == b"\x89PNG"

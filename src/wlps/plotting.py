@@ -3,13 +3,22 @@
 Figures are built on :class:`matplotlib.figure.Figure` directly, not through pyplot: nothing here
 selects a backend or touches pyplot's global figure registry (a PNG needs neither), and
 matplotlib is imported only when a figure is drawn.
+
+:class:`PlotHelper` draws them in a helper process (``python -m wlps.plotting``) that imports
+matplotlib while the caller computes, then draws from the saved JSON files.
 """
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+import weakref
+
 import numpy as np
 
-__all__ = ["plot_learn", "plot_figure1", "plot_selection", "new_figure", "save_figure"]
+__all__ = ["plot_learn", "plot_figure1", "plot_selection", "new_figure", "save_figure",
+           "PlotHelper", "PLOTS"]
 
 #: Resolution of every PNG written here.
 DPI = 110
@@ -119,3 +128,75 @@ def plot_selection(data: dict, path) -> None:
     axes[0].set_ylabel("share of trials")
     axes[1].legend(fontsize=8)
     save_figure(fig, path, margins={"left": 0.06, "right": 0.99, "bottom": 0.13, "top": 0.93, "wspace": 0.05})
+
+
+#: The plots a :class:`PlotHelper` can draw: name -> function(data, path).
+PLOTS = {"learn": plot_learn, "figure1": plot_figure1, "selection": plot_selection}
+
+
+class PlotHelper:
+    """Draw figures from saved JSON in a helper process started ahead of time.
+
+    Importing matplotlib costs ~0.3 s, a tenth of a whole ``wlps figure1``. Started when a run
+    begins, the helper imports it on another core while this process imports numba and runs
+    the kernel; :meth:`draw` then hands it the saved files and waits. Plots are drawn from the
+    files, never from live objects. If the helper cannot draw (it failed to start, crashed,
+    or matplotlib is missing), :meth:`draw` draws in this process instead, which raises the
+    real error if there is one.
+    """
+
+    def __init__(self):
+        try:
+            self._proc = subprocess.Popen(
+                [sys.executable, "-m", "wlps.plotting"], stdin=subprocess.PIPE,
+                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        except OSError:
+            self._proc = None
+        else:  # an unused helper ends with its owner
+            weakref.finalize(self, _close, self._proc)
+
+    def draw(self, jobs) -> None:
+        """Draw ``jobs``, a sequence of ``(plot name, json path, png path)`` (see ``PLOTS``)."""
+        jobs = [(name, str(src), str(dst)) for name, src, dst in jobs]
+        proc, self._proc = self._proc, None
+        if proc is not None:
+            try:
+                proc.communicate(json.dumps(jobs) + "\n", timeout=120)
+            except (OSError, subprocess.TimeoutExpired):
+                proc.kill()
+                proc.wait()
+            if proc.returncode == 0:
+                return
+        _draw_jobs(jobs)
+
+
+def _close(proc) -> None:
+    """End an unused helper at once (it has nothing to write) and release its pipes."""
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+    for pipe in (proc.stdin, proc.stderr):
+        if pipe is not None:
+            pipe.close()
+
+
+def _draw_jobs(jobs) -> None:
+    for name, src, dst in jobs:
+        with open(src, "rb") as f:
+            PLOTS[name](json.loads(f.read()), dst)
+
+
+def _serve() -> int:
+    """The helper's side: import matplotlib now, then draw the jobs read from stdin."""
+    import matplotlib.backends.backend_agg  # noqa: F401
+    import matplotlib.figure  # noqa: F401
+
+    line = sys.stdin.readline()
+    if not line.strip():
+        return 0  # the owner finished without plots
+    _draw_jobs(json.loads(line))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_serve())
