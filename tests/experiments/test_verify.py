@@ -99,6 +99,31 @@ def test_lemma3_sandwich_coverage_and_sd(checks):
     assert main["mc_sd"][1] == pytest.approx(0.0564 * math.sqrt(200 / 1000), rel=4 * 0.035)
 
 
+def test_lemma3_figures_are_those_of_the_weighted_mle_results():
+    """Coverage and sd of every cov_type are read off weighted_mle results on the same streams:
+    the share of fit.conf_int intervals that cover theta_bar_n, and the RMS of the standard errors."""
+    from wlps import LinearGaussianPolicy, Polynomial, discounted_returns, weighted_mle
+    from wlps.envs import lqg_truth
+    from wlps.experiments.verify.shared import sequences
+
+    setting, cfg = V.Setting(), V.Lemma3Config(coverage_n=200, coverage_extra_ns=(), coverage_replications=6,
+                                               coverage_contrast=None)
+    block = L3.run(setting, cfg).by_n[0]
+    target = lqg_truth.wlps_root(setting.behaviour, setting.beta, setting.reward_offset, horizon=200)
+    model = LinearGaussianPolicy(Polynomial(order=1), variance=lqg_truth.SIGMA_U2)
+    fits = [weighted_mle(model, x, u, q, negative_weights="allow")
+            for X, U, R in sequences(setting, "lemma3_coverage", 0, 200, 6)
+            for x, u, q in zip(X, U, discounted_returns(R, setting.beta))]
+    for ct, fig in block.by_cov_type.items():
+        ci = np.array([f.conf_int(0.05, cov_type=ct) for f in fits])  # (R, 2, 2)
+        covered = (ci[..., 0] <= target) & (target <= ci[..., 1])
+        np.testing.assert_array_equal(fig.coverage, covered.mean(axis=0))
+        bse = np.array([np.sqrt(np.diag(f.cov_params(ct))) for f in fits])
+        np.testing.assert_allclose(fig.sd, np.sqrt(np.mean(bse**2, axis=0)), rtol=1e-12)
+    np.testing.assert_allclose(block.by_cov_type["sandwich"].sd,
+                               np.sqrt(np.mean([f.bse**2 for f in fits], axis=0)), rtol=1e-12)
+
+
 def test_lemma3_fisher_fails_where_the_weights_depend_on_the_action(checks):
     """At beta = 0.5, c = 6 the weights Q_i contain -u_i^2 with a large share: the model-based
     meat sum w^2 F overstates Var(sum w psi), the sandwich does not."""
