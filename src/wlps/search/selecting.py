@@ -238,11 +238,11 @@ class SelectingWLPS(PolicySearch):
                 start = transfer_params(self.model, params, self.models[best], batch.X)
                 self._learner = self.learner(self.models[best], start,
                                              max_iter=self.max_iter - t)
-                params = start
             rec = self._learner.tell(batch)                            # the learner's own rule
             if self._learner.stop_reason in _STOP_ERRORS:
-                raise _STOP_ERRORS[self._learner.stop_reason](rec.info.get("error", "learner failed"))
-            new = np.array(self._learner._params)
+                raise _STOP_ERRORS[self._learner.stop_reason](
+                    rec.info.get("error", f"the learner stopped: {self._learner.stop_reason}"))
+            new = np.asarray(self._learner.ask(), dtype=float)        # it samples with its iterate
             stats.update({f"learner_{k}": v for k, v in rec.info.items()
                           if isinstance(v, (int, float))})
         self.current = int(best)
