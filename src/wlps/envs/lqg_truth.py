@@ -50,7 +50,6 @@ from typing import NamedTuple
 import numpy as np
 
 from .._validation import Interval, ParameterError, check
-from scipy import optimize
 
 __all__ = [
     "SIGMA_U2",
@@ -857,6 +856,8 @@ def wlps_fixed_point(beta, c=0.0, horizon=None, sigma_u2=SIGMA_U2, sigma_w2=SIGM
             "wlps_fixed_point: no sign change of G(theta; theta) on theta1 in (-2, 0)"
         )
     i = idx[np.argmin(np.abs(grid[idx] + 0.6))] if idx.size > 1 else idx[0]
+    from scipy import optimize  # here, not at import: scipy.optimize costs 0.25 s of every CLI run
+
     t1 = optimize.brentq(
         g, grid[i], grid[i + 1], xtol=1e-14, rtol=4 * np.finfo(float).eps, maxiter=200
     )

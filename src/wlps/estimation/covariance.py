@@ -48,7 +48,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.linalg
 
 from .._validation import (
     Interval,
@@ -248,6 +247,8 @@ def sandwich(bread_matrix, meat) -> np.ndarray:
             "or a state bound that keeps the features well scaled."
         )
     if A.ndim == 2:
+        import scipy.linalg  # here, not at import: it costs 0.15 s of every CLI run
+
         left = scipy.linalg.solve(As, Ms, assume_a="sym")
         C = scipy.linalg.solve(As, left.T, assume_a="sym").T
     else:
