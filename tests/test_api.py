@@ -89,3 +89,13 @@ def test_batched_run_leaves_numba_threads_alone():
     run_lqg_chains(LQGTask(), [ChainSpec((0.0, -0.5), (1,))], trials=3, n_iter=2, n_samples=20,
                    n_threads=1)
     assert numba.get_num_threads() == before
+
+
+def test_figure1_path_imports_no_scipy_submodule_matplotlib_or_joblib():
+    # the fixed cost of every `wlps figure1`: scipy.optimize/linalg/stats were 0.35 s of it,
+    # matplotlib is imported by the plot helper process, joblib only for parallel backends
+    code = ("import wlps.experiments.figure1, wlps.experiments.runner, wlps.store\n"
+            "heavy = [m for m in ('scipy.optimize', 'scipy.linalg', 'scipy.stats', 'matplotlib',"
+            " 'joblib') if m in sys.modules]\n"
+            "assert not heavy, heavy\n")
+    _fresh_import(code)

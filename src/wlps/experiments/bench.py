@@ -218,13 +218,15 @@ def _noise_only(cfg, workers: int) -> float:
     import threading
     from concurrent.futures import ThreadPoolExecutor
 
+    from ..search._fused import draw_normals
+
     local = threading.local()
 
-    def draw(i):
+    def draw(i):  # as the kernel's driver draws them
         z = getattr(local, "z", None)
         if z is None:
-            z = local.z = np.empty((cfg.iterations, 2 * cfg.samples + 1))
-        trial_noise(cfg.seed, i, cfg.iterations, cfg.samples, z)
+            z = local.z = np.empty(cfg.iterations * (2 * cfg.samples + 1))
+        draw_normals(trial_rng(cfg.seed, i), z)
 
     t = time.perf_counter()
     with ThreadPoolExecutor(max_workers=workers) as pool:
@@ -277,7 +279,8 @@ def run_figure1_benchmark(baseline_trials=50, repeats=5, out=print) -> dict:
         f"{proc['fixed_cpu_s']:6.2f} s cpu")
     out(f"  {'kernel share (whole - fixed)':44s} {proc['kernel_s']:6.2f} s wall")
     imp = proc["imports_s"]
-    out("  fixed cost, imports (self time, -X importtime): "
+    out("  fixed cost, imports of the main process (self time, -X importtime; matplotlib is "
+        "imported by the plot helper process, in parallel): "
         + ", ".join(f"{k} {v:.2f}" for k, v in sorted(imp.items(), key=lambda kv: -kv[1]))
         + f" (total {sum(imp.values()):.2f} s)")
     out(f"  fixed cost, importing the figure-1 code {proc['import_s']:.2f} s, then its first kernel "
