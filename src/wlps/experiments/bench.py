@@ -287,7 +287,8 @@ def run_figure1_benchmark(baseline_trials=50, repeats=5, out=print) -> dict:
         f"call (loads the cached code) {proc['first_call_s']:.2f} s")
     out(f"in this process (warm): kernel {dt:.2f} s wall, {cpu:.2f} s cpu, of which drawing the "
         f"{cfg.trials * cfg.iterations * (2 * cfg.samples + 1):.2g} normals alone takes {noise:.2f} s "
-        f"wall; summary {dts:.2f} s, two PNGs {dtp:.2f} s, figure1.json {dtw:.2f} s")
+        f"wall; summary {dts:.2f} s, two PNGs {dtp:.2f} s (with this process's matplotlib import), "
+        f"figure1.json {dtw:.2f} s")
     out(f"{'path':34s} {'trials':>7s} {'wall s':>8s} {'M steps/s':>10s} {'x slower':>9s} {'peak RSS MiB':>13s}")
     for name, tr, w, sps, r in rows:
         out(f"{name:34s} {tr:7d} {w:8.2f} {sps / 1e6:10.2f} {rows[0][3] / sps:9.1f} {r:13.0f}")
