@@ -141,10 +141,10 @@ def _moments(w, x, u, K, M, bb):
 
 @numba.njit(cache=True, nogil=True)
 def _moments_upto5(w, x, u, K, M, bb):
-    """:func:`_moments` for 3 <= K <= 5 with every sum in a register (about twice as fast): the
-    same operations in the same order, plus the moments up to order 5 that K < 5 ignores."""
-    m0 = m1 = m2 = m3 = m4 = m5 = m6 = m7 = m8 = m9 = m10 = 0.0
-    b0 = b1 = b2 = b3 = b4 = b5 = 0.0
+    """:func:`_moments` for 3 <= K <= 5, about twice as fast: with constant loop bounds the
+    compiler keeps every sum in a register. The same operations in the same order (plus the
+    moments up to order 5 that K < 5 ignores)."""
+    acc = np.zeros(17)  # M_0..M_10, then b_0..b_5
     suu = 0.0
     for i in range(w.shape[0]):
         wi = w[i]
@@ -152,39 +152,17 @@ def _moments_upto5(w, x, u, K, M, bb):
         wu = wi * u[i]
         suu += wu * u[i]
         xp = 1.0
-        m0 += wi * xp
-        b0 += wu * xp
-        xp *= xi
-        m1 += wi * xp
-        b1 += wu * xp
-        xp *= xi
-        m2 += wi * xp
-        b2 += wu * xp
-        xp *= xi
-        m3 += wi * xp
-        b3 += wu * xp
-        xp *= xi
-        m4 += wi * xp
-        b4 += wu * xp
-        xp *= xi
-        m5 += wi * xp
-        b5 += wu * xp
-        xp *= xi
-        m6 += wi * xp
-        xp *= xi
-        m7 += wi * xp
-        xp *= xi
-        m8 += wi * xp
-        xp *= xi
-        m9 += wi * xp
-        xp *= xi
-        m10 += wi * xp
-    mm = (m0, m1, m2, m3, m4, m5, m6, m7, m8, m9, m10)
-    bs = (b0, b1, b2, b3, b4, b5)
+        for p in range(6):
+            acc[p] += wi * xp
+            acc[11 + p] += wu * xp
+            xp *= xi
+        for p in range(6, 11):
+            acc[p] += wi * xp
+            xp *= xi
     for p in range(2 * K + 1):
-        M[p] = mm[p]
+        M[p] = acc[p]
     for p in range(K + 1):
-        bb[p] = bs[p]
+        bb[p] = acc[11 + p]
     return suu
 
 
