@@ -114,14 +114,11 @@ def _solve_order_lu(M, b, k, theta_out, d, A, y):
     return rel
 
 
-@numba.njit(cache=True, nogil=True)
-def _moments(w, x, u, K, M, bb):
-    """Weighted Hankel moments ``M_p = sum_i w_i x_i^p`` (p <= 2K), ``b_p = sum_i w_i u_i x_i^p``
-    (p <= K); returns ``sum_i w_i u_i^2``. Sums run over i in order (the result is bit-exact)."""
-    for p in range(2 * K + 1):
-        M[p] = 0.0
-    for p in range(K + 1):
-        bb[p] = 0.0
+@numba.njit(inline="always")
+def _moment_sums(w, x, u, nb, nm, acc):
+    """Add ``w_i x_i^p`` to ``acc[p]`` (p < nm) and ``w_i u_i x_i^p`` to ``acc[nm + p]`` (p < nb),
+    i in order; return ``sum_i w_i u_i^2``. Inlined, so constant ``nb, nm`` are constant loop
+    bounds for the compiler."""
     suu = 0.0
     for i in range(w.shape[0]):
         wi = w[i]
@@ -129,40 +126,40 @@ def _moments(w, x, u, K, M, bb):
         wu = wi * u[i]
         suu += wu * u[i]
         xp = 1.0
-        for p in range(K + 1):
-            M[p] += wi * xp
-            bb[p] += wu * xp
+        for p in range(nb):
+            acc[p] += wi * xp
+            acc[nm + p] += wu * xp
             xp *= xi
-        for p in range(K + 1, 2 * K + 1):
-            M[p] += wi * xp
+        for p in range(nb, nm):
+            acc[p] += wi * xp
             xp *= xi
     return suu
 
 
-@numba.njit(cache=True, nogil=True)
-def _moments_upto5(w, x, u, K, M, bb):
-    """:func:`_moments` for 3 <= K <= 5, about twice as fast: with constant loop bounds the
-    compiler keeps every sum in a register. The same operations in the same order (plus the
-    moments up to order 5 that K < 5 ignores)."""
-    acc = np.zeros(17)  # M_0..M_10, then b_0..b_5
-    suu = 0.0
-    for i in range(w.shape[0]):
-        wi = w[i]
-        xi = x[i]
-        wu = wi * u[i]
-        suu += wu * u[i]
-        xp = 1.0
-        for p in range(6):
-            acc[p] += wi * xp
-            acc[11 + p] += wu * xp
-            xp *= xi
-        for p in range(6, 11):
-            acc[p] += wi * xp
-            xp *= xi
+@numba.njit(inline="always")
+def _split_sums(acc, nm, K, M, bb):
+    """``M_p = acc[p]`` (p <= 2K), ``b_p = acc[nm + p]`` (p <= K)."""
     for p in range(2 * K + 1):
         M[p] = acc[p]
     for p in range(K + 1):
-        bb[p] = acc[11 + p]
+        bb[p] = acc[nm + p]
+
+
+@numba.njit(cache=True, nogil=True)
+def _moments(w, x, u, K, M, bb):
+    """Weighted Hankel moments ``M_p = sum_i w_i x_i^p`` (p <= 2K), ``b_p = sum_i w_i u_i x_i^p``
+    (p <= K); returns ``sum_i w_i u_i^2``. Sums run over i in order (the result is bit-exact).
+
+    For 3 <= K <= 5 the sums run up to order 5 with constant bounds, so that the compiler keeps
+    all 17 in registers (twice as fast; the extra moments are not used)."""
+    if 3 <= K <= 5:
+        acc5 = np.zeros(17)
+        suu = _moment_sums(w, x, u, 6, 11, acc5)
+        _split_sums(acc5, 11, K, M, bb)
+        return suu
+    acc = np.zeros(3 * K + 2)
+    suu = _moment_sums(w, x, u, K + 1, 2 * K + 1, acc)
+    _split_sums(acc, 2 * K + 1, K, M, bb)
     return suu
 
 
@@ -353,10 +350,7 @@ def _run_block(
                 n_alive -= 1
                 continue
             kl = kc[l]
-            if 3 <= kl <= 5:
-                suu = _moments_upto5(R[l], X[l], U[l], kl, M, bb)
-            else:
-                suu = _moments(R[l], X[l], U[l], kl, M, bb)
+            suu = _moments(R[l], X[l], U[l], kl, M, bb)
             qs = M[0]
             qsum[tr, ch, t] = qs
             if not qs > 0.0:
