@@ -6,11 +6,18 @@ Every input error prints one line ``wlps: error: ...`` and exits with code 2.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
 
-from ._validation import Interval, OneOf, ParameterError, WlpsError, check
+# wlps parallelises with its own threads (the kernel) and processes (joblib backends, the plot
+# helper), and its matrices are tiny: a BLAS thread pool only oversubscribes the cores, and its
+# idle threads spin after numpy loads (0.3-0.5 s of CPU of every run on 2 cores). Set before
+# numpy is imported; an explicit setting wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from ._validation import Interval, OneOf, ParameterError, WlpsError, check  # noqa: E402
 
 ENVS = ("lqg",)
 
