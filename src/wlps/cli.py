@@ -160,14 +160,23 @@ def cmd_figure1(args) -> int:
     from .plotting import PlotHelper
 
     plots = PlotHelper()  # imports matplotlib in a helper process while this one computes
-    from .experiments.figure1 import Figure1Config, figure1_trials, run_sensitivity, summarize_figure1
+    from .experiments.figure1 import (
+        RECOMMENDED_SELECTION,
+        Figure1Config,
+        figure1_trials,
+        run_sensitivity,
+        summarize_figure1,
+    )
     from .store import manifest, write_json
 
     task = _task(args)
+    every = args.select_every
+    if every is None:
+        every = RECOMMENDED_SELECTION["select_every"] if args.learner == "recommended" else 1
     cfg = Figure1Config(trials=args.trials, iterations=args.iterations, samples=args.samples,
                         beta=args.beta, orders=args.orders, start=args.start, reading=args.reading,
-                        weights=args.weights, seed=args.seed,
-                        negative_weights=args.negative_weights, task=task)
+                        weights=args.weights, seed=args.seed, learner=args.learner,
+                        select_every=every, negative_weights=args.negative_weights, task=task)
     t0 = time.perf_counter()
     data = summarize_figure1(cfg, _execute(figure1_trials, cfg, args, "wlps figure1"),
                              time.perf_counter() - t0)
@@ -193,7 +202,8 @@ def cmd_figure1(args) -> int:
                         extra={"files": files}))
     for arm in ("ic", "wll"):
         a = data["arms"][arm]
-        print(f"  {arm:>3s}: counts {a['counts']}, diverged {a['diverged']}, mode k={a['mode']}")
+        print(f"  {arm:>3s}: counts {a['counts']}, diverged {a['diverged']}, mode k={a['mode']}, "
+              f"within 1 % of the optimal cost: {a['frac_within_1pct']:.3f}")
     print(f"wlps figure1: {cfg.trials} trials, both arms, in {wall:.1f} s "
           f"({data['timings']['env_steps_per_s'] / 1e6:.1f} M env steps/s); wrote {', '.join(files)} "
           f"to {args.out}")
@@ -222,7 +232,7 @@ def sensitivity_markdown(rows, cfg) -> str:
 def cmd_verify(args) -> int:
     from .experiments.verify import CHECKS, VerifyConfig, run_verify
     from .store import manifest, read_json, write_json, write_text
-    from .verify_report import verify_figures, verify_markdown
+    from .verify_report import summary_line, verdict_lines, verify_figures, verify_markdown
 
     check("seed", args.seed, Interval(0, None, integer=True))
     cfg = VerifyConfig.quick(seed=args.seed) if args.quick else VerifyConfig.default(seed=args.seed)
@@ -243,13 +253,11 @@ def cmd_verify(args) -> int:
                manifest(command="verify", config=cfg.to_dict(), seed=args.seed,
                         wall_time_s=time.perf_counter() - t0,
                         extra={"quick": bool(args.quick), "outputs": [p.name for p in paths]}))
-    checks = data["checks"]
-    for name, c in checks.items():
-        print(f"  {'PASS' if c['passed'] else 'FAIL'}  {name}")
-    n_pass = sum(bool(c["passed"]) for c in checks.values())
-    print(f"wlps verify: {n_pass}/{len(checks)} checks passed in {time.perf_counter() - t0:.1f} s; "
+    for line in verdict_lines(saved):  # the library's part per check, then one verdict per claim
+        print(line)
+    print(f"wlps verify: {summary_line(saved)}; {time.perf_counter() - t0:.1f} s; "
           f"wrote verify.json, verify.md and plots to {args.out}")
-    return 0 if n_pass == len(checks) else 1
+    return 0 if saved["passed"] else 1  # a refuted claim is a finding, a wrong library part a failure
 
 
 def cmd_bench(args) -> int:
@@ -304,6 +312,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="Algorithm 2 on a shared sample (a, the paper's text) or independent chains (b)")
     pf.add_argument("--weights", choices=("normalized", "raw"), default="normalized",
                     help="IC weights: n Q / sum Q (normalized) or Q as in eq. 12 (raw)")
+    pf.add_argument("--learner", choices=("paper", "recommended"), default="paper",
+                    help="update of the selected model: its weighted MLE (paper) or ProximalWLPS "
+                         "(recommended; slower: no fused kernel)")
+    pf.add_argument("--select-every", type=int, default=None, metavar="K",
+                    help="choose the model every K iterations by the criterion summed over the K "
+                         "batches (default 1 with the paper's learner, 10 with the recommended one)")
     _add_task_args(pf, reset_default=5.0, offset_default=50.0)
     pf.add_argument("--action-bound", type=_opt_float, default=5.0, metavar="B",
                     help="saturate the applied |u| at B; 'none' = unbounded (default 5)")

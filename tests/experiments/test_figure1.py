@@ -145,3 +145,19 @@ def test_learner_options_are_checked(kw, err):
 
     with pytest.raises(getattr(v, err), match=next(iter(kw))):
         Figure1Config(**kw)
+
+
+def test_cli_learner_flag_records_the_rule(tmp_path, capsys):
+    import json
+
+    from wlps.cli import main
+
+    out = tmp_path / "f1"
+    assert main(["figure1", "--learner", "recommended", "--trials", "2", "--iterations", "20",
+                 "--out", str(out)]) == 0
+    d = json.loads((out / "figure1.json").read_text())
+    assert d["config"]["learner"] == "recommended" and d["config"]["select_every"] == 10
+    assert "within 1 % of the optimal cost" in capsys.readouterr().out
+    assert main(["figure1", "--select-every", "0", "--trials", "2", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "select_every" in err[0]
