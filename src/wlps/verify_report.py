@@ -1,16 +1,20 @@
 """The report of a ``wlps verify`` run, drawn from its saved data (``verify.json``).
 
 ``data`` is the dict of :meth:`wlps.experiments.verify.VerifyResult.to_dict`, or the same read
-back from ``verify.json``. :func:`verify_markdown` gives the text of ``verify.md`` (one table row
-per check, then the figures of each check) and :func:`verify_figures` the five plots, by file
-name. Nothing here computes a check or writes a file: ``wlps verify`` saves them.
+back from ``verify.json``. :func:`verify_markdown` gives the text of ``verify.md`` (the verdict
+table, one row per claim of the paper; the check table, whether the library computes each part
+correctly; then the figures of each check), :func:`verdict_lines` the lines ``wlps verify``
+prints, and :func:`verify_figures` the five plots, by file name. Nothing here computes a check
+or writes a file: ``wlps verify`` saves them.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-__all__ = ["verify_figures", "verify_markdown"]
+__all__ = ["claims_of", "summary_line", "verdict_lines", "verify_figures", "verify_markdown"]
 
 #: Resolution of the figures (``savefig`` uses the figure's own).
 DPI = 110
@@ -25,6 +29,47 @@ def _f(x, digits=4):
     if x != 0 and (abs(x) < 1e-3 or abs(x) >= 1e5):
         return f"{x:.{digits - 1}e}"
     return f"{x:.{digits}g}"
+
+
+def claims_of(data: dict) -> list[tuple[str, dict]]:
+    """``(check name, claim dict)`` of every claim, in the order of the checks."""
+    return [(name, c) for name, chk in data["checks"].items() for c in chk.get("claims", ())]
+
+
+def _value(c: dict) -> str:
+    se = c["se"]
+    if se is None or (isinstance(se, float) and math.isnan(se)):
+        return f"{_f(c['value'])} (closed form)"
+    return f"{_f(c['value'])} +- {_f(se, 2)}"
+
+
+def _cell(text: str) -> str:
+    """Text for a markdown table cell: a literal ``|`` (as in ``|g*|``) would end the cell."""
+    return str(text).replace("|", "\\|")
+
+
+def summary_line(data: dict) -> str:
+    """Both counts: checks whose library part is correct, and the claims by verdict."""
+    checks = data["checks"]
+    n_ok = sum(bool(c["passed"]) for c in checks.values())
+    counts = data.get("verdict_counts") or {}
+    total = sum(counts.values())
+    parts = ", ".join(f"{k} {counts.get(k, 0)}" for k in ("holds", "holds in part", "refuted"))
+    return (f"library correct in {n_ok}/{len(checks)} checks; paper's claims ({total}): {parts}")
+
+
+def verdict_lines(data: dict) -> list[str]:
+    """What ``wlps verify`` prints: per check whether the library is correct, then one verdict
+    per claim with its figure, standard error and condition."""
+    lines = []
+    for name, chk in data["checks"].items():
+        lines.append(f"  library {'OK  ' if chk['passed'] else 'FAIL'}  {name}")
+    w = max((len(c["claim"]) for _, c in claims_of(data)), default=10)
+    for _, c in claims_of(data):
+        lines.append(f"  {c['verdict'].upper():<14s} {c['claim']:<{w}s}  {c['section']}: {c['figure']} = {_value(c)} "
+                     f"(target {c['target']})")
+        lines.append(f"  {'':<14s} {'':<{w}s}  {c['condition']}")
+    return lines
 
 
 def _headline(name: str, chk: dict) -> str:
@@ -51,8 +96,11 @@ def _headline(name: str, chk: dict) -> str:
 
 
 def _section(name: str, chk: dict, *header: str) -> list[str]:
-    """The opening lines of a check's section: title, criterion, then table header rows."""
-    return [f"## {name}", "", chk["criterion"], "", *header]
+    """The opening lines of a check's section: title, the statements it tests, its library
+    criterion, then table header rows."""
+    quoted = [f"> {c['section']}: \"{c['statement']}\" -- **{c['verdict']}**" for c in chk.get("claims", ())]
+    return [f"## {name}", "", *[q for c in quoted for q in (c, "")], f"Library criterion: {chk['criterion']}.", "",
+            *header]
 
 
 def _coverage_rows(label: str, blk: dict) -> list[str]:
@@ -73,15 +121,28 @@ def verify_markdown(data: dict) -> str:
         "# wlps verify: the paper's theory as executable checks",
         "",
         f"Seed {cfg['seed']}, c = {cfg['reward_offset']:g}, beta = {cfg['beta']:g}, behaviour policy "
-        f"{tuple(cfg['behaviour'])}; wall time {data['timings']['wall_s']:.1f} s. "
-        f"All passed: **{data['passed']}**.",
+        f"{tuple(cfg['behaviour'])}; wall time {data['timings']['wall_s']:.1f} s. {summary_line(data)}.",
         "",
-        "| check | passed | figures | time (s) |",
-        "|---|---|---|---|",
+        "## What the paper states, and what holds",
+        "",
+        "| claim | where | statement | verdict | figure | value | target | condition |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for _, c in claims_of(data):
+        cells = (c["claim"], c["section"], f"\"{c['statement']}\"", f"**{c['verdict']}**", c["figure"], _value(c),
+                 c["target"], c["condition"])
+        lines.append("| " + " | ".join(_cell(x) for x in cells) + " |")
+    lines += [
+        "",
+        "## Does the library compute each part correctly?",
+        "",
+        "| check | library correct | criterion | figures | time (s) |",
+        "|---|---|---|---|---|",
     ]
     for name, chk in checks.items():
         t = data["timings"]["by_check_s"].get(name, float("nan"))
-        lines.append(f"| {name} | {'yes' if chk['passed'] else '**no**'} | {_headline(name, chk)} | {t:.1f} |")
+        lines.append(f"| {name} | {'yes' if chk['passed'] else '**no**'} | {_cell(chk['criterion'])} | "
+                     f"{_cell(_headline(name, chk))} | {t:.1f} |")
     lines.append("")
 
     c = checks.get("lemma2_rate")
@@ -93,6 +154,15 @@ def verify_markdown(data: dict) -> str:
                          f"{_f(r['bias'][0], 2)} +- {_f(r['bias_se'][0], 2)} | {_f(r['bias'][1], 2)} +- {_f(r['bias_se'][1], 2)} |")
         lines += ["", f"Slope {_f(c['slope'])} +- {_f(c['slope_se'], 2)} over all n; "
                       f"{_f(c.get('slope_n_ge_1000'))} +- {_f(c.get('slope_n_ge_1000_se'), 2)} over n >= 1000.", ""]
+        fb = c.get("far")
+        if fb:
+            lines += [f"Far from the fixed point (theta' = {tuple(fb['behaviour'])}, beta = {fb['beta']:g}, n = {fb['n']}, "
+                      f"{fb['replications']} sequences): theta_bar - theta' = {_f(fb['step'])}.", "",
+                      "| estimator | mean - theta_bar | mean - theta' | SE | allowance (z SE + 3/n) |", "|---|---|---|---|---|",
+                      f"| WLPS (weights Q) | {_f(fb['bias_vs_theta_bar'], 3)} | {_f(fb['bias_vs_theta_prime'], 3)} | "
+                      f"{_f(fb['bias_se'], 2)} | {_f(fb['allowance'], 2)} |",
+                      f"| unweighted MLE (control) | {_f(fb['unit_weights_bias_vs_theta_bar'], 3)} | "
+                      f"{_f(fb['unit_weights_bias_vs_theta_prime'], 3)} | | |", ""]
     c = checks.get("lemma3_coverage")
     if c:
         lines += _section("lemma3_coverage", c,
@@ -144,14 +214,16 @@ def verify_markdown(data: dict) -> str:
     c = checks.get("monotone_improvement")
     if c:
         lines += _section("monotone_improvement", c,
-                          "| n | share improving | SE | first / last quarter | theta_1 part | eta start -> end | population share |",
-                          "|---|---|---|---|---|---|---|")
+                          "| n | share improving | SE | first / last quarter | theta_1 part | eta start -> end | population share "
+                          "| first step (kernel) | SE | first step (closed form) |",
+                          "|---|---|---|---|---|---|---|---|---|---|")
         for r in c["by_n"]:
             lines.append(
                 f"| {r['n']} | {_f(r['share_improving'], 3)} | {_f(r['share_improving_se'], 2)} | "
                 f"{_f(r['share_improving_first_quarter'], 3)} / {_f(r['share_improving_last_quarter'], 3)} | "
                 f"{_f(r['share_gain_part_improving'], 3)} | {_f(r['eta_start'])} -> {_f(r['eta_end_mean'])} | "
-                f"{_f(r['population_share_improving'], 3)} |")
+                f"{_f(r['population_share_improving'], 3)} | {_f(r.get('first_step'), 3)} | {_f(r.get('first_step_se'), 2)} | "
+                f"{_f(r.get('first_step_truth'), 3)} |")
         d = c["population_to_fixed_point"]
         lines += ["", f"Population map from {tuple(d['start'])} to its fixed point {_f(d['fixed_point_theta1'])}: "
                       f"{d['non_improving_steps']} of {d['iterations']} steps do not improve eta, the first at theta_1 = "

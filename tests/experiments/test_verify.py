@@ -9,11 +9,14 @@ Riccati and golden-ratio gains for the monotonicity band. Passing flags alone ar
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import math
 import subprocess
 import sys
 from dataclasses import FrozenInstanceError, replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -39,8 +42,10 @@ K_AVG = (math.sqrt(5.0) - 1.0) / 2.0
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("verify")
-    code = cli.main(["verify", "--quick", "--seed", "0", "--out", str(out)])
-    return out, code, read_json(out / "verify.json")
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        code = cli.main(["verify", "--quick", "--seed", "0", "--out", str(out)])
+    return out, code, read_json(out / "verify.json"), printed.getvalue()
 
 
 @pytest.fixture(scope="module")
@@ -50,17 +55,26 @@ def checks(run):
 
 # ------------------------------------------------------------------------- the files
 def test_outputs_are_written_and_readable(run):
-    out, code, saved = run
-    assert set(saved) == {"config", "checks", "passed", "timings"}
+    out, code, saved, _ = run
+    assert set(saved) == {"config", "checks", "passed", "verdicts", "verdict_counts", "timings"}
     assert set(saved["checks"]) == set(V.CHECKS)
     assert all(isinstance(c["passed"], bool) for c in saved["checks"].values())
     assert saved["passed"] == all(c["passed"] for c in saved["checks"].values())
     assert code == (0 if saved["passed"] else 1)
     assert V.VerifyConfig.from_dict(saved["config"]) == V.VerifyConfig.quick(seed=0)
     md = (out / "verify.md").read_text()
-    assert "| check | passed | figures | time (s) |" in md
+    assert "| check | library correct | criterion | figures | time (s) |" in md
+    assert "| claim | where | statement | verdict | figure | value | target | condition |" in md
     for name in V.CHECKS:
         assert f"| {name} |" in md
+    for claim, verdict in saved["verdicts"].items():
+        assert f"| {claim} |" in md and f"**{verdict}**" in md
+    # every table row has the header's number of cells: no literal | in a cell
+    for line in md.splitlines():
+        if line.startswith("| claim |"):
+            width = line.count(" | ")
+        if line.startswith("| lemma2_consistency |"):
+            assert line.replace("\\|", "").count(" | ") == width
     for png in ("verify_rate.png", "verify_coverage.png", "verify_emps.png", "verify_laplace.png",
                 "verify_monotone.png"):
         assert (out / png).stat().st_size > 5000
@@ -69,7 +83,71 @@ def test_outputs_are_written_and_readable(run):
 
 
 def test_all_checks_pass_at_the_quick_defaults(checks):
+    """``passed`` is the library's part: it computes what each check tests correctly."""
     assert {k: v["passed"] for k, v in checks.items()} == {k: True for k in V.CHECKS}
+
+
+#: The verdicts on the paper's claims at the quick defaults (the full defaults give the same).
+VERDICTS = {"lemma2_consistency": "holds", "lemma3_rate": "holds", "lemma3_normality": "holds",
+            "theorem1_emps_limit": "holds in part", "theorem2_laplace": "holds in part",
+            "monotone_expected": "holds in part", "monotone_sampled": "refuted"}
+
+
+def test_verdicts_on_the_papers_claims(run, checks):
+    _, _, saved, printed = run
+    assert saved["verdicts"] == VERDICTS
+    assert saved["verdict_counts"] == {"holds": 3, "holds in part": 3, "refuted": 1}
+    paper = Path(__file__).resolve().parents[2] / "docs" / "inference.md"  # the table is quoted there
+    for name, chk in checks.items():
+        assert chk["claims"], name
+        for c in chk["claims"]:
+            assert c["verdict"] in ("holds", "holds in part", "refuted")
+            assert c["statement"] and c["section"] and c["figure"] and c["target"] and c["condition"]
+            assert math.isfinite(c["value"])
+            # printed: one verdict per claim, with its figure and condition
+            assert f"{c['verdict'].upper():<14s} {c['claim']}" in printed
+            assert c["condition"] in printed
+    assert "library correct in 5/5 checks; paper's claims (7): holds 3, holds in part 3, refuted 1" in printed
+    assert paper.exists()
+
+
+def test_no_claim_holds_that_its_own_figure_refutes(checks):
+    """The sampled reading of monotone improvement: 35-45 % of steps lower eta, so it is refuted;
+    the expected-update reading holds only outside the band between the two optima."""
+    mono = {c["claim"]: c for c in checks["monotone_improvement"]["claims"]}
+    s = mono["monotone_sampled"]
+    assert s["verdict"] == "refuted"
+    assert 0.5 < s["value"] < 1 - 10 * s["se"]
+    assert 1 - s["value"] == pytest.approx(
+        1 - min(r["share_improving"] for r in checks["monotone_improvement"]["by_n"]))
+    e = mono["monotone_expected"]
+    assert e["verdict"] == "holds in part" and e["value"] < 1 and "-K_avg, -K_beta" in e["condition"]
+    for chk in checks.values():  # a claim that holds has its figure on target within the stated SEs
+        for c in chk["claims"]:
+            if c["claim"] == "lemma3_rate" and c["verdict"] == "holds":
+                assert abs(c["value"] + 0.5) <= 3 * c["se"]
+            if c["claim"] == "lemma2_consistency" and c["verdict"] == "holds":
+                far = checks["lemma2_rate"]["far"]
+                assert far["on_theta_bar"] and far["off_theta_prime"]
+
+
+def test_verdicts_follow_the_figures(tiny):
+    """The verdict rules, fed other figures: each verdict labelled "holds" can fail."""
+    _, result, _ = tiny
+    setting = result.config.setting
+    mono = result.checks["monotone_improvement"]
+    band = mono.band_theta1
+    all_up = tuple(replace(r, share_improving=1.0, share_improving_se=0.0) for r in mono.by_n)
+    assert MI._claims(setting, all_up, mono.population_to_fixed_point, band)[1].verdict == "holds"
+    half = tuple(replace(r, share_improving=0.6, share_improving_se=0.01) for r in mono.by_n)
+    assert MI._claims(setting, half, mono.population_to_fixed_point, band)[1].verdict == "refuted"
+    outside = replace(mono.population_to_fixed_point, non_improving_steps=3, non_improving_all_inside_band=False)
+    assert MI._claims(setting, mono.by_n, outside, band)[0].verdict == "refuted"
+    none = replace(mono.population_to_fixed_point, non_improving_steps=0)
+    pop_up = tuple(replace(r, population_share_improving=1.0) for r in mono.by_n)
+    assert MI._claims(setting, pop_up, none, band)[0].verdict == "holds"
+    with pytest.raises(ParameterError, match="verdict must be one of"):
+        replace(mono.claims[0], verdict="passes")
 
 
 # ----------------------------------------------------------------------- lemma2_rate
@@ -82,6 +160,19 @@ def test_lemma2_rmse_decays_at_rate_one_half(checks):
     assert np.all(np.diff([r["rmse"] for r in rows]) < 0)
     for r in rows:  # consistency: the bias is O(1/n), not O(1)
         assert np.all(np.abs(r["bias"]) <= 4 * np.asarray(r["bias_se"]) + 3.0 / r["n"]), r
+
+
+def test_lemma2_tells_theta_bar_from_theta_prime(checks):
+    """Far from the fixed point theta_bar - theta' is many SEs: WLPS lands on theta_bar, the
+    unweighted MLE (the control) on theta', and the check tells them apart."""
+    far = checks["lemma2_rate"]["far"]
+    assert (far["beta"], tuple(far["behaviour"])) == (0.9, (0.0, -1.5))
+    step, se = np.asarray(far["step"]), np.asarray(far["bias_se"])
+    assert step[1] > 30 * se[1]  # theta_bar_1 - theta'_1 = 0.063
+    assert np.all(np.abs(far["bias_vs_theta_bar"]) <= 3 * se + 3.0 / far["n"])
+    assert far["on_theta_bar"] and far["off_theta_prime"]
+    assert not far["unit_weights_on_theta_bar"]
+    assert np.all(np.abs(far["unit_weights_bias_vs_theta_prime"]) <= 3 * se + 3.0 / far["n"])
 
 
 # ------------------------------------------------------------------- lemma3_coverage
@@ -206,6 +297,10 @@ def test_monotone_improvement_share_and_population_map(checks):
         assert r["eta_rise_mean"] > 3 * r["eta_rise_se"]
         assert r["population_share_improving"] == 1.0
         assert r["eta_end_mean"] < c["eta_optimum"]
+        # the library's part: the kernel's mean first update is the closed-form expected update
+        d, se, t = (np.asarray(r[k]) for k in ("first_step", "first_step_se", "first_step_truth"))
+        assert r["first_step_ok"] and np.all(np.abs(d - t) <= 3 * se + 3.0 / r["n"])
+        assert t[1] < 0  # from theta_1 = -0.3 the expected update moves toward -K_beta
     # more samples per iteration, more improving steps (the noise shrinks, the step does not)
     assert c["share_gain_with_n"] > 2 * c["share_gain_with_n_se"]
     d = c["population_to_fixed_point"]
@@ -217,7 +312,7 @@ def test_monotone_improvement_share_and_population_map(checks):
 
 
 # ------------------------------------------------------------------- driver and config
-TINY = {"rate_ns": (100, 200), "rate_replications": 20, "coverage_n": 200, "coverage_replications": 20, "coverage_contrast": None,
+TINY = {"rate_ns": (100, 200), "rate_replications": 20, "rate_far_replications": 20, "rate_far_n": 200, "coverage_n": 200, "coverage_replications": 20, "coverage_contrast": None,
             "emps_n": 200, "emps_sequences": 10, "emps_truth_n": 1000, "laplace_ns": (100, 200),
             "laplace_replications": 3, "laplace_grid": 21, "monotone_ns": (200, 400), "monotone_trials": 3,
             "monotone_iterations": 2, "monotone_population_iterations": 5}
@@ -234,7 +329,9 @@ def test_run_verify_structure_progress_and_determinism(tiny):
     cfg, result, calls = tiny
     assert calls == [1] * 5
     data = result.to_dict()
-    assert set(data) == {"config", "checks", "passed", "timings"}
+    assert set(data) == {"config", "checks", "passed", "verdicts", "verdict_counts", "timings"}
+    assert list(data["verdicts"]) == list(VERDICTS)
+    assert sum(data["verdict_counts"].values()) == len(VERDICTS)
     assert data["config"]["rate_replications"] == 20
     assert set(data["timings"]["by_check_s"]) == set(V.CHECKS)
     # other block sizes, same streams: the typed rows are equal, float for float
@@ -262,6 +359,7 @@ def test_results_are_frozen_typed_objects(tiny):
     for name, res in result.checks.items():
         assert type(res) is RESULTS[name]
         assert isinstance(res.passed, bool) and isinstance(res.criterion, str)
+        assert res.claims and all(isinstance(c, V.Claim) for c in res.claims)
         with pytest.raises(FrozenInstanceError):
             res.passed = not res.passed
     with pytest.raises(FrozenInstanceError):

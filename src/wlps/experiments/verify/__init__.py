@@ -2,13 +2,27 @@ r"""The paper's theory as executable checks on its LQG (``wlps verify``).
 
 One module per check, each with a frozen config (``...Config``), a frozen result
 (``...Result``, ``to_dict()`` as written to ``verify.json``) and ``run(setting, config)``. Every
-target is closed-form truth from :mod:`wlps.envs.lqg_truth`, never a stored number:
+target is closed-form truth from :mod:`wlps.envs.lqg_truth`, never a stored number.
+
+Each result carries two kinds of outcome, kept apart:
+
+``passed``
+    The library computes the check's part correctly (a closed-form target met within its
+    standard error). A failure is a bug; ``wlps verify`` exits 1.
+``claims``
+    One :class:`Claim` per statement of the paper the check tests: the statement quoted with
+    its section, the figure that decides it with its standard error and target, and the
+    verdict ``holds``, ``holds in part`` (with the condition) or ``refuted``. A refuted claim
+    is a finding about the paper, not a failure of the library.
+
+The checks:
 
 :mod:`~wlps.experiments.verify.lemma2_rate`
     At a fixed behaviour policy, the WLPS estimate :math:`\hat\theta_n` (eq. 7) tends to
     :math:`\bar\theta_n`, the root of the closed-form expected estimating function of a
     length-n sequence (``wlps_root(..., horizon=n)``); the log-log slope of the RMSE against n
-    is about -1/2 (Lemmas 2-3).
+    is about -1/2 (Lemmas 2-3). Far from the fixed point it lands on :math:`\bar\theta`, many
+    SEs from :math:`\theta'` (where the unweighted MLE, its control, lands).
 :mod:`~wlps.experiments.verify.lemma3_coverage`
     Wald intervals from the default sandwich of :func:`wlps.estimation.weighted_mle` results
     (Lemma 3) cover :math:`\bar\theta_n` at the nominal rate, within a binomial tolerance, and
@@ -20,8 +34,9 @@ target is closed-form truth from :mod:`wlps.envs.lqg_truth`, never a stored numb
     The log marginal weighted likelihood (eq. 10), integrated numerically, against
     :math:`L(\hat\theta) - (m/2)\ln n` (Theorem 2), and two variants.
 :mod:`~wlps.experiments.verify.monotone_improvement`
-    Along WLPS iterations at large n, the analytic :math:`\eta(\theta_t)` rises: share of
-    improving steps and its standard error, and the population map.
+    The kernel's first update is the closed-form expected update; the monotone-improvement
+    statement read in expectation (the population map: holds outside the band between the
+    two optima) and per sampled step (refuted: 35-45 % of steps lower eta).
 
 :func:`run_verify` runs them all and returns a :class:`VerifyResult`; it writes nothing (the
 CLI, ``wlps verify``, writes ``verify.json``, the report of :mod:`wlps.verify_report` and a
@@ -34,13 +49,18 @@ manifest). Shared pieces (the :class:`Setting`, the random streams, the batched 
 from .lemma2_rate import Lemma2Config, Lemma2Result
 from .lemma3_coverage import Lemma3Config, Lemma3Result
 from .monotone_improvement import MonotoneConfig, MonotoneResult
-from .shared import Setting
+from .shared import HOLDS, HOLDS_IN_PART, REFUTED, VERDICTS, Claim, Setting
 from .suite import CHECKS, VerifyConfig, VerifyResult, run_verify
 from .theorem1_emps import Theorem1Config, Theorem1Result
 from .theorem2_laplace import Theorem2Config, Theorem2Result
 
 __all__ = [
     "CHECKS",
+    "HOLDS",
+    "HOLDS_IN_PART",
+    "REFUTED",
+    "VERDICTS",
+    "Claim",
     "Lemma2Config",
     "Lemma2Result",
     "Lemma3Config",

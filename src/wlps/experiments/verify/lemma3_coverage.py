@@ -21,11 +21,15 @@ from ...estimation import COV_TYPES, default_maxlags, replicate_sd, weighted_mle
 from ...features.maps import Polynomial
 from ...policies.linear_gaussian import LinearGaussianPolicy
 from ...returns import discounted_returns
-from .shared import LENGTH, REPLICATIONS, Record, Setting, check_lengths, frozen_map, sequences, vec
+from .shared import (HOLDS, HOLDS_IN_PART, LENGTH, REFUTED, REPLICATIONS, Claim, Record, Setting, check_lengths,
+                     frozen_map, sequences, vec)
 
 __all__ = ["CovTypeFigures", "CoverageBlock", "ContrastBlock", "Lemma3Config", "Lemma3Result", "run"]
 
 NAME = "lemma3_coverage"
+#: Lemma 3's second sentence, quoted.
+STATEMENT = (r"Furthermore, the right hand side of Eq. (9) converges to a Gaussian distribution whose mean and "
+             r"covariance are, respectively, zero and $\mathbf{A}^{-1}\Sigma(\mathbf{A}^{-1})^\top$")
 
 
 @dataclass(frozen=True)
@@ -125,6 +129,7 @@ class Lemma3Result(Record):
 
     passed: bool
     criterion: str
+    claims: tuple  #: of Claim
     n: int
     level: float
     replications: int
@@ -179,6 +184,43 @@ def _coverage_at(setting: Setting, config: Lemma3Config, j: int, n: int) -> dict
                 bias_over_sd=vec(bias / mc_sd))
 
 
+def _claim(setting: Setting, config: Lemma3Config, by_n) -> Claim:
+    """The verdict on Lemma 3's normal limit with the sandwich covariance, from the default
+    sandwich's coverage and sd ratio at ``coverage_n`` and at the other lengths."""
+    z, lvl, R = setting.z, config.coverage_level, config.coverage_replications
+    main = by_n[0]
+    sw = main.by_cov_type["sandwich"]
+    ratio, ratio_se = np.asarray(sw.sd_ratio), np.asarray(sw.sd_ratio_se)
+    main_ok = sw.coverage_ok and bool(np.all(np.abs(ratio - 1.0) <= z * ratio_se))
+    short = [b for b in by_n[1:] if not b.by_cov_type["sandwich"].coverage_ok]
+    hc0 = np.asarray(main.by_cov_type["hc0"].sd_ratio)
+    lag_note = (f"; the lag terms of Sigma are small on this LQG (HC0, without them, has sd ratio "
+                f"{_fmt(hc0)} at n = {main.n}), so this does not test them")
+    if main_ok and not short:
+        verdict = HOLDS
+        cond = f"coverage within {config.coverage_z:g} binomial SEs and sd ratio within {z:g} SEs of 1" + lag_note
+    elif main_ok:
+        verdict = HOLDS_IN_PART
+        cond = (f"at n = {main.n}; at n = " + ", ".join(
+            f"{b.n} the sandwich intervals cover {_fmt(b.by_cov_type['sandwich'].coverage)} "
+            f"(tolerance +-{b.coverage_tolerance:.3f}, sd ratio {_fmt(b.by_cov_type['sandwich'].sd_ratio)})"
+            for b in short) + lag_note)
+    else:
+        verdict = REFUTED
+        cond = f"at n = {main.n} the sandwich's coverage {_fmt(sw.coverage)} or sd ratio {_fmt(ratio)} misses"
+    k = int(np.argmax(np.abs(np.asarray(sw.coverage) - lvl)))
+    cover = sw.coverage[k]
+    return Claim(claim="lemma3_normality", statement=STATEMENT, section="§3.2, Lemma 3", verdict=verdict,
+                 condition=cond, figure=f"coverage of WeightedFitResult.conf_int (sandwich), "
+                 f"{('theta_0', 'theta_1')[k]}, n = {main.n}",
+                 value=cover, se=math.sqrt(cover * (1.0 - cover) / R),
+                 target=f"{lvl:g} within {config.coverage_z:g} binomial SEs")
+
+
+def _fmt(v) -> str:
+    return "(" + ", ".join(f"{x:.3f}" for x in v) + ")"
+
+
 def run(setting: Setting, config: Lemma3Config) -> Lemma3Result:
     r"""Coverage of Lemma 3 intervals and the sandwich sd against the replicate (Monte Carlo) sd.
 
@@ -219,6 +261,7 @@ def run(setting: Setting, config: Lemma3Config) -> Lemma3Result:
     ratio_ok = bool(np.all(np.abs(np.asarray(sw.sd_ratio) - 1.0) <= config.sd_tolerance))
     return Lemma3Result(
         passed=bool(sw.coverage_ok and ratio_ok),
+        claims=(_claim(setting, config, by_n),),
         criterion=(f"at n={config.coverage_n}: coverage of {config.coverage_level:g} sandwich intervals "
                    f"within {config.coverage_z:g} binomial SEs, and |sandwich sd / MC sd - 1| <= "
                    f"{config.sd_tolerance:g}, for theta_0 and theta_1"),

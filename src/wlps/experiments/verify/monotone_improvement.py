@@ -1,7 +1,9 @@
 r"""``monotone_improvement``: does the analytic :math:`\eta(\theta_t)` rise along WLPS iterations?
 
-Along WLPS iterations at large n, the share of improving steps and its standard error, and the
-population map :math:`\theta_{t+1} = \bar\theta(\theta_t)` beside it.
+The paper says WLPS increases the expected reward "monotonically at each iteration". Two
+readings get a verdict each: in expectation (the population map
+:math:`\theta_{t+1} = \bar\theta(\theta_t)`) and per sampled step (the share of improving steps
+along chains at large n, with its standard error).
 """
 
 from __future__ import annotations
@@ -15,12 +17,18 @@ from ..._validation import Interval, check
 from ...envs import lqg_truth
 from ...envs.lqg import LQGTask
 from ...search.batched import ChainSpec, run_lqg_chains
-from .shared import REPLICATIONS, Record, Setting, check_lengths, check_stable, stream_index
+from .lemma2_rate import BIAS_ALLOWANCE
+from .shared import (HOLDS, HOLDS_IN_PART, REFUTED, REPLICATIONS, Claim, Record, Setting, check_lengths, check_stable,
+                     stream_index, vec)
 
 __all__ = ["MonotoneConfig", "MonotoneResult", "MonotoneRow", "PopulationRun", "improvement_band",
            "population_map", "run"]
 
 NAME = "monotone_improvement"
+#: §3.1, after Algorithm 1, quoted: read per iteration and in expectation (the expected update).
+STATEMENT_EXPECTED = r"It should be noted that WLPS guarantees to monotonically increase the expected reward $\eta(\theta)$"
+#: The abstract, quoted: read for every sampled iteration.
+STATEMENT_SAMPLED = ("WLPS is guaranteed to increase the expected reward monotonically at each iteration")
 
 
 @dataclass(frozen=True)
@@ -86,6 +94,10 @@ class MonotoneRow(Record):
     population_ok: bool  #: every population step outside the band improves
     share_ok: bool
     rise_ok: bool
+    first_step: tuple  #: mean over chains of theta_1 - theta_0 (the fused kernel's first update)
+    first_step_se: tuple
+    first_step_truth: tuple  #: wlps_root(start, horizon=n) - start (closed form)
+    first_step_ok: bool  #: within z SE + 3/n for both parameters
 
 
 @dataclass(frozen=True)
@@ -107,10 +119,13 @@ class PopulationRun(Record):
 
 @dataclass(frozen=True)
 class MonotoneResult(Record):
-    """Outcome of ``monotone_improvement``: ``passed`` iff every row and the population run pass."""
+    """Outcome of ``monotone_improvement``: ``passed`` iff at every n the kernel's mean first step
+    is the closed-form expected update; ``claims`` holds the verdicts on the expected-update
+    reading and the sampled reading of the monotone-improvement statement."""
 
     passed: bool
     criterion: str
+    claims: tuple  #: of Claim
     start: tuple
     iterations: int
     eta_optimum: float  #: eta at the average-reward optimum
@@ -148,6 +163,43 @@ def _in_band(theta1, band):
     return (theta1 >= band[0] - 1e-12) & (theta1 <= band[1] + 1e-12)
 
 
+def _claims(setting: Setting, rows, demo: PopulationRun, band) -> tuple:
+    """The two readings of "monotonically", each with its verdict."""
+    z = setting.z
+    # in expectation: the population map theta_t+1 = theta_bar(theta_t)
+    pop_all = all(r.population_share_improving == 1.0 for r in rows) and demo.non_improving_steps == 0
+    pop_out = all(r.population_ok for r in rows) and demo.non_improving_all_inside_band
+    if pop_all:
+        v_e, c_e = HOLDS, "every step of the expected update raises eta, also across the average-reward optimum"
+    elif pop_out:
+        v_e = HOLDS_IN_PART
+        c_e = (f"for theta_1 outside [{band[0]:.4f}, {band[1]:.4f}] = [-K_avg, -K_beta]: inside, WLPS's fixed point "
+               f"-K_beta is not eta's maximiser -K_avg and the expected update lowers eta "
+               f"({demo.non_improving_steps} of {demo.iterations} steps of the untruncated map, eta lost "
+               f"{demo.eta_loss_inside_band:.2g} in all)")
+    else:
+        v_e, c_e = REFUTED, "the expected update lowers eta outside the band between the two optima"
+    expected = Claim(claim="monotone_expected", statement=STATEMENT_EXPECTED, section="§3.1, after Algorithm 1",
+                     verdict=v_e, condition=c_e,
+                     figure="share of expected-update steps (untruncated population map) that raise eta",
+                     value=demo.share_improving, se=float("nan"),
+                     target="1 (every step), or < 1 only inside [-K_avg, -K_beta]")
+    # per sampled iteration: every step must raise eta
+    worst = min(rows, key=lambda r: r.share_improving)
+    best = max(rows, key=lambda r: r.share_improving)
+    if 1.0 - worst.share_improving <= z * worst.share_improving_se:
+        v_s, c_s = HOLDS, f"every sampled step raises eta within {z:g} SEs"
+    else:
+        v_s = REFUTED
+        c_s = (f"{100 * (1 - worst.share_improving):.0f} % of sampled steps lower eta at n = {worst.n} "
+               f"({100 * (1 - best.share_improving):.0f} % at n = {best.n}); only the mean over chains rises "
+               f"(eta {worst.eta_start:.4g} -> {worst.eta_end_mean:.4g}, +-{worst.eta_rise_se:.2g})")
+    sampled = Claim(claim="monotone_sampled", statement=STATEMENT_SAMPLED, section="Abstract (also §1, §5)",
+                    verdict=v_s, condition=c_s, figure=f"share of sampled steps that raise eta, n = {worst.n}",
+                    value=worst.share_improving, se=worst.share_improving_se, target=f"1 within {z:g} SE")
+    return expected, sampled
+
+
 def run(setting: Setting, config: MonotoneConfig) -> MonotoneResult:
     r"""Does the analytic :math:`\eta(\theta_t)` rise along WLPS iterations (§3, "monotonically")?
 
@@ -163,11 +215,14 @@ def run(setting: Setting, config: MonotoneConfig) -> MonotoneResult:
     Returns
     -------
     MonotoneResult
-        ``passed`` iff for every n: the share of improving steps exceeds 1/2 by ``z`` SEs (SE
-        across chains), the mean :math:`\eta` of the last iterate exceeds that of the start by
-        ``z`` SEs, and every population step outside the band improves; and along the
-        untruncated population map from ``monotone_population_start`` to its fixed point, every
-        non-improving step lies inside the band.
+        ``passed`` (the library's part) iff for every n the chains' mean first update matches
+        the closed-form expected update ``wlps_root(start, horizon=n) - start`` within ``z``
+        SEs + 3/n (its finite-sample bias). ``claims``: ``monotone_expected``, the statement
+        read per iteration in expectation (the population map raises eta at every step:
+        holds, or holds in part if it fails only inside [-K_avg, -K_beta]), and
+        ``monotone_sampled``, read per sampled step (holds only if the share of improving
+        steps is 1 within ``z`` SEs). The share, the rise of the mean eta and the population
+        figures are reported per n.
     """
     beta, c = setting.beta, setting.reward_offset
     task = LQGTask(reward_offset=float(c))
@@ -202,7 +257,13 @@ def run(setting: Setting, config: MonotoneConfig) -> MonotoneResult:
         pop_ok = bool(np.all(pop_imp | ~outside))
         share_ok = share - 0.5 > setting.z * share_se
         rise_ok = float(d_eta.mean()) > setting.z * rise_se
-        ok &= bool(share_ok and rise_ok and pop_ok)
+        # the library's part: the kernel's first update from the common start is, on average,
+        # the closed-form expected update theta_bar_n(start) (Lemma 2), up to its O(1/n) bias
+        step = th[:, 1] - th[:, 0]
+        step_mean, step_se = step.mean(axis=0), step.std(axis=0, ddof=1) / math.sqrt(T)
+        step_truth = lqg_truth.wlps_root(start, beta, c, horizon=n) - np.asarray(start)
+        step_ok = bool(np.all(np.abs(step_mean - step_truth) <= setting.z * step_se + BIAS_ALLOWANCE / n))
+        ok &= step_ok
         quarter = max(1, imp.shape[1] // 4)
         rows.append(MonotoneRow(
             n=n,
@@ -226,6 +287,10 @@ def run(setting: Setting, config: MonotoneConfig) -> MonotoneResult:
             population_ok=pop_ok,
             share_ok=bool(share_ok),
             rise_ok=bool(rise_ok),
+            first_step=vec(step_mean),
+            first_step_se=vec(step_se),
+            first_step_truth=vec(step_truth),
+            first_step_ok=step_ok,
         ))
     # the untruncated population map to its fixed point, crossing the average-reward optimum
     pop, eta_pop = population_map(config.monotone_population_start, beta, c, None,
@@ -234,7 +299,6 @@ def run(setting: Setting, config: MonotoneConfig) -> MonotoneResult:
     inside = _in_band(pop[1:, 1], band)
     worse = d_pop <= 0
     demo_ok = bool(np.all(~worse | inside))
-    ok &= demo_ok
     first_bad = int(np.flatnonzero(worse)[0]) if worse.any() else None
     demo = PopulationRun(
         start=tuple(pop[0].tolist()),
@@ -249,11 +313,12 @@ def run(setting: Setting, config: MonotoneConfig) -> MonotoneResult:
         eta_loss_inside_band=float(-d_pop[worse].sum()) if worse.any() else 0.0,
         eta_end=float(eta_pop[-1]),
     )
+    claims = _claims(setting, rows, demo, band)
     return MonotoneResult(
         passed=bool(ok),
-        criterion=("for every n: share of improving steps > 1/2 by z SEs, mean eta rises from start to end "
-                   "by z SEs, and every population step outside [-K_avg, -K_beta] improves (also along the "
-                   "untruncated population map to its fixed point)"),
+        criterion=("for every n: the mean first update of the fused kernel is the closed-form expected update "
+                   "wlps_root(start, horizon=n) - start within z SE + 3/n"),
+        claims=claims,
         start=start,
         iterations=config.monotone_iterations,
         eta_optimum=float(lqg_truth.stationary_reward(0.0, -lqg_truth.average_reward_gain(), c)),

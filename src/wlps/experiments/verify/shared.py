@@ -22,6 +22,11 @@ from ...linalg import weighted_solve
 from ...search.batched import trial_noise
 
 __all__ = [
+    "HOLDS",
+    "HOLDS_IN_PART",
+    "REFUTED",
+    "VERDICTS",
+    "Claim",
     "LENGTH",
     "MAX_REPS",
     "REPLICATIONS",
@@ -202,3 +207,56 @@ class Record:
 
     def to_dict(self) -> dict:
         return _plain(self)
+
+
+# --------------------------------------------------------------------------- verdicts
+HOLDS = "holds"
+HOLDS_IN_PART = "holds in part"
+REFUTED = "refuted"
+#: The verdicts a :class:`Claim` can carry.
+VERDICTS = (HOLDS, HOLDS_IN_PART, REFUTED)
+
+
+@dataclass(frozen=True)
+class Claim(Record):
+    """What the paper states, and what the check's own figure says of it.
+
+    A check's ``passed`` says only that the library computes its part correctly (a closed-form
+    target is met within its standard error); a :class:`Claim` is the verdict on the paper's
+    statement, which may be refuted while the library is right.
+
+    Attributes
+    ----------
+    claim : str
+        Short name, e.g. ``"lemma2_consistency"``.
+    statement : str
+        The paper's words, quoted.
+    section : str
+        Where they stand, e.g. ``"§3.2, Lemma 2"``.
+    verdict : {"holds", "holds in part", "refuted"}
+    condition : str
+        For "holds in part", the condition under which it holds (and where it does not); for
+        the others, the one-line reason read off the figure.
+    figure : str
+        What ``value`` measures.
+    value, se : float
+        The figure and its standard error (NaN if it has none, e.g. a closed-form figure).
+    target : str
+        What the statement predicts for the figure, with the tolerance used.
+    """
+
+    claim: str
+    statement: str
+    section: str
+    verdict: str
+    condition: str
+    figure: str
+    value: float
+    se: float
+    target: str
+
+    def __post_init__(self):
+        if self.verdict not in VERDICTS:
+            raise ParameterError(f"verdict must be one of {VERDICTS}; got {self.verdict!r}.")
+        object.__setattr__(self, "value", float(self.value))
+        object.__setattr__(self, "se", float(self.se))

@@ -8,7 +8,7 @@ from dataclasses import asdict, dataclass, field, fields
 
 from ..._validation import ParameterError, ParameterTypeError, check_kwargs
 from . import lemma2_rate, lemma3_coverage, monotone_improvement, theorem1_emps, theorem2_laplace
-from .shared import Setting, frozen_map
+from .shared import VERDICTS, Setting, frozen_map
 
 __all__ = ["CHECKS", "VerifyConfig", "VerifyResult", "run_verify"]
 
@@ -35,7 +35,7 @@ _OWNER = {f.name: part for part, cls in _PARTS.items() for f in fields(cls)}
 
 #: Overrides of :meth:`VerifyConfig.quick`: a few seconds; the checks keep their meaning.
 QUICK = {
-    "rate_ns": (100, 300, 1000, 3000), "rate_replications": 400,
+    "rate_ns": (100, 300, 1000, 3000), "rate_replications": 400, "rate_far_replications": 400,
     "coverage_n": 1000, "coverage_extra_ns": (), "coverage_replications": 1000,
     "emps_betas": (0.9, 0.95, 0.99), "emps_n": 2000, "emps_sequences": 500, "emps_truth_n": 100000,
     "laplace_ns": (100, 1000, 10000), "laplace_replications": 40, "laplace_grid": 81,
@@ -113,20 +113,38 @@ class VerifyConfig:
 
 @dataclass(frozen=True)
 class VerifyResult:
-    """What :func:`run_verify` returns: the config, each check's result object, the verdict and
-    the timings. ``to_dict()`` is the content of ``verify.json``."""
+    """What :func:`run_verify` returns: the config, each check's result object, the two kinds of
+    outcome and the timings. ``to_dict()`` is the content of ``verify.json``.
+
+    ``passed`` is about the library: every check found that it computes its part correctly.
+    ``verdicts`` is about the paper: claim name -> "holds", "holds in part" or "refuted" (each
+    check's ``claims`` give the statement, the figure, its SE and the condition).
+    """
 
     config: VerifyConfig
-    checks: Mapping  #: check name -> its result object (``passed``, figures)
-    passed: bool  #: every check passed
+    checks: Mapping  #: check name -> its result object (``passed``, ``claims``, figures)
+    passed: bool  #: every check passed (the library computes what the checks test correctly)
     wall_s: float
     by_check_s: Mapping  #: check name -> seconds
+
+    @property
+    def verdicts(self) -> Mapping:
+        """Claim name -> verdict, over every check's ``claims``, in order."""
+        return frozen_map((c.claim, c.verdict) for res in self.checks.values() for c in res.claims)
+
+    @property
+    def verdict_counts(self) -> Mapping:
+        """Verdict -> number of claims that carry it (every verdict listed, zeros included)."""
+        v = list(self.verdicts.values())
+        return frozen_map((k, v.count(k)) for k in VERDICTS)
 
     def to_dict(self) -> dict:
         return {
             "config": self.config.to_dict(),
             "checks": {name: res.to_dict() for name, res in self.checks.items()},
             "passed": self.passed,
+            "verdicts": dict(self.verdicts),
+            "verdict_counts": dict(self.verdict_counts),
             "timings": {"wall_s": self.wall_s, "by_check_s": dict(self.by_check_s)},
         }
 

@@ -15,11 +15,16 @@ from ...envs import lqg_truth
 from ...features.maps import poly_features
 from ...linalg import weighted_moments
 from ...returns import discounted_returns
-from .shared import LENGTH, REPLICATIONS, Record, Setting, sequences, vec
+from .shared import HOLDS_IN_PART, LENGTH, REFUTED, REPLICATIONS, Claim, Record, Setting, sequences, vec
 
 __all__ = ["EmpsRow", "Theorem1Config", "Theorem1Result", "natural_gradient", "run"]
 
 NAME = "theorem1_emps"
+#: Theorem 1, quoted.
+STATEMENT = (r"If $\beta$ approaches to 1 from below, WLPS leads to the same solution with EMPS given by "
+             r"Eq. (4) as $n \rightarrow \infty$")
+#: Relative distance of the normalised WLPS step from g* at the largest beta that counts as "the same".
+DIRECTION_TOLERANCE = 0.05
 
 
 @dataclass(frozen=True)
@@ -83,6 +88,7 @@ class Theorem1Result(Record):
 
     passed: bool
     criterion: str
+    claims: tuple  #: of Claim
     distance_decreasing: bool  #: (a)
     wlps_direction_converges: bool  #: (b)
     emps_matches_natural_gradient: bool  #: (c)
@@ -211,8 +217,26 @@ def run(setting: Setting, config: Theorem1Config) -> Theorem1Result:
     b_ = bool(np.all(np.diff(err_big) < 0))
     c_ = bool(np.all(np.abs(d_e - g_star) <= setting.z * se_e))
     d_ = all(r.wlps_sample_vs_truth_ok for r in rows)
+    # the verdict: no beta -> 1 limit of the unnormalised steps is informative (both are theta'),
+    # so "the same solution" can only hold for the normalised steps, i.e. in part
+    rel = rows[-1].wlps_truth_error_large_n / float(np.linalg.norm(g_star))
+    if b_ and c_ and rel <= DIRECTION_TOLERANCE:
+        verdict = HOLDS_IN_PART
+        cond = (f"only for the normalised steps: as beta -> 1 both updates tend to theta' itself (WLPS's step is "
+                f"O(1-beta), EMPS's O(1/n)), so the literal limits coincide trivially; the non-trivial part holds: "
+                f"(theta_bar_W - theta')/(1-beta) tends to g* = n(theta_E - theta') (relative gap {rel:.3f} at "
+                f"beta = {rows[-1].beta:g}, falling in beta), EMPS's within {setting.z:g} SEs of g*")
+    else:
+        verdict = REFUTED
+        cond = (f"the normalised WLPS step does not approach EMPS's natural gradient g* (relative gap {rel:.3f} at "
+                f"beta = {rows[-1].beta:g}, falling in beta: {b_}; EMPS = g* within {setting.z:g} SEs: {c_})")
+    claim = Claim(claim="theorem1_emps_limit", statement=STATEMENT, section="§3.2, Theorem 1", verdict=verdict,
+                  condition=cond, figure=f"|(theta_bar_W - theta')/(1-beta) - g*| / |g*| at beta = {rows[-1].beta:g}, "
+                  f"n = {config.emps_truth_n}", value=rel, se=float("nan"),
+                  target=f"falling in beta, <= {DIRECTION_TOLERANCE:g} at the largest beta")
     return Theorem1Result(
         passed=bool(a and b_ and c_ and d_),
+        claims=(claim,),
         criterion=("(a) same-sample distance |theta_W(beta) - theta_E| decreases in beta; (b) the closed-form "
                    "(theta_W - theta')/(1-beta) at large n approaches the natural gradient g* monotonically; "
                    "(c) n (theta_E - theta') = g* within z SEs; (d) same-sample WLPS steps match closed form"),

@@ -18,12 +18,16 @@ from ...envs import lqg_truth
 from ...features.maps import poly_features
 from ...linalg import weighted_moments
 from ...returns import discounted_returns
-from .shared import REPLICATIONS, Record, Setting, check_lengths, frozen_map, sequences, solve_sequences
+from .shared import (HOLDS, HOLDS_IN_PART, REFUTED, REPLICATIONS, Claim, Record, Setting, check_lengths, frozen_map,
+                     sequences, solve_sequences)
 
 __all__ = ["OrderFigures", "Theorem2Config", "Theorem2Result", "VARIANTS", "VariantFigures",
            "laplace_prediction", "log_integral", "log_integral_exact", "run"]
 
 NAME = "theorem2_laplace"
+#: Theorem 2's conclusion, quoted.
+STATEMENT = (r"the log marginal weighted likelihood can be calculated as $\ln \hat{p}_{\theta'}(x_{2:n}, u_{1:n}|x_1) "
+             r"= L_n^{\theta'}(\hat{\theta}_n) - \frac{1}{2} m \ln n + O_p(1)$")
 #: The three differences: the paper's (``raw``), ln(sum Q) in the penalty, normalised weights.
 VARIANTS = ("raw", "sum_q", "normalized")
 
@@ -110,6 +114,7 @@ class Theorem2Result(Record):
 
     passed: bool
     criterion: str
+    claims: tuple  #: of Claim
     quadrature_max_error: float
     quadrature_ok: bool  #: (a)
     predictions_ok: bool  #: (b)
@@ -213,6 +218,34 @@ def _differences(setting: Setting, config: Theorem2Config, j: int, n: int):
 def _mean_se_sd(d) -> tuple[float, float, float]:
     sd = float(d.std(ddof=1))
     return float(d.mean()), sd / math.sqrt(d.size), sd
+
+
+def _claim(setting, by_order, ns, i_dec, i_last, res) -> Claim:
+    """The verdict on Theorem 2 for the paper's difference (``raw``) at the largest m: bounded
+    over the last decade of n, and whether its limit depends on the reward scale."""
+    o = by_order[-1]
+    m = o.m
+    v = o.variants["raw"]
+    se = math.hypot(res[o.order]["raw"][i_last][1], res[o.order]["raw"][i_dec][1])
+    allowed = 0.1 * 0.5 * m * math.log(10.0)
+    scales = [lim["raw"] for lim in o.scale_limits.values()]
+    spread = float(max(scales) - min(scales)) if scales else 0.0
+    if i_dec == i_last:
+        verdict, cond = HOLDS_IN_PART, "a single decade of n is not covered; boundedness is not tested"
+    elif not abs(v.change_last_decade) < allowed:
+        verdict = REFUTED
+        cond = f"the difference moves by {v.change_last_decade:.3f} over the last decade of n (allowed {allowed:.3f})"
+    elif spread > allowed:
+        verdict = HOLDS_IN_PART
+        cond = (f"bounded in n for a fixed task, but the O_p(1) term contains -(m/2) ln E[Q]: its limit moves by "
+                f"{spread:.2f} between reward offsets c = {', '.join(o.scale_limits)} (the penalty (m/2) ln(sum Q) "
+                f"or normalised weights remove it)")
+    else:
+        verdict, cond = HOLDS, "bounded in n and in the reward scale"
+    return Claim(claim="theorem2_laplace", statement=STATEMENT, section="§4, Theorem 2", verdict=verdict,
+                 condition=cond, figure=f"change of ln Z - [L(theta_hat) - (m/2) ln n] over the last decade of n, "
+                 f"m = {m}, n = {ns[i_dec]} -> {ns[i_last]}", value=v.change_last_decade, se=se,
+                 target=f"|change| < 0.1 (m/2) ln 10 = {allowed:.3f} (bounded)")
 
 
 def run(setting: Setting, config: Theorem2Config) -> Theorem2Result:
@@ -319,6 +352,7 @@ def run(setting: Setting, config: Theorem2Config) -> Theorem2Result:
     ok_quad = quad_err < 1e-6
     return Theorem2Result(
         passed=bool(ok_quad and ok_match and ok_bounded and ok_growth),
+        claims=(_claim(setting, by_order, ns, i_dec, i_last, res),),
         criterion=("(a) grid quadrature matches the closed-form Gaussian integral; (b) each difference "
                    "matches its closed-form prediction within z SEs + 5m/n; (c) each changes over the last "
                    "decade of n by < 10% of (m/2) ln 10; (d) ln|L| grows like n"),
