@@ -1,0 +1,40 @@
+"""Gymnasium ids of the wlps environments: ``wlps/LQG-v0`` and ``wlps/LQR-v0``.
+
+Gymnasium >= 1.0 has no plugin entry points (it dropped them at 1.0), so an id becomes known
+when the module that registers it is imported. Importing :mod:`wlps.envs` registers these ids
+(:func:`register_envs`, idempotent); ``import wlps`` alone does not, since it imports no
+gymnasium. Either of these works from a fresh interpreter::
+
+    import gymnasium as gym
+    env = gym.make("wlps.envs:wlps/LQG-v0")   # gymnasium imports wlps.envs first
+
+    import wlps.envs
+    env = gym.make("wlps/LQR-v0", A=..., B=..., Q=..., R=..., noise_cov=...)
+
+Episodes: ``wlps/LQG-v0`` is the paper's task (:class:`~wlps.envs.lqg.LQGEnv`, c = 10), cut
+by a ``TimeLimit`` into episodes of 200 steps (the paper's samples per iteration); a truncated
+episode restarts at ``x_1 ~ N(0, 1)``. ``wlps/LQR-v0`` is :class:`~wlps.envs.lqr.LQREnv`
+(default: the paper's task in matrix form with c = 0), also 200 steps. Pass
+``max_episode_steps=`` to ``gym.make`` for another length, or build the env class directly for
+one endless chain.
+"""
+
+from __future__ import annotations
+
+__all__ = ["ENV_SPECS", "register_envs"]
+
+#: id -> keyword arguments of ``gymnasium.register``.
+ENV_SPECS = {
+    "wlps/LQG-v0": {"entry_point": "wlps.envs.lqg:LQGEnv", "max_episode_steps": 200},
+    "wlps/LQR-v0": {"entry_point": "wlps.envs.lqr:LQREnv", "max_episode_steps": 200},
+}
+
+
+def register_envs() -> list[str]:
+    """Register the ids of :data:`ENV_SPECS` that gymnasium does not know yet; return them all."""
+    from gymnasium.envs.registration import register, registry
+
+    for env_id, spec in ENV_SPECS.items():
+        if env_id not in registry:
+            register(id=env_id, **spec)
+    return list(ENV_SPECS)
