@@ -1,14 +1,30 @@
-"""Feature maps: ``transform(X) -> Phi`` with ``X`` of shape (n, d_x) and ``Phi`` (n, m)."""
+"""Feature maps: ``transform(X) -> Phi`` with ``X`` of shape (n, d_x) and ``Phi`` (n, m).
+
+Families: :class:`Polynomial` (the paper's per-dimension powers), :class:`Identity`,
+:class:`TotalDegreePolynomial` (every monomial of total degree <= k), :class:`RBF` (Gaussian
+bumps on a grid or at seeded random centres), :class:`Fourier` (cosines of grid or seeded random
+frequencies) and :class:`Standardized` (any map applied to states standardized by a mean and scale
+estimated from data).
+
+Every map is a frozen value: what the data determine (an RBF bandwidth, a standardization) is
+estimated by a ``fit`` that returns a new map, never stored as hidden state. The array math
+lives in functions with a leading axis (``poly_features``, ``total_degree_features``,
+``rbf_features``, ``fourier_features``), so batched paths can share it.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import itertools
+import math
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .._validation import Interval, ShapeError, check
+from .._validation import Interval, ParameterError, ShapeError, check, check_finite
 
-__all__ = ["FeatureMap", "Polynomial", "Identity", "poly_features"]
+__all__ = ["FeatureMap", "Polynomial", "Identity", "TotalDegreePolynomial", "RBF", "Fourier",
+           "Standardized", "poly_features", "monomial_exponents", "total_degree_features",
+           "rbf_features", "fourier_features", "median_distance"]
 
 
 def poly_features(X, order: int) -> np.ndarray:
@@ -114,3 +130,415 @@ class Identity(FeatureMap):
     def names(self) -> list[str]:
         cols = [f"x{d}" for d in range(self.d_x)] if self.d_x > 1 else ["x"]
         return (["1"] if self.bias else []) + cols
+
+
+# ------------------------------------------------------------------ array cores of the families
+def monomial_exponents(d_x: int, degree: int) -> np.ndarray:
+    """Exponents ``alpha`` (m, d_x) of every monomial ``x^alpha`` with ``|alpha| <= degree``.
+
+    Graded order: total degree 0, 1, ..., k, and within one degree lexicographic with ``x_0``
+    highest first (``x0^2, x0*x1, x1^2``). So the degree-k list is the leading block of the
+    degree-(k+1) one, and ``m = C(d_x + k, k)``.
+    """
+    check("d_x", d_x, Interval(1, None, integer=True))
+    check("degree", degree, Interval(0, None, integer=True))
+    rows = []
+    for t in range(degree + 1):
+        for combo in itertools.combinations_with_replacement(range(d_x), t):
+            rows.append(np.bincount(np.asarray(combo, dtype=np.int64), minlength=d_x))
+    return np.array(rows, dtype=np.int64).reshape(-1, d_x)
+
+
+def total_degree_features(X, degree: int) -> np.ndarray:
+    """Every monomial ``prod_d x_d^alpha_d`` with ``|alpha| <= degree``: (..., d_x) -> (..., m).
+
+    Columns in the order of :func:`monomial_exponents`; built from the running powers of
+    :func:`poly_features`, so for ``d_x = 1`` it is exactly ``poly_features(X[..., 0], degree)``.
+    """
+    X = np.asarray(X, dtype=float)
+    d = X.shape[-1]
+    E = monomial_exponents(d, degree)
+    P = poly_features(X, degree)  # (..., d, k+1)
+    return np.prod(P[..., np.arange(d)[None, :], E], axis=-1)
+
+
+def rbf_features(X, centres, bandwidth) -> np.ndarray:
+    r"""Gaussian bumps :math:`\exp(-\lVert x - c_j \rVert^2 / (2 h^2))`: (..., n, d) -> (..., n, m).
+
+    ``centres`` (m, d); ``bandwidth`` h > 0 (a scalar, or (...,) broadcast against the leading axes).
+    """
+    X = np.asarray(X, dtype=float)
+    C = np.asarray(centres, dtype=float)
+    h = np.asarray(bandwidth, dtype=float)[..., None, None]
+    sq = np.sum((X[..., :, None, :] - C) ** 2, axis=-1)
+    return np.exp(-0.5 * sq / h**2)
+
+
+def fourier_features(X, frequencies, phases, bandwidth=1.0) -> np.ndarray:
+    r"""Cosines :math:`\cos(\omega_j^\top x / h + b_j)`: (..., n, d) -> (..., n, m).
+
+    ``frequencies`` (m, d), ``phases`` (m,), ``bandwidth`` h > 0.
+    """
+    X = np.asarray(X, dtype=float)
+    W = np.asarray(frequencies, dtype=float)
+    h = np.asarray(bandwidth, dtype=float)[..., None, None]
+    return np.cos((X @ W.T) / h + np.asarray(phases, dtype=float))
+
+
+def median_distance(X, max_rows: int = 1000) -> float:
+    r"""The median heuristic: median of :math:`\lVert x_i - x_j \rVert` over pairs ``i < j``.
+
+    Over at most ``max_rows`` evenly spaced rows of ``X`` (n, d), so it is deterministic and
+    costs O(max_rows^2). Raises if the median is 0 (more than half the pairs coincide), where
+    no bandwidth follows from the data.
+    """
+    X = as_states(X)
+    check_finite("X", X)
+    n = X.shape[0]
+    if n < 2:
+        raise ShapeError(f"the median heuristic needs at least 2 states; got {n}.")
+    if n > max_rows:
+        X = X[np.linspace(0, n - 1, max_rows).round().astype(np.int64)]
+    iu = np.triu_indices(X.shape[0], k=1)
+    D = np.sqrt(np.sum((X[:, None, :] - X[None, :, :]) ** 2, axis=-1))[iu]
+    med = float(np.median(D))
+    if not med > 0:
+        raise ParameterError(
+            "the median distance between states is 0 (most states coincide), so the data give no "
+            "bandwidth; pass bandwidth= explicitly or collect more varied states."
+        )
+    return med
+
+
+# ------------------------------------------------------------------------- helpers
+def _matrix(name, value, d_x=None) -> tuple:
+    """A finite (m, d) array as a hashable tuple of tuples (the frozen field of a map)."""
+    A = np.asarray(value, dtype=float)
+    if A.ndim == 1 and d_x == 1:
+        A = A[:, None]
+    if A.ndim != 2 or A.shape[0] < 1 or A.shape[1] < 1:
+        raise ShapeError(f"{name} must have shape (m, d_x) with m, d_x >= 1; got {A.shape}.")
+    check_finite(name, A)
+    return tuple(tuple(float(v) for v in row) for row in A)
+
+
+def _vector(name, value, size=None) -> tuple:
+    a = np.asarray(value, dtype=float).ravel()
+    if size is not None and a.size != size:
+        raise ShapeError(f"{name} must have {size} entries; got {a.size}.")
+    check_finite(name, a)
+    return tuple(float(v) for v in a)
+
+
+def _box(d_x, low, high) -> tuple[np.ndarray, np.ndarray]:
+    """``low``, ``high`` broadcast to (d_x,); every ``high_d > low_d``."""
+    lo = np.broadcast_to(np.asarray(low, dtype=float), (d_x,)).copy()
+    hi = np.broadcast_to(np.asarray(high, dtype=float), (d_x,)).copy()
+    check_finite("low", lo)
+    check_finite("high", hi)
+    if np.any(hi <= lo):
+        raise ParameterError(f"high must exceed low in every state dimension; got low={lo}, high={hi}.")
+    return lo, hi
+
+
+def _rng(seed) -> np.random.Generator:
+    if seed is None:
+        raise ParameterError("seed must be an int, a SeedSequence or a Generator; got None. "
+                             "Pass a seed so that the map is reproducible.")
+    return np.random.default_rng(seed)
+
+
+def _check_bandwidth(bandwidth):
+    if bandwidth is not None:
+        check("bandwidth", bandwidth, Interval(0.0, None, closed="neither"),
+              "Pass None and call fit(X) to take it from the data (median heuristic).")
+
+
+def _bias(Phi, bias: bool) -> np.ndarray:
+    if not bias:
+        return Phi
+    return np.concatenate([np.ones(Phi.shape[:-1] + (1,)), Phi], axis=-1)
+
+
+# ------------------------------------------------------------------------- the families
+@dataclass(frozen=True)
+class TotalDegreePolynomial(FeatureMap):
+    """Every monomial of the state of total degree <= ``degree``, cross terms included.
+
+    ``phi(x) = (x^alpha)_{|alpha| <= k}`` in the graded order of :func:`monomial_exponents`:
+    ``1``, then ``x_0, ..., x_{d-1}``, then the degree-2 terms, ... The degree-k design is the
+    leading block of the degree-(k+1) one (nested models), and for ``d_x = 1`` the map equals
+    ``Polynomial(order=degree)``. ``n_features = C(d_x + k, k)``.
+
+    Parameters
+    ----------
+    degree : int >= 0
+    d_x : int >= 1
+    """
+
+    degree: int = 1
+    d_x: int = 1
+
+    def __post_init__(self):
+        check("degree", self.degree, Interval(0, None, integer=True))
+        check("d_x", self.d_x, Interval(1, None, integer=True))
+
+    @property
+    def n_features(self) -> int:
+        return math.comb(self.d_x + self.degree, self.degree)
+
+    def transform(self, X) -> np.ndarray:
+        return total_degree_features(as_states(X, self.d_x), self.degree)
+
+    def names(self) -> list[str]:
+        out = []
+        for alpha in monomial_exponents(self.d_x, self.degree):
+            if not alpha.any():
+                out.append("1")
+                continue
+            var = (lambda d: "x") if self.d_x == 1 else (lambda d: f"x{d}")  # noqa: E731
+            out.append("*".join(var(d) if a == 1 else f"{var(d)}^{a}" for d, a in enumerate(alpha) if a))
+        return out
+
+
+@dataclass(frozen=True, repr=False)
+class RBF(FeatureMap):
+    r"""Gaussian radial basis functions :math:`\phi_j(x) = \exp(-\lVert x - c_j\rVert^2 / (2h^2))`.
+
+    Build the centres with :meth:`grid` or :meth:`random`; take the bandwidth from the states by
+    :meth:`fit` (the median heuristic) or pass it.
+
+    Parameters
+    ----------
+    centres : array_like (m, d_x)
+        Stored as a tuple of tuples (the map is a hashable value).
+    bandwidth : float > 0 or None
+        h. None: not yet estimated; :meth:`transform` then raises and :meth:`fit` sets it.
+    bias : bool
+        Prepend the constant feature ``1``.
+    """
+
+    centres: tuple
+    bandwidth: float | None = None
+    bias: bool = True
+
+    def __post_init__(self):
+        object.__setattr__(self, "centres", _matrix("centres", self.centres))
+        _check_bandwidth(self.bandwidth)
+
+    @classmethod
+    def grid(cls, d_x: int, per_dim: int, low=-1.0, high=1.0, *, bandwidth=None, bias: bool = True) -> "RBF":
+        """Centres on the regular grid of ``per_dim`` points per dimension spanning [low, high]
+        (``per_dim ** d_x`` centres, the first dimension varying slowest; one point is the midpoint)."""
+        check("d_x", d_x, Interval(1, None, integer=True))
+        check("per_dim", per_dim, Interval(1, None, integer=True))
+        lo, hi = _box(d_x, low, high)
+        axes = [np.linspace(a, b, per_dim) if per_dim > 1 else np.array([0.5 * (a + b)])
+                for a, b in zip(lo, hi)]
+        C = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, d_x)
+        return cls(C, bandwidth, bias)
+
+    @classmethod
+    def random(cls, d_x: int, n_centres: int, seed, low=-1.0, high=1.0, *, bandwidth=None,
+               bias: bool = True) -> "RBF":
+        """``n_centres`` centres uniform in the box [low, high] drawn from ``seed`` (an int,
+        SeedSequence or Generator; the same seed gives the same map)."""
+        check("d_x", d_x, Interval(1, None, integer=True))
+        check("n_centres", n_centres, Interval(1, None, integer=True))
+        lo, hi = _box(d_x, low, high)
+        C = lo + (hi - lo) * _rng(seed).random((n_centres, d_x))
+        return cls(C, bandwidth, bias)
+
+    @property
+    def d_x(self) -> int:
+        return len(self.centres[0])
+
+    @property
+    def n_centres(self) -> int:
+        return len(self.centres)
+
+    @property
+    def n_features(self) -> int:
+        return self.n_centres + int(self.bias)
+
+    def fit(self, X) -> "RBF":
+        """A copy whose bandwidth is the median distance between the states ``X`` (the median
+        heuristic, :func:`median_distance`) if it is None; a set bandwidth is kept, so
+        ``fit`` is idempotent (refit with ``replace(m, bandwidth=None).fit(X)``)."""
+        if self.bandwidth is not None:
+            return self
+        return replace(self, bandwidth=median_distance(as_states(X, self.d_x)))
+
+    def transform(self, X) -> np.ndarray:
+        if self.bandwidth is None:
+            raise ParameterError("the RBF bandwidth is not set; use rbf.fit(X) (median heuristic) "
+                                 "or pass bandwidth=.")
+        return _bias(rbf_features(as_states(X, self.d_x), self.centres, self.bandwidth), self.bias)
+
+    def names(self) -> list[str]:
+        return (["1"] if self.bias else []) + [f"rbf{j}" for j in range(self.n_centres)]
+
+    def __repr__(self) -> str:
+        return (f"RBF(n_centres={self.n_centres}, d_x={self.d_x}, bandwidth={self.bandwidth!r}, "
+                f"bias={self.bias})")
+
+
+@dataclass(frozen=True, repr=False)
+class Fourier(FeatureMap):
+    r"""Cosine features :math:`\phi_j(x) = \cos(\omega_j^\top x / h + b_j)`.
+
+    :meth:`grid` gives the Fourier basis of Konidaris et al. (2011) on a box, :meth:`random` the
+    random Fourier features of Rahimi & Recht (2007) of a Gaussian kernel of width h, whose
+    bandwidth :meth:`fit` takes from the states.
+
+    Parameters
+    ----------
+    frequencies : array_like (m, d_x)
+        :math:`\omega_j`.
+    phases : array_like (m,)
+        :math:`b_j`.
+    bandwidth : float > 0 or None
+        h. None: not yet estimated; :meth:`transform` then raises and :meth:`fit` sets it.
+    bias : bool
+        Prepend the constant feature ``1``.
+    """
+
+    frequencies: tuple
+    phases: tuple
+    bandwidth: float | None = 1.0
+    bias: bool = True
+
+    def __post_init__(self):
+        object.__setattr__(self, "frequencies", _matrix("frequencies", self.frequencies))
+        object.__setattr__(self, "phases", _vector("phases", self.phases, len(self.frequencies)))
+        _check_bandwidth(self.bandwidth)
+
+    @classmethod
+    def grid(cls, d_x: int, order: int, low=-1.0, high=1.0, *, bias: bool = True) -> "Fourier":
+        r"""The Fourier (cosine) basis on the box [low, high]:
+        :math:`\cos(\pi\, c^\top (x - \text{low}) / (\text{high} - \text{low}))` for every integer
+        vector ``c`` in ``{0..order}^d_x`` except 0 (the constant is ``bias``);
+        ``(order + 1)^d_x - 1`` cosines, the first dimension of ``c`` varying slowest."""
+        check("d_x", d_x, Interval(1, None, integer=True))
+        check("order", order, Interval(1, None, integer=True))
+        lo, hi = _box(d_x, low, high)
+        c = np.array(list(itertools.product(range(order + 1), repeat=d_x))[1:], dtype=float)
+        W = np.pi * c / (hi - lo)
+        return cls(W, -(W @ lo), 1.0, bias)
+
+    @classmethod
+    def random(cls, d_x: int, n_frequencies: int, seed, *, bandwidth=None, bias: bool = True) -> "Fourier":
+        r"""Random Fourier features: :math:`\omega_j \sim N(0, I)`, :math:`b_j \sim U[0, 2\pi)` from
+        ``seed`` (an int, SeedSequence or Generator); with bandwidth h they span an approximation
+        of the Gaussian kernel :math:`\exp(-\lVert x - x'\rVert^2 / (2h^2))`."""
+        check("d_x", d_x, Interval(1, None, integer=True))
+        check("n_frequencies", n_frequencies, Interval(1, None, integer=True))
+        rng = _rng(seed)
+        W = rng.standard_normal((n_frequencies, d_x))
+        b = rng.uniform(0.0, 2.0 * np.pi, n_frequencies)
+        return cls(W, b, bandwidth, bias)
+
+    @property
+    def d_x(self) -> int:
+        return len(self.frequencies[0])
+
+    @property
+    def n_frequencies(self) -> int:
+        return len(self.frequencies)
+
+    @property
+    def n_features(self) -> int:
+        return self.n_frequencies + int(self.bias)
+
+    def fit(self, X) -> "Fourier":
+        """A copy whose bandwidth is the median distance between the states ``X`` if it is None
+        (the median heuristic); a set bandwidth (the grid basis has 1) is kept."""
+        if self.bandwidth is not None:
+            return self
+        return replace(self, bandwidth=median_distance(as_states(X, self.d_x)))
+
+    def transform(self, X) -> np.ndarray:
+        if self.bandwidth is None:
+            raise ParameterError("the Fourier bandwidth is not set; use fourier.fit(X) (median "
+                                 "heuristic) or pass bandwidth=.")
+        Phi = fourier_features(as_states(X, self.d_x), self.frequencies, self.phases, self.bandwidth)
+        return _bias(Phi, self.bias)
+
+    def names(self) -> list[str]:
+        return (["1"] if self.bias else []) + [f"cos{j}" for j in range(self.n_frequencies)]
+
+    def __repr__(self) -> str:
+        return (f"Fourier(n_frequencies={self.n_frequencies}, d_x={self.d_x}, "
+                f"bandwidth={self.bandwidth!r}, bias={self.bias})")
+
+
+@dataclass(frozen=True, repr=False)
+class Standardized(FeatureMap):
+    """``base`` applied to standardized states: ``phi(x) = base((x - mean) / scale)``.
+
+    Build it from data with :meth:`fit`. The policy is then linear in features of states on a
+    common scale, which a grid of RBF centres or Fourier frequencies on [-1, 1]-like boxes needs.
+
+    Parameters
+    ----------
+    base : FeatureMap
+        Of ``d_x = len(mean)`` states.
+    mean, scale : array_like (d_x,)
+        ``scale > 0``.
+    """
+
+    base: FeatureMap
+    mean: tuple
+    scale: tuple
+
+    def __post_init__(self):
+        if not isinstance(self.base, FeatureMap):
+            raise ParameterError(f"base must be a FeatureMap such as RBF.grid(2, 5); got "
+                                 f"{type(self.base).__name__}.")
+        object.__setattr__(self, "mean", _vector("mean", self.mean))
+        object.__setattr__(self, "scale", _vector("scale", self.scale, len(self.mean)))
+        if any(not s > 0 for s in self.scale):
+            raise ParameterError(f"scale must be > 0 in every state dimension; got {self.scale}.")
+        d = getattr(self.base, "d_x", None)
+        if d is not None and d != len(self.mean):
+            raise ShapeError(f"mean and scale must have the base map's d_x = {d} entries; got {len(self.mean)}.")
+
+    @classmethod
+    def fit(cls, base: FeatureMap, X) -> "Standardized":
+        """Standardize by the mean and standard deviation of the states ``X`` (n, d_x).
+
+        A state dimension that is constant in ``X`` keeps scale 1 (it is only centred). If
+        ``base`` has a ``fit`` (an RBF or random-Fourier bandwidth still None), it is fitted to the
+        standardized states.
+        """
+        X = as_states(X, getattr(base, "d_x", None))
+        check_finite("X", X)
+        if X.shape[0] < 2:
+            raise ShapeError(f"standardizing needs at least 2 states; got {X.shape[0]}.")
+        mean = X.mean(axis=0)
+        sd = X.std(axis=0)
+        scale = np.where(sd > 0, sd, 1.0)
+        if hasattr(base, "fit") and not isinstance(base, Standardized):
+            base = base.fit((X - mean) / scale)
+        return cls(base, mean, scale)
+
+    @property
+    def d_x(self) -> int:
+        return len(self.mean)
+
+    @property
+    def n_features(self) -> int:
+        return self.base.n_features
+
+    def standardize(self, X) -> np.ndarray:
+        """``(x - mean) / scale``, shape (n, d_x)."""
+        return (as_states(X, self.d_x) - np.asarray(self.mean)) / np.asarray(self.scale)
+
+    def transform(self, X) -> np.ndarray:
+        return self.base.transform(self.standardize(X))
+
+    def names(self) -> list[str]:
+        return self.base.names()
+
+    def __repr__(self) -> str:
+        return f"Standardized({self.base!r}, d_x={self.d_x})"
