@@ -1,5 +1,7 @@
 """Policy models: specifications whose math takes parameters explicitly."""
 
 from .linear_gaussian import BoundPolicy, LinearGaussianPolicy
+from .softmax import BoundSoftmaxPolicy, NotConvergedError, SoftmaxPolicy
 
-__all__ = ["LinearGaussianPolicy", "BoundPolicy"]
+__all__ = ["LinearGaussianPolicy", "BoundPolicy", "SoftmaxPolicy", "BoundSoftmaxPolicy",
+           "NotConvergedError"]

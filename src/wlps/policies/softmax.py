@@ -1,0 +1,470 @@
+r"""Softmax (multinomial logistic) policies for Discrete actions.
+
+.. math::
+
+    \pi_\theta(a \mid x) = \frac{\exp(\theta_a^\top \phi(x))}{\sum_{b=0}^{K-1} \exp(\theta_b^\top \phi(x))},
+    \qquad \theta_{\text{ref}} = 0 .
+
+Fixing the reference action's coefficients at 0 makes the model identifiable: with a full-rank
+weighted design and non-negative weights the weighted log-likelihood (eq. 6) is strictly
+concave, and its maximum, the root of eq. 7, is found by weighted Newton steps (IRLS).
+
+The model is a specification with the interface of
+:class:`~wlps.policies.linear_gaussian.LinearGaussianPolicy` (``log_prob``, ``score``,
+``hessian``, ``fisher``, ``fit_weighted``, ``sample``, ``bind``), so ``weighted_mle``, the sandwich
+covariance, ``select_model`` and the searches use it unchanged. Actions are the integers
+``0..K-1``; arrays of actions may hold them as floats (a :class:`~wlps.rollout.Batch` does).
+
+Parameter layout (``n_params = n_features (K - 1)`` entries): the ``n_features`` coefficients of
+the first non-reference action, then those of the next, ... in increasing action order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._validation import (
+    Interval,
+    InvalidWeightsError,
+    NonFiniteError,
+    OneOf,
+    ParameterError,
+    RankDeficientError,
+    ShapeError,
+    check,
+    check_finite,
+)
+from ..features.maps import FeatureMap, as_states
+from ..linalg import MAX_COND
+from .linear_gaussian import BoundPolicy
+
+__all__ = ["SoftmaxPolicy", "BoundSoftmaxPolicy", "NotConvergedError", "log_softmax",
+           "softmax_information"]
+
+#: A direction in which the curvature at the fit is below this fraction of the curvature at
+#: uniform probabilities is numerically flat: the maximum is at infinity there.
+FLAT = 1e-8
+
+
+class NotConvergedError(NonFiniteError):
+    """The weighted likelihood has no finite maximiser (the features separate the actions, or an
+    action has no positive weight), or Newton did not reach the tolerance.
+
+    A :class:`~wlps.NonFiniteError`: a search stops with reason "diverged" and ``select_model``
+    with ``on_error="skip"`` drops the candidate.
+    """
+
+
+def log_softmax(eta) -> np.ndarray:
+    r""":math:`\eta_a - \log \sum_b \exp \eta_b` along the last axis, (..., K) -> (..., K), without
+    overflow (the maximum is subtracted first)."""
+    eta = np.asarray(eta, dtype=float)
+    top = np.max(eta, axis=-1, keepdims=True)
+    z = eta - top
+    return z - np.log(np.sum(np.exp(z), axis=-1, keepdims=True))
+
+
+def softmax_information(P, Phi, w) -> np.ndarray:
+    r"""Weighted information :math:`\sum_i w_i (\operatorname{diag} p_i - p_i p_i^\top) \otimes \phi_i \phi_i^\top`.
+
+    Minus the summed Hessian of the log-likelihood (it does not depend on the action). ``P``
+    (n, k): probabilities of the k free (non-reference) actions; ``Phi`` (n, f); ``w`` (n,).
+    Returns (k f, k f) in the parameter layout (action-major).
+    """
+    n, f = Phi.shape
+    k = P.shape[1]
+    out = np.empty((k, f, k, f))
+    for a in range(k):
+        for b in range(a, k):
+            c = w * ((P[:, a] if a == b else 0.0) - P[:, a] * P[:, b])
+            blk = (Phi * c[:, None]).T @ Phi
+            out[a, :, b, :] = blk
+            out[b, :, a, :] = blk.T
+    return out.reshape(k * f, k * f)
+
+
+def _scaled(M) -> tuple[np.ndarray, np.ndarray]:
+    """``M`` scaled to unit diagonal, ``M = D Ms D``: ``(Ms, d)``; ``d`` 0 where the diagonal is."""
+    d = np.sqrt(np.abs(np.diag(M)))
+    safe = np.where(d > 0, d, 1.0)
+    return M / np.outer(safe, safe), d
+
+
+@dataclass(frozen=True)
+class SoftmaxPolicy:
+    r"""Multinomial logistic policy :math:`\pi_\theta(a|x) \propto \exp(\theta_a^\top \phi(x))`.
+
+    Parameters
+    ----------
+    features : FeatureMap
+        ``phi``, e.g. ``Identity(d_x=4)`` for CartPole.
+    n_actions : int >= 2
+        K, the size of the Discrete action space.
+    reference : int in [0, K-1]
+        The action whose coefficients are fixed at 0.
+    tol : float > 0
+        Newton stops when half the Newton decrement, :math:`g^\top (-H)^{-1} g / 2` of the
+        log-likelihood with weights normalised to sum 1, is at most ``tol``: the weighted
+        log-likelihood per unit weight is then within about ``tol`` of its maximum.
+    max_iter : int >= 1
+        Newton iterations before :class:`NotConvergedError`.
+    """
+
+    features: FeatureMap
+    n_actions: int
+    reference: int = 0
+    tol: float = 1e-10
+    max_iter: int = 100
+
+    def __post_init__(self):
+        if not isinstance(self.features, FeatureMap):
+            raise ParameterError(
+                f"features must be a wlps.features.FeatureMap such as Identity(d_x=4); got "
+                f"{type(self.features).__name__}."
+            )
+        check("n_actions", self.n_actions, Interval(2, None, integer=True),
+              "A softmax policy needs at least two actions.")
+        check("reference", self.reference, Interval(0, self.n_actions - 1, integer=True))
+        check("tol", self.tol, Interval(0.0, None, closed="neither"))
+        check("max_iter", self.max_iter, Interval(1, None, integer=True))
+
+    # ----------------------------------------------------------------- layout
+    @property
+    def n_features(self) -> int:
+        return self.features.n_features
+
+    @property
+    def d_u(self) -> int:
+        """Action columns: 1 (the action index)."""
+        return 1
+
+    @property
+    def free_actions(self) -> tuple:
+        """The actions with free coefficients, in parameter order (all but ``reference``)."""
+        return tuple(a for a in range(self.n_actions) if a != self.reference)
+
+    @property
+    def n_params(self) -> int:
+        """Number of free parameters m (the IC penalty counts these): ``n_features (K - 1)``."""
+        return self.n_features * (self.n_actions - 1)
+
+    def param_names(self) -> list[str]:
+        return [f"a{a}:{nm}" for a in self.free_actions for nm in self.features.names()]
+
+    def initial_params(self, coef=None) -> np.ndarray:
+        """A parameter vector from coefficients (zeros, the uniform policy, by default)."""
+        theta = np.zeros(self.n_params) if coef is None else np.asarray(coef, dtype=float).ravel().copy()
+        if theta.size != self.n_params:
+            raise ShapeError(f"coef must have {self.n_params} entries (n_features x (n_actions - 1)); "
+                             f"got {theta.size}.")
+        return theta
+
+    def split(self, params) -> np.ndarray:
+        """``Theta`` (n_features, n_actions) from a parameter vector; the reference column is 0."""
+        p = np.asarray(params, dtype=float)
+        if p.shape != (self.n_params,):
+            raise ShapeError(f"params must have shape ({self.n_params},); got {p.shape}.")
+        Theta = np.zeros((self.n_features, self.n_actions))
+        Theta[:, list(self.free_actions)] = p.reshape(self.n_actions - 1, self.n_features).T
+        return Theta
+
+    def _design(self, X) -> np.ndarray:
+        return self.features.transform(as_states(X, getattr(self.features, "d_x", None)))
+
+    def _actions(self, U, n) -> np.ndarray:
+        """Integer actions (n,) from ``U`` (n,) or (n, 1), checked to lie in 0..K-1."""
+        U = np.asarray(U)
+        if U.ndim == 2 and U.shape[1] == 1:
+            U = U[:, 0]
+        if U.shape != (n,):
+            raise ShapeError(f"U must have shape ({n},) or ({n}, 1) (one action index per state); "
+                             f"got {np.shape(U)}.")
+        with np.errstate(invalid="ignore"):
+            a = U.astype(np.int64) if np.all(np.isfinite(U)) else np.full(n, -1)
+        bad = (a != U) | (a < 0) | (a >= self.n_actions)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ParameterError(
+                f"U must hold action indices 0..{self.n_actions - 1}; {int(bad.sum())} of {n} are not "
+                f"(first at index {i}, value {U[i]!r}). Pass the Discrete actions as integers."
+            )
+        return a
+
+    def _free(self, P) -> np.ndarray:
+        return P[:, list(self.free_actions)]
+
+    # ------------------------------------------------------------------ math
+    def mean(self, params, X) -> np.ndarray:
+        """Action probabilities ``pi_theta(a | x_i)``, shape (n, n_actions)."""
+        return np.exp(log_softmax(self._design(X) @ self.split(params)))
+
+    def log_prob(self, params, X, U) -> np.ndarray:
+        """``ln pi_theta(u_i | x_i)`` per sample, shape (n,)."""
+        Phi = self._design(X)
+        a = self._actions(U, Phi.shape[0])
+        return log_softmax(Phi @ self.split(params))[np.arange(a.size), a]
+
+    def score(self, params, X, U) -> np.ndarray:
+        r"""``psi_theta(x_i, u_i)``: :math:`(1[u_i = a] - \pi_\theta(a|x_i))\, \phi(x_i)` for each free
+        action a, shape (n, n_params)."""
+        Phi = self._design(X)
+        n = Phi.shape[0]
+        a = self._actions(U, n)
+        R = -np.exp(log_softmax(Phi @ self.split(params)))
+        R[np.arange(n), a] += 1.0
+        return (self._free(R)[:, :, None] * Phi[:, None, :]).reshape(n, self.n_params)
+
+    def hessian(self, params, X, U) -> np.ndarray:
+        r"""``K_theta(x_i, u_i) = -(diag p_i - p_i p_i^T) (x) phi_i phi_i^T`` over the free actions,
+        shape (n, p, p); it does not depend on ``u_i``."""
+        Phi = self._design(X)
+        n, f = Phi.shape
+        self._actions(U, n)
+        P = self._free(np.exp(log_softmax(Phi @ self.split(params))))
+        A = -P[:, :, None] * P[:, None, :]
+        k = P.shape[1]
+        A[:, np.arange(k), np.arange(k)] += P
+        outer = Phi[:, :, None] * Phi[:, None, :]  # exactly symmetric, and so is the product
+        return -np.einsum("nab,nij->naibj", A, outer).reshape(n, self.n_params, self.n_params)
+
+    def fisher(self, params, X, weights=None) -> np.ndarray:
+        """Fisher information summed over the states, ``sum_i w_i E_u[-K_theta(x_i, u)]``, which is
+        ``-sum_i w_i K_theta(x_i, .)`` here (the Hessian does not depend on u). ``weights`` None
+        means unit weights."""
+        Phi = self._design(X)
+        n = Phi.shape[0]
+        w = np.ones(n) if weights is None else np.asarray(weights, dtype=float)
+        if w.shape != (n,):
+            raise ShapeError(f"weights must have one entry per row ({n},); got {w.shape}.")
+        P = self._free(np.exp(log_softmax(Phi @ self.split(params))))
+        return softmax_information(P, Phi, w)
+
+    # ------------------------------------------------------------------ the M-step
+    def _terms(self, theta, Phi, a, v):
+        """Weighted log-likelihood, gradient and information (minus the Hessian) at ``theta``."""
+        logp = log_softmax(Phi @ self.split(theta))
+        n = a.size
+        L = float(v @ logp[np.arange(n), a])
+        P = np.exp(logp)
+        R = -P
+        R[np.arange(n), a] += 1.0
+        g = ((v[:, None] * self._free(R)).T @ Phi).ravel()
+        return L, g, softmax_information(self._free(P), Phi, v)
+
+    def _loglik(self, theta, Phi, a, v) -> float:
+        with np.errstate(over="ignore", invalid="ignore"):
+            return float(v @ log_softmax(Phi @ self.split(theta))[np.arange(a.size), a])
+
+    def _check_design(self, Phi, v) -> float:
+        """Condition number of the column-scaled ``sqrt|w| Phi``; raises if rank deficient."""
+        A = np.sqrt(np.abs(v))[:, None] * Phi
+        scale = np.linalg.norm(A, axis=0)
+        if np.any(~(scale > 0)):
+            j = int(np.flatnonzero(~(scale > 0))[0])
+            raise RankDeficientError(
+                f"the weighted design is rank deficient: feature {self.features.names()[j]!r} is zero "
+                "on every row with non-zero weight. Use fewer features or more varied states."
+            )
+        sv = np.linalg.svd(A / scale, compute_uv=False)
+        cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
+        if not cond < MAX_COND:
+            raise RankDeficientError(
+                f"the weighted design is rank deficient (condition number {cond:.3g} after column "
+                "scaling). Use fewer features, more samples, or a state bound that keeps the "
+                "features well scaled."
+            )
+        return cond
+
+    def fit_weighted(self, X, U, weights, negative: str = "allow") -> tuple[np.ndarray, float]:
+        r"""Weighted M-step: the root of ``sum_i w_i psi_theta(x_i, u_i) = 0`` (eq. 7) by Newton/IRLS.
+
+        Each step solves :math:`I(\theta)\, d = g(\theta)` with the weighted information
+        :math:`I = \sum_i w_i (\operatorname{diag} p_i - p_i p_i^\top) \otimes \phi_i \phi_i^\top`
+        (Cholesky of its unit-diagonal scaling) and backtracks until the Armijo condition
+        :math:`L(\theta + s d) \ge L(\theta) + 10^{-4} s\, g^\top d` holds; it starts at the uniform
+        policy :math:`\theta = 0` and stops when :math:`g^\top d / 2 \le` ``tol``, after that last
+        full step (Newton's quadratic convergence then leaves the estimating equation at rounding
+        level).
+
+        Weights
+        -------
+        ``w_i >= 0``, e.g. ``Q_i^beta``. Only their ratios matter (the fit normalises them to sum
+        1): scaling all weights gives the same parameters, integer weights the fit of repeated
+        rows, a zero weight drops the row. With negative entries the weighted likelihood is not
+        concave everywhere: ``negative="allow"`` accepts the Newton limit only if the information
+        stays positive definite along the way (a strict local maximum), ``negative="solve"``
+        takes any root of eq. 7 that Newton reaches on ``|g|^2``, even a saddle.
+
+        Returns
+        -------
+        params : ndarray (n_params,)
+        cond : float
+            Condition number of the column-scaled weighted design ``sqrt|w| Phi``.
+
+        Raises
+        ------
+        RankDeficientError
+            The weighted design has rank < n_features.
+        InvalidWeightsError
+            Negative weights that leave the weighted likelihood without a maximum (or, with
+            ``"solve"``, Newton at a singular point).
+        NotConvergedError
+            No finite maximum (separable actions, an action without positive weight) or no
+            convergence within ``max_iter``.
+        """
+        check("negative", negative, OneOf(("allow", "solve")))
+        Phi = self._design(X)
+        n = Phi.shape[0]
+        a = self._actions(U, n)
+        w = np.asarray(weights, dtype=float)
+        if w.shape != (n,):
+            raise ShapeError(f"weights must have one entry per row ({n},); got {w.shape}.")
+        check_finite("weights", w)
+        check_finite("phi(X)", Phi, "The features overflow; bound the states or rescale the features.")
+        total = float(np.abs(w).sum())
+        if not total > 0 or not w.sum() > 0:
+            raise InvalidWeightsError("weights are all zero or sum to <= 0, so no sample carries "
+                                      "information; raise reward_offset or choose a non-negative weighting.")
+        v = w / total                                     # only the ratios matter
+        cond = self._check_design(Phi, v)
+        has_neg = bool(np.any(v < 0))
+        mass = np.bincount(a, weights=np.maximum(v, 0.0), minlength=self.n_actions)
+        if np.any(mass <= 0):
+            k = int(np.flatnonzero(mass <= 0)[0])
+            raise NotConvergedError(
+                f"action {k} has no positive weight on the batch, so its probability has no finite "
+                "maximum-likelihood estimate (it goes to 0). Collect more samples or raise the weights "
+                "of the rows that take it."
+            )
+        mode = "solve" if (negative == "solve" and has_neg) else "allow"
+        q = np.full((n, self.n_actions - 1), 1.0 / self.n_actions)
+        I0 = softmax_information(q, Phi, np.abs(v))      # curvature at uniform probabilities
+        theta = np.zeros(self.n_params)
+        L, g, info = self._terms(theta, Phi, a, v)
+        for _ in range(self.max_iter):
+            d, dec = self._direction(g, info, mode, has_neg)
+            if dec / 2.0 <= self.tol:
+                # inside the quadratic region the full step squares the error: take it
+                theta = theta + d
+                L, g, info = self._terms(theta, Phi, a, v)
+                break
+            theta, L, g, info = self._line_search(theta, d, L, g, Phi, a, v, mode)
+        else:
+            raise NotConvergedError(
+                f"Newton did not converge in {self.max_iter} iterations (half decrement {dec / 2:.3g} > "
+                f"tol {self.tol:g}): the weighted likelihood may have no finite maximum (separable "
+                "actions). Use fewer features or more samples, or raise max_iter."
+            )
+        self._check_curvature(info, I0, mode, has_neg)
+        check_finite("params", theta, "The fit overflowed; bound the states or rescale the features.")
+        return theta, cond
+
+    def _direction(self, g, info, mode, has_neg):
+        """Newton direction ``d = I^{-1} g`` and the decrement ``|g^T d|``."""
+        Ms, dsc = _scaled(info)
+        gs = g / np.where(dsc > 0, dsc, 1.0)
+        if mode == "allow":
+            try:
+                np.linalg.cholesky(Ms)
+                ok = bool(np.all(dsc > 0))
+            except np.linalg.LinAlgError:
+                ok = False
+            if not ok:
+                if has_neg:
+                    raise InvalidWeightsError(
+                        "weights with negative entries make the weighted likelihood non-concave on the "
+                        "way to its root (the weighted information is not positive definite), so it has "
+                        "no maximum there; raise reward_offset or choose a non-negative weighting."
+                    )
+                raise NotConvergedError(
+                    "the weighted information became singular during Newton: the features separate "
+                    "the actions, so the weighted likelihood has no finite maximum. Use fewer "
+                    "features or more samples."
+                )
+        else:
+            c = np.linalg.cond(Ms)
+            if not c < MAX_COND:
+                raise InvalidWeightsError(
+                    f"the weighted information is singular (condition number {c:.3g}) on the way to a root "
+                    "of eq. 7 with negative weights; raise reward_offset or choose a non-negative weighting."
+                )
+        ds = np.linalg.solve(Ms, gs)
+        d = ds / np.where(dsc > 0, dsc, 1.0)
+        return d, abs(float(g @ d))
+
+    def _line_search(self, theta, d, L, g, Phi, a, v, mode):
+        """Backtracking: Armijo on the log-likelihood (``allow``) or on ``|g|^2`` (``solve``)."""
+        slope = float(g @ d)
+        gg = float(g @ g)
+        s = 1.0
+        for _ in range(60):
+            t = theta + s * d
+            if mode == "allow":
+                Lt = self._loglik(t, Phi, a, v)
+                if np.isfinite(Lt) and Lt >= L + 1e-4 * s * slope:
+                    return (t, *self._terms(t, Phi, a, v))
+            else:
+                Lt, gt, it = self._terms(t, Phi, a, v)
+                if np.isfinite(Lt) and float(gt @ gt) <= (1.0 - 1e-4 * s) * gg:
+                    return t, Lt, gt, it
+            s *= 0.5
+        if mode == "solve":
+            raise NotConvergedError(
+                "Newton found no step that reduces |sum_i w_i psi_i|^2: eq. 7 may have no root with "
+                "these negative weights; raise reward_offset or choose a non-negative weighting."
+            )
+        raise NotConvergedError(
+            "the Newton line search found no ascent step (the weighted likelihood is flat or not "
+            "finite along the Newton direction); rescale the features or use fewer of them."
+        )
+
+    def _check_curvature(self, info, I0, mode, has_neg):
+        """At the fit, the curvature relative to that at uniform probabilities must not vanish in
+        any direction: where it does, the likelihood is numerically flat and the maximum is at
+        infinity (the features separate the actions)."""
+        L0 = np.linalg.cholesky(I0)
+        M = np.linalg.solve(L0, np.linalg.solve(L0, info).T)
+        ev = np.linalg.eigvalsh(0.5 * (M + M.T))
+        low = ev[0] if mode == "allow" else np.min(np.abs(ev))
+        if not low > FLAT:
+            if mode == "allow" and has_neg and ev[0] < 0:
+                raise InvalidWeightsError(
+                    "weights with negative entries leave the weighted likelihood without a maximum "
+                    "at the root of eq. 7; raise reward_offset or choose a non-negative weighting."
+                )
+            raise NotConvergedError(
+                f"the weighted likelihood is flat at the fit in some direction (relative curvature "
+                f"{low:.2g}): its maximum is at infinity because the features separate the actions. "
+                "Use fewer features or more samples."
+            )
+
+    # ------------------------------------------------------------------ acting
+    def sample(self, params, X, rng: np.random.Generator) -> np.ndarray:
+        """Draw actions ``u_i ~ pi_theta(.|x_i)``, integer array (n,), from the given generator
+        (one uniform per state, inverted through the cumulative probabilities)."""
+        P = self.mean(params, X)
+        u = rng.random(P.shape[0])
+        return np.sum(np.cumsum(P, axis=1)[:, :-1] < u[:, None], axis=1).astype(np.int64)
+
+    def bind(self, params) -> "BoundSoftmaxPolicy":
+        """A policy that acts with fixed parameters."""
+        p = np.array(params, dtype=float)
+        self.split(p)
+        p.setflags(write=False)
+        return BoundSoftmaxPolicy(self, p)
+
+
+@dataclass(frozen=True)
+class BoundSoftmaxPolicy(BoundPolicy):
+    """A softmax model with parameter values: ``act(x, rng) -> int``, ``mean(X)`` (action
+    probabilities), ``greedy(X)`` (the most probable actions), ``log_prob(X, U)``."""
+
+    def act(self, x, rng: np.random.Generator) -> int:
+        x = np.asarray(x, dtype=float).reshape(1, -1)
+        return int(self.model.sample(self.params, x, rng)[0])
+
+    def greedy(self, X) -> np.ndarray:
+        """``argmax_a pi(a | x_i)``, integer array (n,)."""
+        return np.argmax(self.model.mean(self.params, X), axis=1)
