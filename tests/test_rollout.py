@@ -359,3 +359,123 @@ def test_samplers_act_with_a_bound_policys_own_model():
         e = u - (0.1 - 0.6 * x + 0.05 * x**2)
         assert abs(e.mean()) < 4 * np.sqrt(0.5 / 4000)
         assert abs(e.std() - np.sqrt(0.5)) < 4 * np.sqrt(0.5 / 8000)
+
+
+# ----------------------------------------------------------------------------- unsupported spaces
+class _SpacesEnv(gym.Env):
+    """An env with the given spaces that fails loudly if anything samples from it."""
+
+    def __init__(self, observation_space, action_space):
+        self.observation_space, self.action_space = observation_space, action_space
+
+    def reset(self, *, seed=None, options=None):
+        raise AssertionError("reset called: the space check must come before any sampling")
+
+    def step(self, action):
+        raise AssertionError("step called: the space check must come before any sampling")
+
+
+_BOX1 = gym.spaces.Box(-1.0, 1.0, shape=(1,))
+_S = gym.spaces
+_OBS_CASES = {  # space -> (the fix the message names)
+    "Dict": (_S.Dict({"x": _S.Box(-1, 1, (1,)), "k": _S.Discrete(3)}), "FlattenObservation"),
+    "Tuple": (_S.Tuple((_S.Box(-1, 1, (1,)), _S.Box(-1, 1, (2,)))), "FlattenObservation"),
+    "MultiDiscrete": (_S.MultiDiscrete([3, 4]), "FlattenObservation"),
+    "Discrete": (_S.Discrete(5), "FlattenObservation"),
+    "Text": (_S.Text(max_length=8), "ObservationWrapper"),
+    "Graph": (_S.Graph(node_space=_S.Box(-1, 1, (2,)), edge_space=None), "ObservationWrapper"),
+    "Sequence": (_S.Sequence(_S.Box(-1, 1, (1,))), "ObservationWrapper"),
+    "Dict of Text": (_S.Dict({"t": _S.Text(max_length=4)}), "ObservationWrapper"),
+}
+_ACT_CASES = {
+    "Discrete": (_S.Discrete(2), "softmax policy"),
+    "MultiDiscrete": (_S.MultiDiscrete([2, 2]), "TransformAction"),
+    "MultiBinary": (_S.MultiBinary(2), "TransformAction"),
+    "Dict": (_S.Dict({"a": _S.Box(-1, 1, (1,))}), "TransformAction"),
+    "Tuple": (_S.Tuple((_S.Box(-1, 1, (1,)),)), "TransformAction"),
+    "Text": (_S.Text(max_length=3), "TransformAction"),
+}
+
+
+def _samplers(env):
+    """Each sampler's entry point on ``env``, with a 1-D Gaussian order-1 policy."""
+    from wlps.rollout import EnvSampler, GymEpisodeSampler
+
+    model = LinearGaussianPolicy(Polynomial(order=1), variance=0.5)
+    return {
+        "rollout": lambda: rollout(env, model.bind(np.zeros(2)), 10, np.random.default_rng(0)),
+        "EnvSampler": lambda: EnvSampler(env, model, 10, np.random.default_rng(0)),
+        "GymEpisodeSampler": lambda: GymEpisodeSampler(env, model, 10, 5, np.random.default_rng(0)),
+    }
+
+
+def _assert_typed_one_line(call, where, kind, fix):
+    from wlps._validation import WlpsError
+    from wlps.envs.spaces import UnsupportedSpaceError
+
+    with pytest.raises(UnsupportedSpaceError) as e:
+        call()
+    msg = str(e.value)
+    assert isinstance(e.value, (WlpsError, ValueError))
+    assert "\n" not in msg and msg.startswith(where + ":"), msg
+    assert kind.split()[0] in msg and fix in msg, msg
+
+
+@pytest.mark.parametrize("case", list(_OBS_CASES))
+def test_unsupported_observation_space_gives_a_typed_error_before_sampling(case):
+    space, fix = _OBS_CASES[case]
+    for where, call in _samplers(_SpacesEnv(space, _BOX1)).items():
+        _assert_typed_one_line(call, where, type(space).__name__, fix)
+
+
+@pytest.mark.parametrize("case", list(_ACT_CASES))
+def test_unsupported_action_space_gives_a_typed_error_before_sampling(case):
+    space, fix = _ACT_CASES[case]
+    for where, call in _samplers(_SpacesEnv(_BOX1, space)).items():
+        _assert_typed_one_line(call, where, type(space).__name__, fix)
+
+
+def test_the_named_fix_works():
+    """FlattenObservation, the fix named for a Dict observation, gives a space that passes."""
+    from gymnasium.wrappers import FlattenObservation
+
+    from wlps.rollout import check_spaces
+
+    env = _SpacesEnv(_S.Dict({"x": _S.Box(-1, 1, (1,))}), _BOX1)
+    check_spaces(FlattenObservation(env), LinearGaussianPolicy(Polynomial(order=1)))
+    # MultiBinary observations are real vectors already
+    check_spaces(_SpacesEnv(_S.MultiBinary(1), _BOX1), LinearGaussianPolicy(Polynomial(order=1)))
+
+
+def test_cartpole_with_a_gaussian_policy_says_use_softmax():
+    """The issue's reproducer: CartPole-v1 with LinearGaussianPolicy(Identity(d_x=4)) used to end
+    in gymnasium's bare AssertionError from inside cartpole.py."""
+    from wlps.envs.spaces import UnsupportedSpaceError
+    from wlps.features import Identity
+
+    env = gym.make("CartPole-v1")
+    model = LinearGaussianPolicy(Identity(d_x=4))
+    with pytest.raises(UnsupportedSpaceError, match=r"^rollout: the action space Discrete\(2\).*softmax"):
+        rollout(env, model.bind(model.initial_params()), 20, np.random.default_rng(0))
+    # a vector env is checked on one sub-environment's spaces
+    from wlps.rollout import check_spaces
+
+    venv = gym.vector.SyncVectorEnv([lambda: gym.make("CartPole-v1")] * 2)
+    with pytest.raises(UnsupportedSpaceError, match="softmax"):
+        check_spaces(venv, model, "vector")
+    # a policy of unknown kind (the softmax policy to come) is not refused
+    check_spaces(env, None)
+    env.close()
+    venv.close()
+
+
+def test_mismatched_sizes_are_shape_errors_before_sampling():
+    from wlps.features import Identity
+    from wlps.rollout import EnvSampler
+
+    env = _SpacesEnv(_S.Box(-1, 1, (3,)), _S.Box(-1, 1, (2,)))
+    with pytest.raises(ShapeError, match="d_u = 1 .* takes 2.*d_u=2"):
+        EnvSampler(env, LinearGaussianPolicy(Identity(d_x=3)), 10, np.random.default_rng(0))
+    with pytest.raises(ShapeError, match="d_x = 2 .* has 3.*d_x=3"):
+        EnvSampler(env, LinearGaussianPolicy(Identity(d_x=2), d_u=2), 10, np.random.default_rng(0))
+    EnvSampler(env, LinearGaussianPolicy(Identity(d_x=3), d_u=2), 10, np.random.default_rng(0))

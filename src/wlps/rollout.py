@@ -27,7 +27,7 @@ import numpy as np
 
 from ._validation import Interval, ParameterError, ShapeError, check, check_finite
 
-__all__ = ["Batch", "rollout", "EnvSampler", "LQGSampler", "LQGEpisodeSampler", "GymEpisodeSampler",
+__all__ = ["Batch", "rollout", "check_spaces", "EnvSampler", "LQGSampler", "LQGEpisodeSampler", "GymEpisodeSampler",
            "lqg_episodes", "episode_shape", "episode_flags"]
 
 
@@ -79,6 +79,51 @@ def _bound(model, params):
     return params if hasattr(params, "model") else model.bind(params)
 
 
+def _is_gaussian(model) -> bool | None:
+    """True for a Gaussian policy model; None when the kind is unknown (not checked)."""
+    if model is None:
+        return None
+    from .policies.linear_gaussian import LinearGaussianPolicy
+
+    return True if isinstance(model, LinearGaussianPolicy) else None
+
+
+def check_spaces(env, model, where: str = "rollout") -> None:
+    """Raise a typed one-line error, before any sampling, if ``model`` cannot act in ``env``.
+
+    The observation space must be a real vector and the action space one the policy draws
+    (:mod:`wlps.envs.spaces`: :class:`~wlps.envs.spaces.UnsupportedSpaceError` names the space
+    and the wrapper that fixes it). With a Box action space the policy's ``d_u`` must be its
+    size, and with a Box observation its features' ``d_x`` the flat size (:class:`ShapeError`).
+    ``model`` None, or an env without declared spaces, skips what cannot be checked.
+    """
+    from gymnasium import spaces
+
+    from .envs.spaces import check_action_space, check_observation_space, env_spaces
+
+    obs, act = env_spaces(env)
+    check_observation_space(obs, where)
+    gaussian = _is_gaussian(model)
+    check_action_space(act, gaussian=gaussian, where=where)
+    if gaussian and isinstance(act, spaces.Box) and model.d_u != int(np.prod(act.shape)):
+        raise ShapeError(
+            f"{where}: the policy draws d_u = {model.d_u} actions but the action space {act} takes "
+            f"{int(np.prod(act.shape))}. Build the policy with d_u={int(np.prod(act.shape))}."
+        )
+    d_x = getattr(getattr(model, "features", None), "d_x", None)
+    if d_x is not None and isinstance(obs, (spaces.Box, spaces.MultiBinary)) and d_x != int(np.prod(obs.shape)):
+        raise ShapeError(
+            f"{where}: the features take d_x = {d_x} state coordinates but the observation space "
+            f"{obs} has {int(np.prod(obs.shape))}. Build the features with d_x={int(np.prod(obs.shape))}."
+        )
+
+
+def _policy_model(policy):
+    """The model of a policy that acts (a BoundPolicy, or the mean-action wrapper), or None."""
+    model = getattr(policy, "model", None)
+    return model if model is not None else getattr(getattr(policy, "bound", None), "model", None)
+
+
 def rollout(env, policy, n: int, rng: np.random.Generator, *, state=None) -> tuple[Batch, object]:
     """Run ``policy`` for ``n`` steps on a Gymnasium ``env``.
 
@@ -99,8 +144,15 @@ def rollout(env, policy, n: int, rng: np.random.Generator, *, state=None) -> tup
         With ``terminated``/``truncated`` marking episode ends and ``diverged`` the steps whose
         ``info["diverged"]`` was set (the env is reset after them, like after any episode end).
     state : the observation to continue from, or None after a final episode end.
+
+    Raises
+    ------
+    UnsupportedSpaceError
+        Before any step, if the env's spaces are not ones the policy can act in (see
+        :func:`check_spaces`).
     """
     check("n", n, Interval(1, None, integer=True))
+    check_spaces(env, _policy_model(policy), "rollout")
     if state is None:
         state, _ = env.reset(seed=int(rng.integers(2**31)))
     xs, us, rs, term, trunc, div = [], [], [], [], [], []
@@ -136,6 +188,7 @@ class EnvSampler:
 
     def __init__(self, env, model, n: int, rng: np.random.Generator):
         check("n", n, Interval(1, None, integer=True))
+        check_spaces(env, model, "EnvSampler")
         self.env, self.model, self.n, self.rng = env, model, n, rng
         self._state = None
 
@@ -330,6 +383,7 @@ class GymEpisodeSampler:
     def __init__(self, env, model, n: int, episode_length: int, rng: np.random.Generator, *,
                  action_noise: bool = True):
         check("n", n, Interval(1, None, integer=True))
+        check_spaces(env, model, "GymEpisodeSampler")
         self.M = episode_shape(n, episode_length)
         self.env, self.model, self.n, self.H, self.rng = env, model, n, episode_length, rng
         self.action_noise = action_noise

@@ -73,7 +73,6 @@ def check_observation_space(space, where: str = "rollout") -> None:
         return
     if not isinstance(space, spaces.Space):
         return
-    kind = type(space).__name__
     if _flattenable(space, spaces):
         why = ("a category index is not a real vector" if isinstance(space, (spaces.Discrete, spaces.MultiDiscrete))
                else "wlps policies act on one real vector")
@@ -81,9 +80,11 @@ def check_observation_space(space, where: str = "rollout") -> None:
         fix = ("wrap the env: gymnasium.wrappers.FlattenObservation(env) gives a Box"
                + (" (one-hot codes of the discrete parts)." if onehot else "."))
     else:
-        why = "it has no fixed-size real-vector form"
-        fix = (f"wrap the env in a gymnasium.ObservationWrapper of your own whose observation_space is "
-               f"a Box (FlattenObservation gives {kind} no fixed-size vector).")
+        text = any(isinstance(s, spaces.Text) for s in _leaves(space, spaces))
+        why = ("text is not a real vector; FlattenObservation would give character indices" if text
+               else "it has no fixed-size real-vector form")
+        fix = ("wrap the env in a gymnasium.ObservationWrapper of your own whose observation_space "
+               "is a Box of features.")
     raise UnsupportedSpaceError(
         f"{where}: the observation space {_name(space)} is not supported ({why}). Fix: {fix}"
     )
