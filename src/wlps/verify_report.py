@@ -211,6 +211,16 @@ def verify_markdown(data: dict) -> str:
             lim = ", ".join(f"c={k}: raw {_f(s['raw'])}, ln sumQ {_f(s['sum_q'])}, normalized {_f(s['normalized'])}"
                             for k, s in o["scale_limits"].items())
             lines += ["", f"Limits as n -> inf by reward offset: {lim}.", ""]
+        lv = c.get("learned_variance")
+        if lv:
+            lines += [f"### Learned variance (m = {lv['m']}): the library's weighted_mle and wlps.selection.ic", "",
+                      f"Max relative error of fit.llf: {_f(lv['llf_error_max'], 2)}.", "",
+                      "| n | ln Z - Laplace(fit) | ln Z - ic(fit, raw) | ln Z - ic(fit, normalized) |", "|---|---|---|---|"]
+            for i, n in enumerate(c["ns"]):
+                lines.append(f"| {n} | {_f(lv['laplace_error'][i], 3)} +- {_f(lv['laplace_error_se'][i], 2)} | "
+                             f"{_f(lv['ic_raw_difference'][i])} +- {_f(lv['ic_raw_difference_se'][i], 2)} | "
+                             f"{_f(lv['ic_normalized_difference'][i])} +- {_f(lv['ic_normalized_difference_se'][i], 2)} |")
+            lines.append("")
     c = checks.get("monotone_improvement")
     if c:
         lines += _section("monotone_improvement", c,

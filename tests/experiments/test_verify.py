@@ -87,16 +87,17 @@ def test_all_checks_pass_at_the_quick_defaults(checks):
     assert {k: v["passed"] for k, v in checks.items()} == {k: True for k in V.CHECKS}
 
 
-#: The verdicts on the paper's claims at the quick defaults (the full defaults give the same).
+#: The verdicts on the paper's claims at the quick defaults. The full defaults agree except lemma3_normality,
+#: "holds in part" there: they add the paper's n = 200, where the sandwich intervals undercover.
 VERDICTS = {"lemma2_consistency": "holds", "lemma3_rate": "holds", "lemma3_normality": "holds",
             "theorem1_emps_limit": "holds in part", "theorem2_laplace": "holds in part",
-            "monotone_expected": "holds in part", "monotone_sampled": "refuted"}
+            "theorem2_ic_learned_variance": "holds in part", "monotone_expected": "holds in part", "monotone_sampled": "refuted"}
 
 
 def test_verdicts_on_the_papers_claims(run, checks):
     _, _, saved, printed = run
     assert saved["verdicts"] == VERDICTS
-    assert saved["verdict_counts"] == {"holds": 3, "holds in part": 3, "refuted": 1}
+    assert saved["verdict_counts"] == {"holds": 3, "holds in part": 4, "refuted": 1}
     paper = Path(__file__).resolve().parents[2] / "docs" / "inference.md"  # the table is quoted there
     for name, chk in checks.items():
         assert chk["claims"], name
@@ -107,7 +108,7 @@ def test_verdicts_on_the_papers_claims(run, checks):
             # printed: one verdict per claim, with its figure and condition
             assert f"{c['verdict'].upper():<14s} {c['claim']}" in printed
             assert c["condition"] in printed
-    assert "library correct in 5/5 checks; paper's claims (7): holds 3, holds in part 3, refuted 1" in printed
+    assert "library correct in 5/5 checks; paper's claims (8): holds 3, holds in part 4, refuted 1" in printed
     assert paper.exists()
 
 
@@ -271,6 +272,70 @@ def test_theorem2_differences_follow_the_closed_form(checks):
         assert 0.9 <= o["llf_growth_exponent_last_decade"] <= 1.1  # L(theta_hat) grows like n
 
 
+def test_theorem2_learned_variance_through_the_library(checks):
+    """The order-1 policy with a learned variance (m = 3): weighted_mle's llf and estimate give the
+    numerical ln Z by Laplace, and ln Z - wlps.selection.ic is bounded in n; with the raw weights
+    of eq. 12 it sits -(m/2) ln E[Q] below the normalised one."""
+    c = checks["theorem2_laplace"]
+    lv = c["learned_variance"]
+    assert lv["m"] == 3 and lv["llf_error_max"] < 1e-10 and lv["laplace_ok"]
+    ns = np.asarray(c["ns"], dtype=float)
+    err, se = np.asarray(lv["laplace_error"]), np.asarray(lv["laplace_error_se"])
+    assert np.all(np.abs(err) <= 3 * se + 15.0 / ns)
+    assert abs(lv["change_last_decade_raw"]) < 0.1 * 1.5 * math.log(10)
+    assert abs(lv["change_last_decade_normalized"]) < 0.1 * 1.5 * math.log(10)
+    gap = lv["ic_raw_difference"][-1] - lv["ic_normalized_difference"][-1]
+    assert gap == pytest.approx(-1.5 * math.log(ETA / (1 - BETA)), abs=0.1 + 150.0 / ns[-1])
+    claim = [k for k in c["claims"] if k["claim"] == "theorem2_ic_learned_variance"][0]
+    assert claim["verdict"] == "holds in part" and claim["value"] == lv["change_last_decade_raw"]
+
+
+def test_learned_variance_evidence_matches_adaptive_quadrature():
+    """ln Z of the learned-variance model (closed form in theta, grid in ln v) against scipy's
+    dblquad over (theta, ln v), for a one-feature model on a small weighted sample."""
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=15)
+    u = 0.4 * x + rng.normal(size=15) * 0.6
+    w = rng.uniform(0.5, 1.5, size=15)
+    G, h = np.array([[[np.sum(w * x * x)]]]), np.array([[np.sum(w * x * u)]])
+    suu, W = np.array([np.sum(w * u * u)]), np.array([w.sum()])
+    grid = T2.log_evidence_learned_variance(G, h, suu, W, 1.0, 2001, halfwidth=14.0)[0]
+
+    def f(ell, th):
+        v = math.exp(ell)
+        L = -0.5 * W[0] * math.log(2 * math.pi * v) - 0.5 * np.sum(w * (u - th * x) ** 2) / v
+        return math.exp(L + 25.0) * math.exp(-0.5 * th**2) / math.sqrt(2 * math.pi) * math.exp(
+            T2._log_prior_logvar(ell))
+
+    val, _ = integrate.dblquad(f, -3.0, 3.0, -6.0, 3.0, epsabs=1e-14, epsrel=1e-10)
+    assert grid == pytest.approx(math.log(val) - 25.0, abs=1e-6)
+
+
+def test_learned_variance_laplace_catches_a_wrong_estimate():
+    """Laplace at the true maximiser is close to ln Z; at a variance 1 % off it is not: the
+    check's library part can fail."""
+    rng = np.random.default_rng(4)
+    x = rng.normal(size=(1, 2000))
+    u = -0.5 * x + rng.normal(size=(1, 2000)) * 0.7
+    w = rng.uniform(50, 150, size=(1, 2000))
+    Phi = np.stack([np.ones_like(x), x], axis=-1)
+    G = np.einsum("bn,bni,bnj->bij", w, Phi, Phi)
+    h = np.einsum("bn,bn,bni->bi", w, u, Phi)
+    suu, W = np.sum(w * u * u, axis=1), w.sum(axis=1)
+    lnZ = T2.log_evidence_learned_variance(G, h, suu, W, 1.0, 201)
+    th = np.linalg.solve(G, h[..., None])[..., 0]
+    v = (suu - np.einsum("bi,bi->b", h, th)) / W
+
+    def llf(v_):
+        quad = suu - 2 * np.einsum("bi,bi->b", th, h) + np.einsum("bi,bij,bj->b", th, G, th)
+        return -0.5 * W * np.log(2 * math.pi * v_) - 0.5 * quad / v_
+
+    good = lnZ - T2.laplace_learned_variance(np.c_[th, v], llf(v), G, W, 1.0)
+    bad = lnZ - T2.laplace_learned_variance(np.c_[th, 1.01 * v], llf(1.01 * v), G, W, 1.0)
+    assert abs(good[0]) < 1e-4
+    assert bad[0] > 1.0
+
+
 def test_grid_log_integral_matches_adaptive_quadrature():
     """The grid integral of exp(-(t - th)^T H (t - th)/2) N(t; 0, s^2 I) against scipy.integrate."""
     H = np.array([[[180.0, 12.0], [12.0, 150.0]]])
@@ -314,7 +379,7 @@ def test_monotone_improvement_share_and_population_map(checks):
 # ------------------------------------------------------------------- driver and config
 TINY = {"rate_ns": (100, 200), "rate_replications": 20, "rate_far_replications": 20, "rate_far_n": 200, "coverage_n": 200, "coverage_replications": 20, "coverage_contrast": None,
             "emps_n": 200, "emps_sequences": 10, "emps_truth_n": 1000, "laplace_ns": (100, 200),
-            "laplace_replications": 3, "laplace_grid": 21, "monotone_ns": (200, 400), "monotone_trials": 3,
+            "laplace_replications": 3, "laplace_grid": 21, "laplace_variance_grid": 41, "monotone_ns": (200, 400), "monotone_trials": 3,
             "monotone_iterations": 2, "monotone_population_iterations": 5}
 
 

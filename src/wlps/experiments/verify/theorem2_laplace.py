@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import logsumexp
 
-from ..._validation import Interval, check
+from ..._validation import Interval, ParameterError, check
 from ...envs import lqg_truth
 from ...features.maps import poly_features
 from ...linalg import weighted_moments
@@ -21,7 +21,7 @@ from ...returns import discounted_returns
 from .shared import (HOLDS, HOLDS_IN_PART, REFUTED, REPLICATIONS, Claim, Record, Setting, check_lengths, frozen_map,
                      sequences, solve_sequences)
 
-__all__ = ["OrderFigures", "Theorem2Config", "Theorem2Result", "VARIANTS", "VariantFigures",
+__all__ = ["LearnedVarianceFigures", "OrderFigures", "Theorem2Config", "Theorem2Result", "VARIANTS", "VariantFigures",
            "laplace_prediction", "log_integral", "log_integral_exact", "run"]
 
 NAME = "theorem2_laplace"
@@ -52,6 +52,12 @@ class Theorem2Config:
         Grid half-width in posterior sds.
     laplace_scales : tuple of float > 0
         Reward offsets c of the closed-form scale comparison.
+    laplace_variance : bool
+        Also run the learned-variance model (:class:`LearnedVarianceFigures`): the library's
+        ``weighted_mle`` and ``wlps.selection.ic`` against the numerical ln Z, a model for which
+        the Laplace approximation is not exact.
+    laplace_variance_grid : int in [21, 20001]
+        Grid points in ln(sigma^2) of that integral.
     """
 
     laplace_ns: tuple = (100, 200, 500, 1000, 2000, 5000, 10000)
@@ -61,6 +67,8 @@ class Theorem2Config:
     laplace_grid: int = 121
     laplace_grid_halfwidth: float = 8.0
     laplace_scales: tuple = (10.0, 100.0, 1000.0)
+    laplace_variance: bool = True
+    laplace_variance_grid: int = 201
 
     def __post_init__(self):
         object.__setattr__(self, "laplace_ns", check_lengths("laplace_ns", self.laplace_ns))
@@ -77,6 +85,9 @@ class Theorem2Config:
         for c in scales:
             check("laplace_scales", c, Interval(0.0, None, closed="neither"))
         object.__setattr__(self, "laplace_scales", scales)
+        if not isinstance(self.laplace_variance, bool):
+            raise ParameterError(f"laplace_variance must be True or False; got {self.laplace_variance!r}.")
+        check("laplace_variance_grid", self.laplace_variance_grid, Interval(21, 20001, integer=True))
 
 
 @dataclass(frozen=True)
@@ -125,6 +136,30 @@ class Theorem2Result(Record):
     prior_sd: float
     variants: tuple
     by_order: tuple  #: of OrderFigures
+    learned_variance: LearnedVarianceFigures | None
+
+
+@dataclass(frozen=True)
+class LearnedVarianceFigures(Record):
+    """Order-1 policy with a learned variance (m = 3), per n: the numerical ln Z of eq. 10 against
+    the library's fit (``weighted_mle``) and criterion (``wlps.selection.ic``).
+
+    Prior: N(0, s^2 I) on the mean coefficients, ln sigma^2 ~ N(ln 0.5, 1). ln Z is integrated
+    in closed form over the coefficients and on a grid in ln sigma^2, where the integrand is not
+    Gaussian (the Laplace approximation is not exact).
+    """
+
+    m: int
+    llf_error_max: float  #: max relative |fit.llf - the weighted log-likelihood at fit.params|
+    laplace_error: tuple  #: mean of ln Z - Laplace(fit), per n
+    laplace_error_se: tuple
+    laplace_ok: bool  #: at the largest n within z SEs + 5 m / n of 0
+    ic_raw_difference: tuple  #: mean of ln Z - ic(fit, "raw"), per n
+    ic_raw_difference_se: tuple
+    ic_normalized_difference: tuple  #: mean of ln Z(normalised weights) - ic(fit, "normalized")
+    ic_normalized_difference_se: tuple
+    change_last_decade_raw: float
+    change_last_decade_normalized: float
 
 
 # ------------------------------------------------------------------ the integral
@@ -182,6 +217,110 @@ def laplace_prediction(behaviour, beta, c, horizon, m, prior_sd, su2):
 
 
 
+# ------------------------------------------------------------- the learned variance
+#: Prior of ln sigma^2 of the learned-variance model: N(LOGVAR_MEAN, LOGVAR_SD^2).
+LOGVAR_MEAN, LOGVAR_SD = math.log(0.5), 1.0
+
+
+def _log_prior_logvar(ell):
+    return -0.5 * math.log(2 * math.pi * LOGVAR_SD**2) - 0.5 * (ell - LOGVAR_MEAN) ** 2 / LOGVAR_SD**2
+
+
+def log_evidence_learned_variance(G, h, suu, W, prior_sd, npts, halfwidth=10.0):
+    r"""ln Z of eq. 10 for ``N(u; theta^T phi, v)`` with theta and v free, batched over sequences.
+
+    ``ln Z = ln \int\int exp(L(theta, v)) N(theta; 0, s^2 I) p(ln v) dtheta d ln v`` with
+    ``L = -W/2 ln(2 pi v) - (S_uu - 2 theta^T h + theta^T G theta) / (2 v)`` from the weighted
+    sufficient statistics (G = sum w phi phi^T, h = sum w u phi, S_uu = sum w u^2, W = sum w).
+    theta is integrated in closed form; ln v on a grid of ``npts`` points, ``halfwidth``
+    posterior sds (sqrt(2 / W)) around the mode, summed with log-sum-exp.
+    """
+    B, m = h.shape
+    rss = suu - np.einsum("bi,bi->b", h, np.linalg.solve(G, h[..., None])[..., 0])
+    mode = np.log(rss / W)
+    t = np.linspace(-halfwidth, halfwidth, npts)
+    ell = mode[:, None] + np.sqrt(2.0 / W)[:, None] * t[None, :]  # (B, K)
+    v = np.exp(ell)
+    P = G[:, None] / v[..., None, None] + np.eye(m) / prior_sd**2  # (B, K, m, m)
+    b = h[:, None] / v[..., None]
+    quad = np.einsum("bki,bki->bk", b, np.linalg.solve(P, b[..., None])[..., 0])
+    logdet = np.linalg.slogdet(P)[1]
+    # int exp(b^T theta - theta^T P theta / 2) N(theta; 0, s^2 I) dtheta = s^-m |P|^-1/2 exp(b^T P^-1 b / 2)
+    f = (-0.5 * W[:, None] * np.log(2 * math.pi * v) - 0.5 * suu[:, None] / v
+         - m * math.log(prior_sd) - 0.5 * logdet + 0.5 * quad + _log_prior_logvar(ell))
+    dl = np.sqrt(2.0 / W) * (t[1] - t[0])
+    return logsumexp(f, axis=1) + np.log(dl)
+
+
+def laplace_learned_variance(params, llf, G, W, prior_sd):
+    """The Laplace form of :func:`log_evidence_learned_variance` at a fit ``(theta, v)``:
+    ``llf + ln p(theta, v) + (m/2) ln 2 pi - ln|H|/2`` with ``H = diag(G / v, W / (2 v^2))``,
+    the curvature of the weighted log-likelihood at its maximum (in the library's (theta, v))."""
+    theta, v = params[:, :-1], params[:, -1]
+    k = theta.shape[1]
+    m = k + 1
+    log_prior = (-0.5 * k * math.log(2 * math.pi * prior_sd**2) - 0.5 * np.sum(theta**2, axis=1) / prior_sd**2
+                 + _log_prior_logvar(np.log(v)) - np.log(v))  # p(v) = p(ln v) / v
+    logdet = np.linalg.slogdet(G / v[:, None, None])[1] + np.log(W / (2 * v**2))
+    return llf + log_prior + 0.5 * m * math.log(2 * math.pi) - 0.5 * logdet
+
+
+def _learned_variance_stats(X, U, Q, config):
+    """Per sequence: library fit and criteria, and ln Z with raw and with normalised weights."""
+    from ...estimation import weighted_mle
+    from ...features.maps import Polynomial
+    from ...policies.linear_gaussian import LinearGaussianPolicy
+    from ...selection import ic
+
+    model = LinearGaussianPolicy(Polynomial(order=1), variance=lqg_truth.SIGMA_U2, learn_variance=True)
+    n = U.shape[1]
+    out = {k: [] for k in ("llf_err", "laplace", "ic_raw", "ic_norm")}
+    Phi = poly_features(X, 1)
+    for weights, kind in ((Q, "raw"), (n * Q / Q.sum(axis=1, keepdims=True), "normalized")):
+        G, h = weighted_moments(Phi, U, weights)
+        suu, W = np.sum(weights * U**2, axis=1), weights.sum(axis=1)
+        lnZ = log_evidence_learned_variance(G, h, suu, W, config.laplace_prior_sd, config.laplace_variance_grid)
+        if kind == "raw":
+            fits = [weighted_mle(model, x, u, q, negative_weights="allow") for x, u, q in zip(X, U, Q)]
+            params = np.array([f.params for f in fits])
+            llf = np.array([f.llf for f in fits])
+            # the weighted log-likelihood at the library's estimate, from the sufficient statistics
+            th, v = params[:, :-1], params[:, -1]
+            quad = suu - 2 * np.einsum("bi,bi->b", th, h) + np.einsum("bi,bij,bj->b", th, G, th)
+            mine = -0.5 * W * np.log(2 * math.pi * v) - 0.5 * quad / v
+            out["llf_err"].append(np.abs(llf - mine) / np.maximum(1.0, np.abs(mine)))
+            out["laplace"].append(lnZ - laplace_learned_variance(params, llf, G, W, config.laplace_prior_sd))
+            out["ic_raw"].append(lnZ - np.array([ic(f, weights="raw") for f in fits]))
+            out["ic_norm_fits"] = fits
+        else:
+            out["ic_norm"].append(lnZ - np.array([ic(f, weights="normalized") for f in out.pop("ic_norm_fits")]))
+    return out
+
+
+def _learned_variance_figures(setting, ns, per_n, i_dec, i_last) -> LearnedVarianceFigures:
+    def mse(key):
+        d = [np.concatenate(p[key]) for p in per_n]
+        return (tuple(float(x.mean()) for x in d), tuple(float(x.std(ddof=1) / math.sqrt(x.size)) for x in d))
+
+    lap, lap_se = mse("laplace")
+    raw, raw_se = mse("ic_raw")
+    norm, norm_se = mse("ic_norm")
+    m = 3
+    return LearnedVarianceFigures(
+        m=m,
+        llf_error_max=float(max(np.max(np.concatenate(p["llf_err"])) for p in per_n)),
+        laplace_error=lap,
+        laplace_error_se=lap_se,
+        laplace_ok=bool(abs(lap[-1]) <= setting.z * lap_se[-1] + 5.0 * m / ns[-1]),
+        ic_raw_difference=raw,
+        ic_raw_difference_se=raw_se,
+        ic_normalized_difference=norm,
+        ic_normalized_difference_se=norm_se,
+        change_last_decade_raw=float(raw[i_last] - raw[i_dec]) if i_dec != i_last else 0.0,
+        change_last_decade_normalized=float(norm[i_last] - norm[i_dec]) if i_dec != i_last else 0.0,
+    )
+
+
 # ------------------------------------------------------------------------ the check
 def _differences(setting: Setting, config: Theorem2Config, j: int, n: int):
     """Per order: the differences of every variant and L(theta_hat), one entry per replication."""
@@ -190,9 +329,13 @@ def _differences(setting: Setting, config: Theorem2Config, j: int, n: int):
     diff = {k: {v: [] for v in VARIANTS} for k in config.laplace_orders}
     llf = {k: [] for k in config.laplace_orders}
     quad_err = 0.0
+    lv = {"llf_err": [], "laplace": [], "ic_raw": [], "ic_norm": []}
     for X, U, R in sequences(setting, NAME, j, n, config.laplace_replications):
         Q = discounted_returns(R, beta)
         sumQ = Q.sum(axis=1)
+        if config.laplace_variance:
+            for key, vals in _learned_variance_stats(X, U, Q, config).items():
+                lv[key] += vals
         for k in config.laplace_orders:
             m = k + 1
             Phi = poly_features(X, k)
@@ -212,7 +355,7 @@ def _differences(setting: Setting, config: Theorem2Config, j: int, n: int):
                 else:
                     diff[k]["normalized"].append(log_int + 0.5 * m * math.log(n))
     cat = {k: {v: np.concatenate(d) for v, d in by_v.items()} for k, by_v in diff.items()}
-    return cat, {k: np.concatenate(v) for k, v in llf.items()}, quad_err
+    return cat, {k: np.concatenate(v) for k, v in llf.items()}, quad_err, lv
 
 
 def _mean_se_sd(d) -> tuple[float, float, float]:
@@ -248,6 +391,39 @@ def _claim(setting, by_order, ns, i_dec, i_last, res) -> Claim:
                  target=f"|change| < 0.1 (m/2) ln 10 = {allowed:.3f} (bounded)")
 
 
+def _claim_learned_variance(setting, lvf: LearnedVarianceFigures, ns, i_dec, i_last) -> Claim:
+    """Theorem 2 for the learned-variance model through the library's IC: is ln Z - IC bounded in
+    n, with the raw weights of eq. 12 and with normalised ones?"""
+    m = lvf.m
+    allowed = 0.1 * 0.5 * m * math.log(10.0)
+    se = math.hypot(lvf.ic_raw_difference_se[i_last], lvf.ic_raw_difference_se[i_dec])
+    raw_b = abs(lvf.change_last_decade_raw) < allowed
+    norm_b = abs(lvf.change_last_decade_normalized) < allowed
+    gap = lvf.ic_raw_difference[i_last] - lvf.ic_normalized_difference[i_last]
+    if i_dec == i_last:
+        verdict, cond = HOLDS_IN_PART, "a single decade of n is not covered; boundedness is not tested"
+    elif raw_b and norm_b:
+        verdict = HOLDS_IN_PART
+        cond = (f"bounded in n with either weights (changes {lvf.change_last_decade_raw:.3f} raw, "
+                f"{lvf.change_last_decade_normalized:.3f} normalised), but with the raw weights of eq. 12 the "
+                f"O_p(1) term is {lvf.ic_raw_difference[i_last]:.2f} against {lvf.ic_normalized_difference[i_last]:.2f} "
+                f"normalised: it carries -(m/2) ln E[Q] (gap {gap:.2f}), so it is not uniform in the reward scale")
+    elif norm_b:
+        verdict = HOLDS_IN_PART
+        cond = (f"with normalised weights only: the raw difference moves by {lvf.change_last_decade_raw:.3f} over "
+                f"the last decade")
+    else:
+        verdict = REFUTED
+        cond = (f"ln Z - IC moves by {lvf.change_last_decade_raw:.3f} (raw) and "
+                f"{lvf.change_last_decade_normalized:.3f} (normalised) over the last decade of n")
+    return Claim(claim="theorem2_ic_learned_variance", statement=STATEMENT, section="§4, Theorem 2 and eq. (12)",
+                 verdict=verdict, condition=cond,
+                 figure=f"change of ln Z - wlps.selection.ic(fit, 'raw') over the last decade of n, order-1 policy with "
+                 f"a learned variance (m = {m}), n = {ns[i_dec]} -> {ns[i_last]}",
+                 value=lvf.change_last_decade_raw, se=se,
+                 target=f"|change| < 0.1 (m/2) ln 10 = {allowed:.3f} (bounded)")
+
+
 def run(setting: Setting, config: Theorem2Config) -> Theorem2Result:
     r"""The log marginal weighted likelihood (eq. 10) against its Laplace form (Theorem 2).
 
@@ -274,7 +450,10 @@ def run(setting: Setting, config: Theorem2Config) -> Theorem2Result:
     -------
     Theorem2Result
         ``passed`` iff (a) the grid matches the closed-form Gaussian integral (max error <
-        1e-6); (b) every variant's mean difference matches its prediction within ``z`` SEs +
+        1e-6); (e) for the learned-variance model, ``fit.llf`` of ``weighted_mle`` is the
+        weighted log-likelihood at ``fit.params`` (relative 1e-10) and the numerical ln Z is
+        its Laplace form at the fit within ``z`` SEs + 5 m / n (a wrong estimate or curvature
+        moves it by O(sum Q)); (b) every variant's mean difference matches its prediction within ``z`` SEs +
         an allowance 5 m / n for the O(1/n) terms of the expansion (Jensen gaps of
         ln|H| and ln p(theta_hat), measured at about 3.5/n for m = 2); (c) every variant changes
         over the last decade of n by less than 10 % of the penalty change (m/2) ln 10, i.e. it
@@ -293,8 +472,10 @@ def run(setting: Setting, config: Theorem2Config) -> Theorem2Result:
     res = {k: {v: [] for v in VARIANTS} for k in orders}
     llf = {k: [] for k in orders}
     quad_err = 0.0
+    lv_per_n = []
     for j, n in enumerate(ns):
-        diff, L_, err = _differences(setting, config, j, n)
+        diff, L_, err, lv = _differences(setting, config, j, n)
+        lv_per_n.append(lv)
         quad_err = max(quad_err, err)
         for k in orders:
             for v in VARIANTS:
@@ -350,12 +531,19 @@ def run(setting: Setting, config: Theorem2Config) -> Theorem2Result:
             scale_limits=frozen_map(scale),
         ))
     ok_quad = quad_err < 1e-6
+    lvf = _learned_variance_figures(setting, ns, lv_per_n, i_dec, i_last) if config.laplace_variance else None
+    ok_lv = lvf is None or (lvf.llf_error_max < 1e-10 and lvf.laplace_ok)
+    claims = (_claim(setting, by_order, ns, i_dec, i_last, res),)
+    if lvf is not None:
+        claims += (_claim_learned_variance(setting, lvf, ns, i_dec, i_last),)
     return Theorem2Result(
-        passed=bool(ok_quad and ok_match and ok_bounded and ok_growth),
-        claims=(_claim(setting, by_order, ns, i_dec, i_last, res),),
+        passed=bool(ok_quad and ok_match and ok_bounded and ok_growth and ok_lv),
+        claims=claims,
+        learned_variance=lvf,
         criterion=("(a) grid quadrature matches the closed-form Gaussian integral; (b) each difference "
                    "matches its closed-form prediction within z SEs + 5m/n; (c) each changes over the last "
-                   "decade of n by < 10% of (m/2) ln 10; (d) ln|L| grows like n"),
+                   "decade of n by < 10% of (m/2) ln 10; (d) ln|L| grows like n; (e) learned variance: "
+                   "weighted_mle's llf and estimate give the numerical ln Z by Laplace within z SEs + 5m/n"),
         quadrature_max_error=quad_err,
         quadrature_ok=ok_quad,
         predictions_ok=ok_match,
