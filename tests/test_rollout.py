@@ -463,8 +463,18 @@ def test_cartpole_with_a_gaussian_policy_says_use_softmax():
     venv = gym.vector.SyncVectorEnv([lambda: gym.make("CartPole-v1")] * 2)
     with pytest.raises(UnsupportedSpaceError, match="softmax"):
         check_spaces(venv, model, "vector")
-    # a policy of unknown kind (the softmax policy to come) is not refused
-    check_spaces(env, None)
+    # a softmax policy of as many actions is accepted, in the env and in the vector env
+    from wlps.policies import SoftmaxPolicy
+
+    softmax = SoftmaxPolicy(Identity(d_x=4), n_actions=2)
+    check_spaces(env, softmax)
+    check_spaces(venv, softmax)
+    with pytest.raises(ShapeError, match="n_actions = 3 .* has 2.*n_actions=2"):
+        check_spaces(env, SoftmaxPolicy(Identity(d_x=4), n_actions=3))
+    # and refused where the actions are real
+    with pytest.raises(UnsupportedSpaceError, match=r"Box.*Gaussian policy.*DiscretizeAction"):
+        check_spaces(gym.make("Pendulum-v1"), SoftmaxPolicy(Identity(d_x=3), n_actions=2))
+    check_spaces(env, None)  # a policy of unknown kind is not refused
     env.close()
     venv.close()
 

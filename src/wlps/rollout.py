@@ -80,9 +80,12 @@ def _bound(model, params):
 
 
 def _is_gaussian(model) -> bool | None:
-    """True for a Gaussian policy model; None when the kind is unknown (not checked)."""
+    """True for a Gaussian policy model, False for one of discrete actions (it has
+    ``n_actions``, as :class:`~wlps.policies.softmax.SoftmaxPolicy`), None when unknown."""
     if model is None:
         return None
+    if hasattr(model, "n_actions"):
+        return False
     from .policies.linear_gaussian import LinearGaussianPolicy
 
     return True if isinstance(model, LinearGaussianPolicy) else None
@@ -93,8 +96,9 @@ def check_spaces(env, model, where: str = "rollout") -> None:
 
     The observation space must be a real vector and the action space one the policy draws
     (:mod:`wlps.envs.spaces`: :class:`~wlps.envs.spaces.UnsupportedSpaceError` names the space
-    and the wrapper that fixes it). With a Box action space the policy's ``d_u`` must be its
-    size, and with a Box observation its features' ``d_x`` the flat size (:class:`ShapeError`).
+    and the wrapper that fixes it). With a Box action space a Gaussian policy's ``d_u`` must be
+    its size, with a Discrete one a softmax policy's ``n_actions`` its ``n``, and with a Box
+    observation the features' ``d_x`` its flat size (else :class:`ShapeError`).
     ``model`` None, or an env without declared spaces, skips what cannot be checked.
     """
     from gymnasium import spaces
@@ -109,6 +113,11 @@ def check_spaces(env, model, where: str = "rollout") -> None:
         raise ShapeError(
             f"{where}: the policy draws d_u = {model.d_u} actions but the action space {act} takes "
             f"{int(np.prod(act.shape))}. Build the policy with d_u={int(np.prod(act.shape))}."
+        )
+    if gaussian is False and isinstance(act, spaces.Discrete) and model.n_actions != int(act.n):
+        raise ShapeError(
+            f"{where}: the policy draws one of n_actions = {model.n_actions} actions but the action "
+            f"space {act} has {int(act.n)}. Build the policy with n_actions={int(act.n)}."
         )
     d_x = getattr(getattr(model, "features", None), "d_x", None)
     if d_x is not None and isinstance(obs, (spaces.Box, spaces.MultiBinary)) and d_x != int(np.prod(obs.shape)):

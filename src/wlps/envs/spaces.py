@@ -9,7 +9,7 @@ need
   ``Text``, ``Graph``, ``Sequence`` and ``OneOf`` have no fixed-size flat form: they need an
   ``ObservationWrapper`` of your own that encodes them as a ``Box``;
 - an action space the policy can draw from: ``Box`` for a Gaussian policy, ``Discrete`` for a
-  softmax policy. Anything else needs an action wrapper to one of those two
+  softmax policy (:class:`~wlps.policies.softmax.SoftmaxPolicy`). Anything else needs an action wrapper to one of those two
   (``gymnasium.wrappers.TransformAction(env, func, action_space=Box(...))``).
 
 The check runs before any sampling (before the first ``env.reset``), so a run fails at once
@@ -131,8 +131,9 @@ def check_action_space(space, *, gaussian: bool | None, where: str = "rollout") 
         if gaussian:
             raise UnsupportedSpaceError(
                 f"{where}: the action space {_name(space)} takes one of {int(space.n)} integer "
-                "actions, which a Gaussian policy does not draw. Fix: use a softmax policy "
-                "(multinomial logistic over the actions) instead of LinearGaussianPolicy."
+                "actions, which a Gaussian policy does not draw. Fix: use a softmax policy, "
+                f"wlps.policies.SoftmaxPolicy(features, n_actions={int(space.n)}), instead of "
+                "LinearGaussianPolicy."
             )
         return
     kind = type(space).__name__
