@@ -175,6 +175,14 @@ def verify_markdown(data: dict) -> str:
             lines += _coverage_rows(f"{ct['n']} (beta={ct['beta']:g}, c={ct['reward_offset']:g})", ct)
         lines.append("")
         for b in c["by_n"]:
+            if b.get("by_maxlags"):
+                lines += [f"Sandwich bandwidth against its alternatives at n = {b['n']} (rule: {b['maxlags']}):", "",
+                          "| maxlags | coverage | sd / MC sd | SE |", "|---|---|---|---|"]
+                for L, v in b["by_maxlags"].items():
+                    lines.append(f"| {L}{' (rule)' if int(L) == b['maxlags'] else ''} | {_f(v['coverage'], 3)} | "
+                                 f"{_f(v['sd_ratio'], 4)} | {_f(v['sd_ratio_se'], 2)} |")
+                lines.append("")
+        for b in c["by_n"]:
             lines.append(f"- n = {b['n']}: bias of theta_hat over its MC sd {_f(b['bias_over_sd'], 2)}.")
         if ct:
             lines.append(f"- The last rows (beta = {ct['beta']:g}, c = {ct['reward_offset']:g}) are reported only: the "

@@ -191,6 +191,19 @@ def test_lemma3_sandwich_coverage_and_sd(checks):
     assert main["mc_sd"][1] == pytest.approx(0.0564 * math.sqrt(200 / 1000), rel=4 * 0.035)
 
 
+def test_lemma3_bandwidth_rule_against_its_alternatives(checks):
+    """At coverage_n the sandwich is also reported at bandwidth 0 (= HC0), 2 x the rule and n/10;
+    a large bandwidth biases the sd down (the scores sum to zero at the root)."""
+    main = checks["lemma3_coverage"]["by_n"][0]
+    rule, n = main["maxlags"], main["n"]
+    by = main["by_maxlags"]
+    assert list(by) == [str(L) for L in sorted({0, rule, 2 * rule, n // 10})] == list(
+        map(str, L3.bandwidth_alternatives(n)))
+    assert by["0"] == main["by_cov_type"]["hc0"] and by[str(rule)] == main["by_cov_type"]["sandwich"]
+    assert np.all(np.asarray(by[str(n // 10)]["sd_ratio"]) < np.asarray(by[str(rule)]["sd_ratio"]))
+    assert all(not b["by_maxlags"] for b in checks["lemma3_coverage"]["by_n"][1:])
+
+
 def test_lemma3_figures_are_those_of_the_weighted_mle_results():
     """Coverage and sd of every cov_type are read off weighted_mle results on the same streams:
     the share of fit.conf_int intervals that cover theta_bar_n, and the RMS of the standard errors."""

@@ -110,6 +110,7 @@ class CoverageBlock(Record):
     mc_sd_se: tuple
     coverage_tolerance: float  #: coverage_z binomial SEs
     by_cov_type: Mapping  #: cov_type -> CovTypeFigures
+    by_maxlags: Mapping  #: sandwich bandwidth (as text) -> CovTypeFigures; at coverage_n only
     bias: tuple
     bias_over_sd: tuple
 
@@ -142,36 +143,48 @@ class Lemma3Result(Record):
     contrast: ContrastBlock | None
 
 
-def _coverage_at(setting: Setting, config: Lemma3Config, j: int, n: int) -> dict:
-    """The fields of a :class:`CoverageBlock`: one weighted fit and its intervals per replication."""
+def bandwidth_alternatives(n: int) -> tuple:
+    """Sandwich bandwidths compared with the rule at ``coverage_n``: none (HC0), the rule, twice
+    it, and n/10 (large bandwidths bias the sd downward: the scores sum to zero at the root)."""
+    rule = default_maxlags(n)
+    return tuple(sorted({0, rule, 2 * rule, max(1, n // 10)}))
+
+
+def _coverage_at(setting: Setting, config: Lemma3Config, j: int, n: int, bandwidths: tuple = ()) -> dict:
+    """The fields of a :class:`CoverageBlock`: one weighted fit and its intervals per replication
+    (and, for each of ``bandwidths``, the sandwich's at that bandwidth)."""
     beta, c = setting.beta, setting.reward_offset
     target = lqg_truth.wlps_root(setting.behaviour, beta, c, horizon=n)
     model = LinearGaussianPolicy(Polynomial(order=1), variance=lqg_truth.SIGMA_U2)
     lvl = config.coverage_level
     alpha = 1.0 - lvl
     z = float(norm.ppf(1.0 - alpha / 2.0))
-    est, covered, se = [], {ct: [] for ct in COV_TYPES}, {ct: [] for ct in COV_TYPES}
+    # bandwidth 0 is "hc0" and the rule is "sandwich": computed once
+    extra = [L for L in bandwidths if L not in (0, default_maxlags(n))]
+    keys = list(COV_TYPES) + [("sandwich", L) for L in extra]
+    est, covered, se = [], {k: [] for k in keys}, {k: [] for k in keys}
     for X, U, R in sequences(setting, NAME, j, n, config.coverage_replications):
         Q = discounted_returns(R, beta)
         for x, u, q in zip(X, U, Q):
             fit = weighted_mle(model, x, u, q, negative_weights="allow")
             est.append(fit.params)
-            for ct in COV_TYPES:
-                bse = np.sqrt(np.diag(fit.cov_params(ct)))
+            for key in keys:
+                ct, L = (key, None) if isinstance(key, str) else key
+                bse = np.sqrt(np.diag(fit.cov_params(ct, maxlags=L)))
                 # the interval of fit.conf_int(alpha, cov_type=ct), params -/+ z bse, without
                 # its per-call z quantile (a tenth of the check's time)
-                covered[ct].append(np.abs(fit.params - target) <= z * bse)
-                se[ct].append(bse)
+                covered[key].append(np.abs(fit.params - target) <= z * bse)
+                se[key].append(bse)
     est = np.asarray(est)
     R_ = est.shape[0]
     tol = config.coverage_z * math.sqrt(lvl * (1.0 - lvl) / R_)
     mc_sd, mc_sd_se = replicate_sd(est)
     figures = {}
-    for ct in COV_TYPES:
-        cover = np.mean(covered[ct], axis=0)
-        rms = np.sqrt(np.mean(np.square(se[ct]), axis=0))
+    for key in keys:
+        cover = np.mean(covered[key], axis=0)
+        rms = np.sqrt(np.mean(np.square(se[key]), axis=0))
         ratio = rms / mc_sd
-        figures[ct] = CovTypeFigures(
+        figures[key] = CovTypeFigures(
             coverage=vec(cover),
             coverage_ok=bool(np.all(np.abs(cover - lvl) <= tol)),
             sd=vec(rms),
@@ -180,8 +193,10 @@ def _coverage_at(setting: Setting, config: Lemma3Config, j: int, n: int) -> dict
         )
     bias = est.mean(axis=0) - target
     return dict(n=n, maxlags=default_maxlags(n), target=vec(target), mc_sd=vec(mc_sd), mc_sd_se=vec(mc_sd_se),
-                coverage_tolerance=tol, by_cov_type=frozen_map(figures), bias=vec(bias),
-                bias_over_sd=vec(bias / mc_sd))
+                coverage_tolerance=tol, by_cov_type=frozen_map((ct, figures[ct]) for ct in COV_TYPES),
+                by_maxlags=frozen_map((str(L), figures["hc0" if L == 0 else "sandwich" if L == default_maxlags(n)
+                                               else ("sandwich", L)]) for L in bandwidths),
+                bias=vec(bias), bias_over_sd=vec(bias / mc_sd))
 
 
 def _claim(setting: Setting, config: Lemma3Config, by_n) -> Claim:
@@ -229,7 +244,8 @@ def run(setting: Setting, config: Lemma3Config) -> Lemma3Result:
     :func:`~wlps.estimation.weighted_mle`; its ``cov_params`` gives the standard errors of every
     ``cov_type``: the default ``"sandwich"`` (Bartlett, bandwidth rule), ``"hc0"`` and
     ``"fisher"``, and the Wald interval of ``conf_int``, ``params -/+ z bse``, is checked for
-    covering. The target is the
+    covering; at ``coverage_n`` also the sandwich at the bandwidths of
+    :func:`bandwidth_alternatives` (``cov_params(maxlags=L)``). The target is the
     closed-form :math:`\bar\theta_n`. The Monte Carlo sd is the replicate estimator
     (:func:`~wlps.estimation.replicate_sd`).
 
@@ -250,7 +266,8 @@ def run(setting: Setting, config: Lemma3Config) -> Lemma3Result:
     close; ``contrast`` shows a setting where it is not.
     """
     ns = config.ns
-    by_n = tuple(CoverageBlock(**_coverage_at(setting, config, j, n)) for j, n in enumerate(ns))
+    by_n = tuple(CoverageBlock(**_coverage_at(setting, config, j, n, bandwidth_alternatives(n) if j == 0 else ()))
+                 for j, n in enumerate(ns))
     contrast = None
     if config.coverage_contrast is not None:
         b, cc = config.coverage_contrast
