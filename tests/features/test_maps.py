@@ -13,7 +13,15 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from wlps._validation import ParameterError, ShapeError
-from wlps.features import RBF, Fourier, Identity, Polynomial, Standardized, TotalDegreePolynomial
+from wlps.features import (
+    RBF,
+    Fourier,
+    Identity,
+    Polynomial,
+    Standardized,
+    TotalDegreePolynomial,
+    feature_families,
+)
 from wlps.features.maps import (
     fourier_features,
     median_distance,
@@ -202,3 +210,30 @@ def test_every_family_has_the_feature_map_contract(m):
     with pytest.raises(ShapeError):
         m.transform(STATES[:, :2])
     assert "d_x=3" in repr(m) or m.d_x == 3
+
+
+def test_feature_families_from_one_spec():
+    fams = feature_families("poly:1-3,rbf:10-50,fourier:8-64", STATES, seed=4)
+    names = [nm for nm, _ in fams]
+    assert names == ["poly:1", "poly:2", "poly:3", "rbf:10", "rbf:20", "rbf:40", "rbf:50",
+                     "fourier:8", "fourier:16", "fourier:32", "fourier:64"]
+    sizes = [m.n_features for _, m in fams]
+    assert sizes == [4, 10, 20, 11, 21, 41, 51, 9, 17, 33, 65]
+    for _, m in fams:
+        assert isinstance(m, Standardized) and m.transform(STATES).shape == (50, m.n_features)
+    rbf = dict(fams)["rbf:20"]
+    assert rbf.base.bandwidth == median_distance(rbf.standardize(STATES))
+    assert np.all(np.abs(np.asarray(rbf.base.centres)) <= 2.0)
+    # a candidate is the same map whatever else the spec lists, and the seed changes it
+    assert dict(feature_families("rbf:20/5", STATES, seed=4))["rbf:20"] == rbf
+    assert dict(feature_families("rbf:20", STATES, seed=5))["rbf:20"] != rbf
+    assert [nm for nm, _ in feature_families("fourier:3-3, poly:0", STATES)] == ["fourier:3", "poly:0"]
+
+
+@pytest.mark.parametrize("spec,match", [("", "at least one"), ("poly", "family:sizes"),
+                                        ("spline:3", "family must be one of"), ("rbf:0", ">= 1"),
+                                        ("poly:3-1", "a <= b"), ("rbf:x", "integers"),
+                                        ("poly:2,poly:1-2", "twice")])
+def test_feature_families_bad_specs(spec, match):
+    with pytest.raises(ParameterError, match=match):
+        feature_families(spec, STATES)

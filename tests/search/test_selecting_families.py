@@ -16,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from wlps.features import RBF, Fourier, Identity, Standardized, TotalDegreePolynomial
+from wlps.features import RBF, Fourier, Identity, TotalDegreePolynomial, feature_families
 from wlps.policies import LinearGaussianPolicy, SoftmaxPolicy
 from wlps.rollout import Batch, rollout
 from wlps.search.selecting import SelectingWLPS
@@ -109,14 +109,13 @@ def test_selecting_wlps_chooses_among_softmax_families_on_cartpole():
     env = gym.make("CartPole-v1")
     rng = np.random.default_rng(1)
     first, _ = rollout(env, SoftmaxPolicy(Identity(d_x=4), 2).bind(np.zeros(5)), 300, rng)
-    # standardize the observations on a first batch, then build the families on them
-    feats = [Identity(d_x=4), TotalDegreePolynomial(2, d_x=4),
-             Standardized.fit(RBF.random(4, 10, seed=3, low=-2.0, high=2.0), first.X)]
-    models = [SoftmaxPolicy(f, 2) for f in feats]
+    # families and sizes from one spec, standardized and fitted on a first batch
+    fams = feature_families("poly:1-2,rbf:10,fourier:8", first.X, seed=3)
+    models = [SoftmaxPolicy(f, 2) for _, f in fams]
     search = SelectingWLPS(models, models[0].initial_params(), beta=0.95, max_iter=2,
-                           names=("linear", "poly2", "rbf10"))
+                           names=[nm for nm, _ in fams])
     res = search.run(_cartpole_sampler(env, 300, rng))
-    assert res.stop_reason == "max_iter"
+    assert res.stop_reason == "max_iter" and res.scores.shape == (2, 4)
     assert np.all(np.isfinite(res.scores)) and np.all(res.winners >= 0)
     assert np.all(np.isfinite(res.params)) and res.params.shape == (res.model.n_params,)
     env.close()

@@ -20,11 +20,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .._validation import Interval, ParameterError, ShapeError, check, check_finite
+from .._validation import Interval, OneOf, ParameterError, ShapeError, check, check_finite
 
 __all__ = ["FeatureMap", "Polynomial", "Identity", "TotalDegreePolynomial", "RBF", "Fourier",
            "Standardized", "poly_features", "monomial_exponents", "total_degree_features",
-           "rbf_features", "fourier_features", "median_distance"]
+           "rbf_features", "fourier_features", "median_distance", "feature_families"]
 
 
 def poly_features(X, order: int) -> np.ndarray:
@@ -542,3 +542,95 @@ class Standardized(FeatureMap):
 
     def __repr__(self) -> str:
         return f"Standardized({self.base!r}, d_x={self.d_x})"
+
+
+# ------------------------------------------------------------------ families and sizes by name
+#: Family names of :func:`feature_families`, with the stable code that seeds their random parts.
+FAMILY_CODES = {"poly": 0, "rbf": 1, "fourier": 2}
+
+
+def _sizes(family: str, text: str) -> list[int]:
+    """``"3"``, ``"1-3"`` or ``"10/25/50"`` as a list of sizes (see :func:`feature_families`)."""
+    try:
+        if "/" in text:
+            sizes = [int(t) for t in text.split("/")]
+        elif "-" in text:
+            lo, hi = (int(t) for t in text.split("-"))
+            if hi < lo:
+                raise ValueError
+            if family == "poly":
+                sizes = list(range(lo, hi + 1))
+            else:
+                sizes, k = [], lo
+                while k < hi:
+                    sizes.append(k)
+                    k *= 2
+                sizes.append(hi)
+        else:
+            sizes = [int(text)]
+    except ValueError:
+        raise ParameterError(
+            f"sizes of {family!r} must be 'k', 'a-b' (a <= b) or 'a/b/c' with integers; got {text!r}."
+        ) from None
+    low = 0 if family == "poly" else 1
+    if min(sizes) < low:
+        raise ParameterError(f"sizes of {family!r} must be >= {low}; got {text!r}.")
+    return sizes
+
+
+def feature_families(spec: str, X, seed: int = 0) -> tuple:
+    """Candidate feature maps across families and sizes from one string, fitted to states ``X``.
+
+    ``spec`` is a comma-separated list of ``family:sizes``, e.g. ``"poly:1-3,rbf:10-50,fourier:8-64"``:
+
+    - ``poly:k`` -- :class:`TotalDegreePolynomial` of degree k;
+    - ``rbf:m`` -- :class:`RBF` with m centres uniform in [-2, 2]^d_x (standardized units);
+    - ``fourier:m`` -- :class:`Fourier` with m random frequencies.
+
+    Sizes are ``k``, a list ``a/b/c``, or a range ``a-b``: every degree for ``poly``, and
+    ``a, 2a, 4a, ... < b`` then ``b`` for ``rbf`` and ``fourier`` (``8-64`` is 8, 16, 32, 64).
+    Every map is :meth:`Standardized.fit` on ``X``, so the RBF and Fourier bandwidths are the
+    median distance of the standardized states. The random centres and frequencies of family f
+    and size m are drawn from ``default_rng([seed, code(f), m])``: a candidate is the same map
+    whatever else the spec lists.
+
+    Parameters
+    ----------
+    spec : str
+    X : array_like (n, d_x)
+        States to standardize by and to fit the bandwidths on (e.g. a first batch).
+    seed : int >= 0
+
+    Returns
+    -------
+    tuple of (name, FeatureMap)
+        ``name`` is ``"family:size"``, in the order of the spec.
+    """
+    check("seed", seed, Interval(0, None, integer=True))
+    X = as_states(X)
+    check_finite("X", X)
+    d_x = X.shape[1]
+    items = [t.strip() for t in str(spec).split(",") if t.strip()]
+    if not items:
+        raise ParameterError(f"spec must list at least one family:sizes item; got {spec!r}.")
+    out = []
+    for item in items:
+        family, sep, sizes = item.partition(":")
+        family = family.strip()
+        check("family", family, OneOf(tuple(FAMILY_CODES)), "Write e.g. 'poly:1-3,rbf:10-50,fourier:8-64'.")
+        if not sep:
+            raise ParameterError(f"each item must be family:sizes, e.g. 'rbf:10-50'; got {item!r}.")
+        for m in _sizes(family, sizes.strip()):
+            rng = np.random.default_rng([seed, FAMILY_CODES[family], m])
+            if family == "poly":
+                base = TotalDegreePolynomial(m, d_x=d_x)
+            elif family == "rbf":
+                base = RBF.random(d_x, m, rng, low=-2.0, high=2.0)
+            else:
+                base = Fourier.random(d_x, m, rng)
+            out.append((f"{family}:{m}", Standardized.fit(base, X)))
+    names = [nm for nm, _ in out]
+    if len(set(names)) != len(names):
+        dup = next(nm for nm in names if names.count(nm) > 1)
+        raise ParameterError(f"spec lists {dup!r} twice; give each family:size once.")
+    return tuple(out)
