@@ -169,7 +169,8 @@ def rollout(env, policy, n: int, rng: np.random.Generator, *, state=None) -> tup
     for _ in range(n):
         x = np.asarray(state, dtype=float).ravel()
         u = np.asarray(policy.act(x, rng), dtype=float).ravel()
-        obs, r, te, tr, info = env.step(u.reshape(shape) if shape else (int(u[0]) if hasattr(env.action_space, "n") else u))
+        obs, r, te, tr, info = env.step(u.reshape(shape) if shape else (
+            int(u[0]) if hasattr(env.action_space, "n") and u.size == 1 else u))
         xs.append(x)
         us.append(u)
         rs.append(float(r))
