@@ -106,7 +106,7 @@ class SoftmaxPolicy:
         The action whose coefficients are fixed at 0.
     tol : float > 0
         Newton stops when half the Newton decrement, :math:`g^\top (-H)^{-1} g / 2` of the
-        log-likelihood with weights normalised to sum 1, is at most ``tol``: the weighted
+        log-likelihood with weights divided by ``sum_i |w_i|``, is at most ``tol``: the weighted
         log-likelihood per unit weight is then within about ``tol`` of its maximum.
     max_iter : int >= 1
         Newton iterations before :class:`NotConvergedError`.
@@ -290,10 +290,10 @@ class SoftmaxPolicy:
 
         Weights
         -------
-        ``w_i >= 0``, e.g. ``Q_i^beta``. Only their ratios matter (the fit normalises them to sum
-        1): scaling all weights gives the same parameters, integer weights the fit of repeated
-        rows, a zero weight drops the row. With negative entries the weighted likelihood is not
-        concave everywhere: ``negative="allow"`` accepts the Newton limit only if the information
+        ``w_i >= 0``, e.g. ``Q_i^beta``. Only their ratios matter (the fit divides them by
+        ``sum_i |w_i|``): scaling all weights gives the same parameters, integer weights the fit
+        of repeated rows, a zero weight drops the row. With negative entries the weighted
+        likelihood is not concave everywhere: ``negative="allow"`` accepts the Newton limit only if the information
         stays positive definite along the way (a strict local maximum), ``negative="solve"``
         takes any root of eq. 7 that Newton reaches on ``|g|^2``, even a saddle.
 
@@ -352,6 +352,12 @@ class SoftmaxPolicy:
                 break
             theta, L, g, info = self._line_search(theta, d, L, g, Phi, a, v, mode)
         else:
+            if has_neg:
+                raise InvalidWeightsError(
+                    f"Newton did not converge in {self.max_iter} iterations with negative weights: the "
+                    "weighted likelihood keeps increasing, so it has no maximum; raise reward_offset or "
+                    "choose a non-negative weighting."
+                )
             raise NotConvergedError(
                 f"Newton did not converge in {self.max_iter} iterations (half decrement {dec / 2:.3g} > "
                 f"tol {self.tol:g}): the weighted likelihood may have no finite maximum (separable "
