@@ -301,8 +301,38 @@ class TotalDegreePolynomial(FeatureMap):
         return out
 
 
+class _BandwidthMap(FeatureMap):
+    """What RBF and Fourier share: ``m`` points (centres or frequencies) of ``d_x`` coordinates in
+    the field named by ``_points``, an optional bias, and a bandwidth that :meth:`fit` can take
+    from the states."""
+
+    _points = ""
+
+    @property
+    def d_x(self) -> int:
+        return len(getattr(self, self._points)[0])
+
+    @property
+    def n_features(self) -> int:
+        return len(getattr(self, self._points)) + int(self.bias)
+
+    def fit(self, X):
+        """A copy whose bandwidth is the median distance between the states ``X`` (the median
+        heuristic, :func:`median_distance`) if it is None; a set bandwidth is kept, so ``fit`` is
+        idempotent (refit with ``dataclasses.replace(m, bandwidth=None).fit(X)``)."""
+        if self.bandwidth is not None:
+            return self
+        return replace(self, bandwidth=median_distance(as_states(X, self.d_x)))
+
+    def _states(self, X) -> np.ndarray:
+        if self.bandwidth is None:
+            raise ParameterError(f"the {type(self).__name__} bandwidth is not set; use .fit(X) (median "
+                                 "heuristic) or pass bandwidth=.")
+        return as_states(X, self.d_x)
+
+
 @dataclass(frozen=True, repr=False)
-class RBF(FeatureMap):
+class RBF(_BandwidthMap):
     r"""Gaussian radial basis functions :math:`\phi_j(x) = \exp(-\lVert x - c_j\rVert^2 / (2h^2))`.
 
     Build the centres with :meth:`grid` or :meth:`random`; take the bandwidth from the states by
@@ -349,31 +379,14 @@ class RBF(FeatureMap):
         C = lo + (hi - lo) * _rng(seed).random((n_centres, d_x))
         return cls(C, bandwidth, bias)
 
-    @property
-    def d_x(self) -> int:
-        return len(self.centres[0])
+    _points = "centres"
 
     @property
     def n_centres(self) -> int:
         return len(self.centres)
 
-    @property
-    def n_features(self) -> int:
-        return self.n_centres + int(self.bias)
-
-    def fit(self, X) -> "RBF":
-        """A copy whose bandwidth is the median distance between the states ``X`` (the median
-        heuristic, :func:`median_distance`) if it is None; a set bandwidth is kept, so
-        ``fit`` is idempotent (refit with ``replace(m, bandwidth=None).fit(X)``)."""
-        if self.bandwidth is not None:
-            return self
-        return replace(self, bandwidth=median_distance(as_states(X, self.d_x)))
-
     def transform(self, X) -> np.ndarray:
-        if self.bandwidth is None:
-            raise ParameterError("the RBF bandwidth is not set; use rbf.fit(X) (median heuristic) "
-                                 "or pass bandwidth=.")
-        return _bias(rbf_features(as_states(X, self.d_x), self.centres, self.bandwidth), self.bias)
+        return _bias(rbf_features(self._states(X), self.centres, self.bandwidth), self.bias)
 
     def names(self) -> list[str]:
         return (["1"] if self.bias else []) + [f"rbf{j}" for j in range(self.n_centres)]
@@ -384,7 +397,7 @@ class RBF(FeatureMap):
 
 
 @dataclass(frozen=True, repr=False)
-class Fourier(FeatureMap):
+class Fourier(_BandwidthMap):
     r"""Cosine features :math:`\phi_j(x) = \cos(\omega_j^\top x / h + b_j)`.
 
     :meth:`grid` gives the Fourier basis of Konidaris et al. (2011) on a box, :meth:`random` the
@@ -438,30 +451,14 @@ class Fourier(FeatureMap):
         b = rng.uniform(0.0, 2.0 * np.pi, n_frequencies)
         return cls(W, b, bandwidth, bias)
 
-    @property
-    def d_x(self) -> int:
-        return len(self.frequencies[0])
+    _points = "frequencies"
 
     @property
     def n_frequencies(self) -> int:
         return len(self.frequencies)
 
-    @property
-    def n_features(self) -> int:
-        return self.n_frequencies + int(self.bias)
-
-    def fit(self, X) -> "Fourier":
-        """A copy whose bandwidth is the median distance between the states ``X`` if it is None
-        (the median heuristic); a set bandwidth (the grid basis has 1) is kept."""
-        if self.bandwidth is not None:
-            return self
-        return replace(self, bandwidth=median_distance(as_states(X, self.d_x)))
-
     def transform(self, X) -> np.ndarray:
-        if self.bandwidth is None:
-            raise ParameterError("the Fourier bandwidth is not set; use fourier.fit(X) (median "
-                                 "heuristic) or pass bandwidth=.")
-        Phi = fourier_features(as_states(X, self.d_x), self.frequencies, self.phases, self.bandwidth)
+        Phi = fourier_features(self._states(X), self.frequencies, self.phases, self.bandwidth)
         return _bias(Phi, self.bias)
 
     def names(self) -> list[str]:
