@@ -242,6 +242,13 @@ def verify_markdown(data: dict) -> str:
                 f"{_f(r['share_gain_part_improving'], 3)} | {_f(r['eta_start'])} -> {_f(r['eta_end_mean'])} | "
                 f"{_f(r['population_share_improving'], 3)} | {_f(r.get('first_step'), 3)} | {_f(r.get('first_step_se'), 2)} | "
                 f"{_f(r.get('first_step_truth'), 3)} |")
+        k = c.get("kernel")
+        if k:
+            lines += ["", f"The fused kernel: one update from {tuple(k['start'])} at beta = {k['beta']:g}, n = {k['n']}, "
+                          f"{k['trials']} chains: {_f(k['step'], 3)} +- {_f(k['step_se'], 2)} against the closed form "
+                          f"{_f(k['step_truth'], 3)}; Algorithm 2 (orders 0-2, IC): {k['ic_disagreements']} of "
+                          f"{k['ic_decisions']} choices differ from wlps.selection's on the kernel's own weighted "
+                          f"log-likelihoods (shares by order {_f(k['ic_share_order'], 3)})."]
         d = c["population_to_fixed_point"]
         lines += ["", f"Population map from {tuple(d['start'])} to its fixed point {_f(d['fixed_point_theta1'])}: "
                       f"{d['non_improving_steps']} of {d['iterations']} steps do not improve eta, the first at theta_1 = "

@@ -389,11 +389,23 @@ def test_monotone_improvement_share_and_population_map(checks):
     assert 0 < d["eta_loss_inside_band"] < 1e-4
 
 
+def test_monotone_kernel_against_the_library(checks):
+    """The fused kernel's update far from the fixed point is the closed-form expected update, and
+    its IC choice is wlps.selection's on its own weighted log-likelihoods."""
+    k = checks["monotone_improvement"]["kernel"]
+    d, se, t = (np.asarray(k[key]) for key in ("step", "step_se", "step_truth"))
+    assert t[1] > 30 * se[1]  # 0.063: a kernel with unit weights (step ~0) cannot pass
+    assert k["step_ok"] and np.all(np.abs(d - t) <= 3 * se + 3.0 / k["n"])
+    assert k["ic_ok"] and k["ic_disagreements"] == 0 and k["ic_decisions"] == 10 * k["trials"]
+    assert k["ic_share_order"][2] > 0  # some choices of order 2: a doubled penalty would change them
+
+
 # ------------------------------------------------------------------- driver and config
 TINY = {"rate_ns": (100, 200), "rate_replications": 20, "rate_far_replications": 20, "rate_far_n": 200, "coverage_n": 200, "coverage_replications": 20, "coverage_contrast": None,
             "emps_n": 200, "emps_sequences": 10, "emps_truth_n": 1000, "laplace_ns": (100, 200),
             "laplace_replications": 3, "laplace_grid": 21, "laplace_variance_grid": 41, "monotone_ns": (200, 400), "monotone_trials": 3,
-            "monotone_iterations": 2, "monotone_population_iterations": 5}
+            "monotone_iterations": 2, "monotone_population_iterations": 5, "monotone_kernel_trials": 3,
+            "monotone_kernel_n": 200}
 
 
 @pytest.fixture(scope="module")

@@ -21,7 +21,7 @@ from .lemma2_rate import BIAS_ALLOWANCE
 from .shared import (HOLDS, HOLDS_IN_PART, REFUTED, REPLICATIONS, Claim, Record, Setting, check_lengths, check_stable,
                      stream_index, vec)
 
-__all__ = ["MonotoneConfig", "MonotoneResult", "MonotoneRow", "PopulationRun", "improvement_band",
+__all__ = ["KernelFigures", "MonotoneConfig", "MonotoneResult", "MonotoneRow", "PopulationRun", "improvement_band",
            "population_map", "run"]
 
 NAME = "monotone_improvement"
@@ -50,6 +50,10 @@ class MonotoneConfig:
         where it crosses the average-reward optimum).
     monotone_population_iterations : int >= 1
         Length of that run.
+    monotone_kernel_trials, monotone_kernel_n : int
+        Chains and samples of the two kernel checks (:class:`KernelFigures`): one update from
+        (0, -1.5) at beta = 0.9, where the expected update is 0.063 in theta_1, and 10
+        iterations of Algorithm 2 (orders 0-2, IC with normalised weights) from (0, -0.5).
     """
 
     monotone_ns: tuple = (5000, 20000)
@@ -58,6 +62,8 @@ class MonotoneConfig:
     monotone_start: tuple = (0.0, -0.3)
     monotone_population_start: tuple = (0.0, -1.2)
     monotone_population_iterations: int = 3000
+    monotone_kernel_trials: int = 200
+    monotone_kernel_n: int = 2000
 
     def __post_init__(self):
         object.__setattr__(self, "monotone_ns", check_lengths("monotone_ns", self.monotone_ns))
@@ -65,6 +71,8 @@ class MonotoneConfig:
         check("monotone_iterations", self.monotone_iterations, Interval(1, None, integer=True))
         check("monotone_population_iterations", self.monotone_population_iterations,
               Interval(1, None, integer=True))
+        check("monotone_kernel_trials", self.monotone_kernel_trials, REPLICATIONS)
+        check("monotone_kernel_n", self.monotone_kernel_n, Interval(10, None, integer=True))
         for name in ("monotone_start", "monotone_population_start"):
             object.__setattr__(self, name, check_stable(name, getattr(self, name)))
 
@@ -101,6 +109,31 @@ class MonotoneRow(Record):
 
 
 @dataclass(frozen=True)
+class KernelFigures(Record):
+    """The fused kernel against the library's readable parts.
+
+    ``step``: one WLPS update of every chain from ``start`` at ``beta`` (stationary start), whose
+    mean must be the closed-form expected update ``wlps_root(start, beta, horizon=n) - start``
+    within z SE + 3/n. ``ic``: along Algorithm 2 chains (orders 0-2, the normalised IC), the
+    order the kernel chose must be the argmax of :func:`wlps.selection.criterion_from_llf` on the
+    kernel's own recorded weighted log-likelihoods, every time.
+    """
+
+    beta: float
+    start: tuple
+    n: int
+    trials: int
+    step: tuple
+    step_se: tuple
+    step_truth: tuple
+    step_ok: bool
+    ic_decisions: int  #: iterations compared (every candidate fitted, chain running)
+    ic_disagreements: int  #: of them, where the kernel's choice is not wlps.selection's
+    ic_share_order: tuple  #: share of decisions per order 0, 1, 2 (by wlps.selection)
+    ic_ok: bool
+
+
+@dataclass(frozen=True)
 class PopulationRun(Record):
     """The untruncated population map from ``monotone_population_start`` to its fixed point."""
 
@@ -134,6 +167,7 @@ class MonotoneResult(Record):
     share_gain_with_n_se: float
     population_to_fixed_point: PopulationRun
     by_n: tuple  #: of MonotoneRow
+    kernel: KernelFigures
 
 
 def improvement_band(beta) -> tuple[float, float]:
@@ -161,6 +195,48 @@ def population_map(start, beta, c, horizon, iterations):
 def _in_band(theta1, band):
     """Whether each theta_1 lies in ``band = [lo, hi]`` (with a 1e-12 margin)."""
     return (theta1 >= band[0] - 1e-12) & (theta1 <= band[1] + 1e-12)
+
+
+#: Setting of the kernel's one-step check: far from the fixed point, with a short horizon.
+KERNEL_BETA, KERNEL_START = 0.9, (0.0, -1.5)
+#: Algorithm 2 chains of the kernel's IC check.
+KERNEL_IC_START, KERNEL_IC_ORDERS, KERNEL_IC_ITERATIONS = (0.0, -0.5), (0, 1, 2), 10
+
+
+def _kernel(setting: Setting, config: MonotoneConfig, index: int) -> KernelFigures:
+    """:class:`KernelFigures`: the fused kernel's update and its IC choice against the library."""
+    from ...selection import criterion_from_llf
+
+    c, n, T = setting.reward_offset, config.monotone_kernel_n, config.monotone_kernel_trials
+    mean, var = lqg_truth.stationary_state_moments(*KERNEL_START)
+    task = LQGTask(reward_offset=float(c), initial_mean=float(mean), initial_sd=math.sqrt(float(var)))
+    base = stream_index(NAME, index)
+    rec = run_lqg_chains(task, [ChainSpec(start=KERNEL_START, orders=(1,))], trials=range(base, base + T),
+                         n_iter=1, n_samples=n, beta=KERNEL_BETA, seed=setting.seed, chunk_size=64)
+    ok_rows = rec.status[:, 0] == 0
+    step = rec.theta[ok_rows, 0, 1, :2] - rec.theta[ok_rows, 0, 0, :2]
+    s_mean, s_se = step.mean(axis=0), step.std(axis=0, ddof=1) / math.sqrt(step.shape[0])
+    truth = lqg_truth.wlps_root(KERNEL_START, KERNEL_BETA, c, horizon=n) - np.asarray(KERNEL_START)
+    step_ok = bool(ok_rows.all() and np.all(np.abs(s_mean - truth) <= setting.z * s_se + BIAS_ALLOWANCE / n))
+    # Algorithm 2 on the shared sample: the kernel's choice against wlps.selection on its own wll
+    base = stream_index(NAME, index + 1)
+    sel = run_lqg_chains(LQGTask(reward_offset=float(c)),
+                         [ChainSpec(start=KERNEL_IC_START, orders=KERNEL_IC_ORDERS, criterion="ic")],
+                         trials=range(base, base + T), n_iter=KERNEL_IC_ITERATIONS, n_samples=n,
+                         beta=setting.beta, seed=setting.seed, chunk_size=64)
+    chosen, wll, qsum, nfail = sel.chosen[:, 0], sel.wll[:, 0], sel.qsum[:, 0], sel.nfail[:, 0]
+    use = (chosen >= 0) & (nfail == 0)
+    m = np.asarray(KERNEL_IC_ORDERS, dtype=float) + 1.0
+    scores = criterion_from_llf("ic", wll[use][:, list(KERNEL_IC_ORDERS)], m, n, qsum[use][:, None],
+                                weights="normalized")
+    expected = np.asarray(KERNEL_IC_ORDERS)[np.argmax(scores, axis=1)]
+    dis = int(np.sum(expected != chosen[use]))
+    return KernelFigures(
+        beta=KERNEL_BETA, start=KERNEL_START, n=n, trials=T, step=vec(s_mean), step_se=vec(s_se),
+        step_truth=vec(truth), step_ok=step_ok, ic_decisions=int(use.sum()), ic_disagreements=dis,
+        ic_share_order=tuple(float(np.mean(expected == k)) for k in KERNEL_IC_ORDERS),
+        ic_ok=bool(use.sum() > 0 and dis == 0),
+    )
 
 
 def _claims(setting: Setting, rows, demo: PopulationRun, band) -> tuple:
@@ -314,10 +390,14 @@ def run(setting: Setting, config: MonotoneConfig) -> MonotoneResult:
         eta_end=float(eta_pop[-1]),
     )
     claims = _claims(setting, rows, demo, band)
+    kernel = _kernel(setting, config, len(config.monotone_ns))
     return MonotoneResult(
-        passed=bool(ok),
+        passed=bool(ok and kernel.step_ok and kernel.ic_ok),
+        kernel=kernel,
         criterion=("for every n: the mean first update of the fused kernel is the closed-form expected update "
-                   "wlps_root(start, horizon=n) - start within z SE + 3/n"),
+                   "wlps_root(start, horizon=n) - start within z SE + 3/n; the same from (0, -1.5) at beta = 0.9 "
+                   "(a step of 0.063); and the kernel's IC choice (orders 0-2) is wlps.selection's on its own "
+                   "weighted log-likelihoods"),
         claims=claims,
         start=start,
         iterations=config.monotone_iterations,

@@ -40,6 +40,7 @@ QUICK = {
     "emps_betas": (0.9, 0.95, 0.99), "emps_n": 2000, "emps_sequences": 500, "emps_truth_n": 100000,
     "laplace_ns": (100, 1000, 10000), "laplace_replications": 40, "laplace_grid": 81,
     "monotone_ns": (5000, 20000), "monotone_trials": 100, "monotone_iterations": 20,
+    "monotone_kernel_trials": 100,
 }
 
 
