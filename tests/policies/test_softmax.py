@@ -306,3 +306,20 @@ def test_select_model_scores_softmax_candidates_by_their_parameter_count():
     assert table.n_params == (6, 20) and table.best == 0
     wll = select_model(cands, X, U, np.ones(400), criterion="wll")
     assert wll.best == 1  # the naive criterion prefers the larger model
+
+
+def test_sandwich_standard_errors_match_the_spread_of_replicate_fits():
+    """With unit weights and independent rows the HC0 sandwich sd (score and hessian only) is the
+    sd of the estimate over independent replicates; tolerance 4 SE of the replicate sd."""
+    from wlps.estimation.covariance import replicate_sd
+
+    model = SoftmaxPolicy(Identity(), 3)
+    truth = np.array([0.3, 0.8, -0.2, -0.6])
+    rng = np.random.default_rng(13)
+    fits = []
+    for _ in range(200):
+        X = rng.normal(size=300)
+        fits.append(weighted_mle(model, X, model.sample(truth, X, rng), np.ones(300), cov_type="hc0"))
+    sd, se = replicate_sd(fits)
+    bse = np.mean([f.bse for f in fits], axis=0)
+    assert np.all(np.abs(bse - sd) <= 4 * se), (bse, sd, se)
