@@ -38,6 +38,9 @@ The checks:
     statement read in expectation (the population map: holds outside the band between the
     two optima) and per sampled step (refuted: 35-45 % of steps lower eta).
 
+:mod:`~wlps.experiments.verify.mutations` plants small bugs in a copy of the library and reports
+which check (or test file) catches each.
+
 :func:`run_verify` runs them all and returns a :class:`VerifyResult`; it writes nothing (the
 CLI, ``wlps verify``, writes ``verify.json``, the report of :mod:`wlps.verify_report` and a
 manifest). Shared pieces (the :class:`Setting`, the random streams, the batched fits) are in

@@ -1,0 +1,249 @@
+r"""Planted bugs that guard the checks: does ``wlps verify`` (or the test suite) catch each one?
+
+A :class:`Mutation` is one small, realistic edit of one library file (an exact text replaced a
+given number of times). :func:`run_mutation` copies the package to a work folder, applies the
+edit there (the working tree is never touched), and runs, against the copy, the quick
+``run_verify`` and the test files that own the mutated code, each in a fresh interpreter. The
+result says which checks stopped passing (their library part), which verdicts moved, and
+whether the tests failed.
+
+``targets`` names the checks whose library part claims to test what the mutation touches: the
+report says whether each such check caught it. A mutation outside every check (the bandwidth
+rule, a lag-term sign that this LQG cannot see) must be caught by the tests.
+
+This is slow (a fresh interpreter, and a numba compile when the kernel is mutated: about half a
+minute per mutation on 2 cores), so it runs from ``tests/experiments/test_verify_mutations.py``
+only when ``WLPS_MUTATIONS=1`` is set, or by hand::
+
+    python -m wlps.experiments.verify.mutations [NAME ...]
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from .shared import Record
+
+__all__ = ["MUTATIONS", "Mutation", "MutationResult", "apply_mutation", "mutations_markdown", "run_mutation"]
+
+#: The package folder (src/wlps) and the repository root (for the tests).
+PACKAGE = Path(__file__).resolve().parents[2]
+REPO = PACKAGE.parents[1]
+
+
+@dataclass(frozen=True)
+class Mutation:
+    """One planted bug: replace ``old`` by ``new`` exactly ``count`` times in ``path``.
+
+    Parameters
+    ----------
+    name : str
+    what : str
+        The bug in words.
+    path : str
+        File, relative to the package folder ``src/wlps``.
+    old, new : str
+    count : int
+        Occurrences of ``old`` there must be exactly this many (so an edit of the library that
+        moves the code makes the mutation fail loudly instead of testing nothing).
+    targets : tuple of str
+        Checks whose library part claims to test the mutated code.
+    tests : tuple of str
+        Test files (relative to the repository) that own the mutated code.
+    """
+
+    name: str
+    what: str
+    path: str
+    old: str
+    new: str
+    count: int = 1
+    targets: tuple = ()
+    tests: tuple = ()
+
+
+MUTATIONS = (
+    Mutation("lag_sign", "the lag terms of the HAC meat enter with a minus sign",
+             "estimation/covariance.py",
+             "omega = omega + k[lag] * (gam + np.swapaxes(gam, -1, -2))",
+             "omega = omega - k[lag] * (gam + np.swapaxes(gam, -1, -2))",
+             targets=(), tests=("tests/estimation/test_covariance.py",)),
+    Mutation("zero_bandwidth", "the bandwidth rule returns 0 (HC0 under the sandwich's name)",
+             "estimation/covariance.py",
+             "return int(min(math.floor(4.0 * (nobs / 100.0) ** (2.0 / 9.0)), nobs - 1))",
+             "return 0",
+             targets=(), tests=("tests/estimation/test_covariance.py",)),
+    Mutation("uniform_kernel", "the Bartlett weights are replaced by a flat kernel",
+             "estimation/covariance.py",
+             "return 1.0 - lags / (maxlags + 1.0)", "return np.ones(maxlags + 1)",
+             targets=(), tests=("tests/estimation/test_covariance.py",)),
+    Mutation("sqrt_w_scores", "the weighted scores use sqrt(w) instead of w",
+             "estimation/covariance.py",
+             "return fit.weights[:, None] * fit.model.score(p, fit.X, fit.U)",
+             "return np.sqrt(fit.weights)[:, None] * fit.model.score(p, fit.X, fit.U)",
+             targets=("lemma3_coverage",), tests=("tests/estimation/test_covariance.py",)),
+    Mutation("fisher_meat_w", "the model-based (fisher) meat uses w instead of w^2",
+             "estimation/covariance.py",
+             "I2 = weighted_information(fit.model, fit.params, fit.X, fit.weights**2)",
+             "I2 = weighted_information(fit.model, fit.params, fit.X, fit.weights)",
+             targets=(), tests=("tests/estimation/test_covariance.py",)),
+    Mutation("q_past", "Q sums the past rewards instead of the future ones",
+             "returns.py",
+             "q = lfilter([1.0], [1.0, -beta], r[..., ::-1], axis=-1)[..., ::-1]",
+             "q = lfilter([1.0], [1.0, -beta], r, axis=-1)",
+             targets=("lemma2_rate", "theorem1_emps"), tests=("tests/test_returns.py",)),
+    Mutation("truth_no_noise", "the closed-form moments behind theta_bar drop the transition noise",
+             "envs/lqg_truth.py",
+             "    sw2 = _sigma_w2(sigma_w2)\n    s2 = su2 + sw2\n",
+             "    sw2 = _sigma_w2(sigma_w2)\n    s2 = su2\n",
+             targets=("lemma2_rate", "monotone_improvement"), tests=("tests/envs/test_lqg_truth.py",)),
+    Mutation("kernel_ic_penalty", "the fused kernel doubles the IC penalty",
+             "search/_fused.py", "0.5 * m * ln_n", "1.0 * m * ln_n", count=2,
+             targets=("monotone_improvement",), tests=("tests/search/test_batched.py",)),
+    Mutation("kernel_unit_weights", "the fused kernel fits with unit weights instead of Q",
+             "search/_fused.py",
+             "suu = _moments(R[l], X[l], U[l], kl, M, bb)",
+             "suu = _moments(np.ones_like(R[l]), X[l], U[l], kl, M, bb)",
+             targets=("monotone_improvement",), tests=("tests/search/test_batched.py",)),
+    Mutation("theta_prime_for_bar", "the population update theta_bar is replaced by theta'",
+             "envs/lqg_truth.py",
+             "return np.linalg.solve(A, m.q_u_phi)", "return np.asarray(behaviour, dtype=float)",
+             targets=("lemma2_rate", "monotone_improvement"), tests=("tests/envs/test_lqg_truth.py",)),
+)
+
+
+@dataclass(frozen=True)
+class MutationResult(Record):
+    """What caught one mutation."""
+
+    name: str
+    what: str
+    targets: tuple
+    failed_checks: tuple  #: checks whose library part stopped passing (or "error: ..." if verify crashed)
+    moved_verdicts: tuple  #: "claim: before -> after"
+    caught_by_verify: bool
+    caught_by_targets: bool  #: every target check failed (True if there are none)
+    tests: tuple
+    tests_failed: bool | None  #: None if the tests were not run
+    tests_summary: str
+    caught: bool  #: by verify or by the tests
+    seconds: float
+
+
+def apply_mutation(root: Path, mutation: Mutation) -> None:
+    """Apply ``mutation`` to the package copy under ``root`` (the folder holding ``wlps``)."""
+    f = Path(root) / "wlps" / mutation.path
+    text = f.read_text()
+    found = text.count(mutation.old)
+    if found != mutation.count:
+        raise ValueError(f"mutation {mutation.name!r}: expected {mutation.count} occurrence(s) of its text in "
+                         f"{mutation.path}, found {found}; update the mutation to the library's code.")
+    f.write_text(text.replace(mutation.old, mutation.new))
+
+
+_VERIFY = """
+import json, sys
+from wlps.experiments.verify import VerifyConfig, run_verify
+import wlps
+assert wlps.__file__.startswith(sys.argv[1]), wlps.__file__
+try:
+    r = run_verify(VerifyConfig.quick())
+    print(json.dumps({"passed": {k: v.passed for k, v in r.checks.items()}, "verdicts": dict(r.verdicts)}))
+except Exception as e:  # a crash is a catch too
+    print(json.dumps({"error": f"{type(e).__name__}: {e}"[:300]}))
+"""
+
+
+def _baseline_verdicts(env) -> dict:
+    out = subprocess.run([sys.executable, "-c", _VERIFY, str(PACKAGE.parent)], capture_output=True, text=True,
+                         env=env, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])["verdicts"]
+
+
+def run_mutation(mutation: Mutation, workdir: Path, *, baseline: dict | None = None, run_tests: bool = True,
+                 timeout: float = 900.0) -> MutationResult:
+    """Copy the package to ``workdir``, plant ``mutation``, and run the quick verify and the
+    mutation's test files against the copy. ``baseline`` is the verdict map of the unmutated
+    library (for ``moved_verdicts``)."""
+    import time
+
+    t0 = time.perf_counter()
+    workdir = Path(workdir)
+    src = workdir / "src"
+    if src.exists():
+        shutil.rmtree(src)
+    # the same path every time, mtimes kept: numba's cache of an unmutated kernel stays valid
+    shutil.copytree(PACKAGE, src / "wlps", ignore=shutil.ignore_patterns("__pycache__"))
+    apply_mutation(src, mutation)
+    env = {**os.environ, "PYTHONPATH": str(src), "NUMBA_CACHE_DIR": str(workdir / "numba-cache"),
+           "OPENBLAS_NUM_THREADS": "1"}
+    out = subprocess.run([sys.executable, "-c", _VERIFY, str(src)], capture_output=True, text=True, env=env,
+                         timeout=timeout)
+    lines = out.stdout.strip().splitlines()
+    data = json.loads(lines[-1]) if lines else {"error": (out.stderr.strip().splitlines() or ["no output"])[-1]}
+    if "error" in data:
+        failed = (f"error: {data['error']}",)
+        moved = ()
+        by_check = {}
+    else:
+        by_check = data["passed"]
+        failed = tuple(k for k, ok in by_check.items() if not ok)
+        base = baseline or {}
+        moved = tuple(f"{k}: {base[k]} -> {v}" for k, v in data["verdicts"].items() if k in base and base[k] != v)
+    caught_verify = bool(failed)
+    caught_targets = all((not by_check.get(t, False)) if by_check else caught_verify for t in mutation.targets)
+    tests_failed, summary = None, ""
+    if run_tests and mutation.tests:
+        res = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
+                              *[str(REPO / t) for t in mutation.tests]],
+                             capture_output=True, text=True, env=env, cwd=str(workdir), timeout=timeout)
+        tests_failed = res.returncode != 0
+        tail = [ln for ln in res.stdout.strip().splitlines() if ln.strip()]
+        summary = tail[-1] if tail else res.stderr.strip()[-200:]
+    return MutationResult(
+        name=mutation.name, what=mutation.what, targets=mutation.targets, failed_checks=failed,
+        moved_verdicts=moved, caught_by_verify=caught_verify, caught_by_targets=caught_targets,
+        tests=mutation.tests, tests_failed=tests_failed, tests_summary=summary,
+        caught=bool(caught_verify or tests_failed), seconds=time.perf_counter() - t0,
+    )
+
+
+def mutations_markdown(results) -> str:
+    """The mutation report as a markdown table."""
+    lines = ["| mutation | what | checks that failed | its target checks caught it | tests | caught |",
+             "|---|---|---|---|---|---|"]
+    for r in results:
+        tgt = ", ".join(r.targets) if r.targets else "(none claim it)"
+        tests = ("not run" if r.tests_failed is None else ("**fail**" if r.tests_failed else "pass")) + \
+            f" ({', '.join(Path(t).name for t in r.tests)})"
+        lines.append(f"| {r.name} | {r.what} | {', '.join(r.failed_checks) or 'none'} | "
+                     f"{tgt}: {'yes' if r.caught_by_targets else '**no**'} | {tests} | "
+                     f"{'yes' if r.caught else '**NO**'} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    names = list(argv if argv is not None else sys.argv[1:])
+    chosen = [m for m in MUTATIONS if not names or m.name in names]
+    with tempfile.TemporaryDirectory(prefix="wlps-mutations-") as tmp:
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+        base = _baseline_verdicts(env)
+        results = []
+        for m in chosen:
+            r = run_mutation(m, Path(tmp), baseline=base)
+            print(f"{m.name}: verify {'caught' if r.caught_by_verify else 'missed'} {list(r.failed_checks)}, "
+                  f"tests {'failed' if r.tests_failed else 'passed'} ({r.seconds:.0f} s)", flush=True)
+            results.append(r)
+    print(mutations_markdown(results))
+    return 0 if all(r.caught for r in results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
