@@ -493,7 +493,7 @@ def excess_mean_policy_cost_mc(coef, beta, *, n_steps: int = 20000, burn_in: int
     bounds, no exploration), the average of ``x^2 + u^2`` over ``n_steps`` steps after
     ``burn_in``, minus that of :func:`optimal_params` on the *same* noise (common random
     numbers: the difference of two near-equal policies has a far smaller error than either
-    cost). A chain that passes ``|x| > bound`` has infinite cost. For linear policies the
+    cost). A chain that overflows, or ends beyond ``|x| > bound``, has infinite cost. For linear policies the
     analytic :func:`excess_mean_policy_cost` is exact and should be preferred.
 
     Parameters
@@ -523,24 +523,32 @@ def excess_mean_policy_cost_mc(coef, beta, *, n_steps: int = 20000, burn_in: int
     ref[0, :2] = opt
     C = np.vstack([np.pad(coef, ((0, 0), (0, max(0, 2 - coef.shape[1])))), ref])
     w = np.sqrt(s2) * np.random.Generator(np.random.SFC64(seed)).standard_normal(burn_in + n_steps)
-    x = np.zeros(C.shape[0])
-    alive = np.ones(C.shape[0], dtype=bool)
-    cost = np.zeros((20, C.shape[0]))
+    B = C.shape[0]
+    x, u, xx = np.zeros(B), np.empty(B), np.empty(B)
+    cost = np.zeros((20, B))
     per = n_steps // 20
+    cols = [np.ascontiguousarray(C[:, j]) for j in range(C.shape[1])]
+    # in place, no masks: a diverging chain overflows to inf/nan and is flagged at the end
     with np.errstate(over="ignore", invalid="ignore"):
-        for t in range(burn_in + n_steps):
-            u = C[:, -1].copy()  # Horner: the mean action sum_j coef_j x^j
-            for j in range(C.shape[1] - 2, -1, -1):
-                u = u * x + C[:, j]
-            if t >= burn_in and (t - burn_in) < 20 * per:
-                cost[(t - burn_in) // per] += x * x + u * u
-            x = x + u + w[t]
-            alive &= np.abs(x) <= bound
-            x = np.where(alive, x, 0.0)
+        for t in range(burn_in + 20 * per):
+            np.copyto(u, cols[-1])  # Horner: the mean action sum_j coef_j x^j
+            for c in cols[-2::-1]:
+                u *= x
+                u += c
+            if t >= burn_in:
+                acc = cost[(t - burn_in) // per]
+                np.multiply(x, x, out=xx)
+                acc += xx
+                np.multiply(u, u, out=xx)
+                acc += xx
+            x += u
+            x += w[t]
+    alive = np.isfinite(x) & (np.abs(x) <= bound) & np.all(np.isfinite(cost), axis=0)
     cost /= per
     diff = cost[:, :-1] - cost[:, -1:]
-    excess = np.where(alive[:-1], diff.mean(axis=0), np.inf)
-    se = np.where(alive[:-1], diff.std(axis=0, ddof=1) / np.sqrt(20), np.inf)
+    with np.errstate(invalid="ignore"):
+        excess = np.where(alive[:-1], diff.mean(axis=0), np.inf)
+        se = np.where(alive[:-1], diff.std(axis=0, ddof=1) / np.sqrt(20), np.inf)
     return excess, se
 
 

@@ -307,12 +307,11 @@ def weighted_information(model, params, X, weights) -> np.ndarray:
     -------
     ndarray, shape (p, p)
     """
-    from ..policies.linear_gaussian import LinearGaussianPolicy
-
-    if not isinstance(model, LinearGaussianPolicy):
+    if not callable(getattr(model, "fisher", None)):
         raise ParameterTypeError(
-            f"cov_type 'fisher' needs the per-row Fisher information of a LinearGaussianPolicy; got "
-            f"{type(model).__name__}. Use cov_type 'sandwich', which needs only score and hessian."
+            f"cov_type 'fisher' needs the model's Fisher information (a fisher(params, X, weights) "
+            f"method); {type(model).__name__} has none. Use cov_type 'sandwich', which needs only "
+            "score and hessian."
         )
     return model.fisher(params, X, weights)
 
