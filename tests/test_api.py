@@ -57,6 +57,17 @@ def test_every_exported_name_resolves(package):
     assert set(mod.__all__) <= set(dir(mod))
 
 
+@pytest.mark.parametrize("package", PACKAGES)
+def test_no_exported_name_is_shadowed_by_a_submodule(package):
+    """Importing submodule ``pkg.x`` binds ``x`` on the package, so a lazily exported ``x`` from
+    elsewhere would silently become the module once anything imports ``pkg.x``."""
+    import pkgutil
+
+    mod = importlib.import_module(package)
+    subs = {m.name for m in pkgutil.iter_modules(mod.__path__)}
+    assert not (set(mod.__all__) & subs), set(mod.__all__) & subs
+
+
 def test_paper_methods_at_top_level():
     from wlps import (EMPS, WLPS, LQGEnv, LQGTask, ProximalWLPS, SelectingWLPS,  # noqa: F401
                       compare_chains, select_model)

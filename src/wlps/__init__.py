@@ -30,9 +30,15 @@ _EXPORTS = {
     ".returns": ("discounted_returns",),
     # models, features, environments, sampling
     ".policies.linear_gaussian": ("LinearGaussianPolicy", "BoundPolicy"),
-    ".features.maps": ("FeatureMap", "Polynomial", "Identity", "poly_features"),
+    ".policies.softmax": ("SoftmaxPolicy",),
+    ".features.maps": ("FeatureMap", "Polynomial", "Identity", "poly_features", "TotalDegreePolynomial",
+                       "RBF", "Fourier", "Standardized", "feature_families"),
     ".envs.lqg": ("LQGEnv", "LQGTask"),
-    ".rollout": ("Batch", "rollout", "LQGSampler"),
+    ".envs.lqr": ("LQREnv", "LQRTask"),
+    ".envs.spaces": ("UnsupportedSpaceError",),
+    # (the function wlps.rollout.rollout is not re-exported: its name is that of the submodule,
+    # which the import system binds on the package and would shadow it)
+    ".rollout": ("Batch", "EnvSampler", "LQGSampler"),
     # errors
     "._validation": ("WlpsError", "ParameterError", "ParameterTypeError", "ShapeError",
                      "NonFiniteError", "InvalidWeightsError", "RankDeficientError"),
@@ -53,11 +59,24 @@ if TYPE_CHECKING:  # what static tools and IDEs see; at run time __getattr__ imp
     )
     from .envs.lqg import LQGEnv, LQGTask
     from .estimation.mle import WeightedFitResult, weighted_mle
-    from .features.maps import FeatureMap, Identity, Polynomial, poly_features
+    from .envs.lqr import LQREnv, LQRTask
+    from .envs.spaces import UnsupportedSpaceError
+    from .features.maps import (
+        RBF,
+        FeatureMap,
+        Fourier,
+        Identity,
+        Polynomial,
+        Standardized,
+        TotalDegreePolynomial,
+        feature_families,
+        poly_features,
+    )
+    from .policies.softmax import SoftmaxPolicy
     from .linalg import weighted_solve
     from .policies.linear_gaussian import BoundPolicy, LinearGaussianPolicy
     from .returns import discounted_returns
-    from .rollout import Batch, LQGSampler, rollout
+    from .rollout import Batch, EnvSampler, LQGSampler
     from .search.base import IterationRecord, PolicySearch, SearchResult
     from .search.emps import EMPS
     from .search.proximal import ProximalWLPS
