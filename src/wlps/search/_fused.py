@@ -1,9 +1,18 @@
 """Fused numba kernel: Algorithms 1 and 2 on the paper's LQG with nested polynomial models.
 
-It does, per trial and per iteration, exactly what the generic path does with
-``LQGTask.rollout -> discounted_returns -> weighted_mle -> criteria``, but in one pass and
-without temporaries, so that figure-scale runs (10^8 env steps) take seconds. The tests check
-it against the generic path.
+This is the accelerator of exactly one configuration of the readable search:
+:class:`~wlps.search.selecting.SelectingWLPS` with candidates
+``LinearGaussianPolicy(Polynomial(k))`` on :class:`~wlps.envs.lqg.LQGTask`, weights
+``Q^beta`` (``DiscountedReturns``), the paper's learner (``learner=None``) and
+``select_every=1`` (a single candidate is :class:`~wlps.search.wlps.WLPS`, Algorithm 1). It does,
+per trial and per iteration, what that search does with ``LQGSampler -> discounted_returns ->
+select_model -> argmax``, but in one pass and without temporaries, so that figure-scale runs
+(10^8 env steps) take seconds. ``tests/search/test_selecting.py`` replays the readable update
+along every kernel chain for all 200 iterations (both readings, every criterion, every
+negative-weights policy, the bound flags); ``tests/search/test_batched.py`` checks the records
+primitive by primitive. Its numerics differ in one deliberate way: it solves the normal
+equations (a Cholesky of the Hankel moments) where the readable path uses QR, so it accepts a
+design only up to a condition number of ~1e6 (the readable path up to 1e12).
 
 Nested polynomial models share one weighted Gram matrix: the order-k design is the leading
 block of the order-K one, whose entries are the Hankel moments ``M_p = sum_i w_i x_i^p``, and
