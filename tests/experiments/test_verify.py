@@ -98,7 +98,8 @@ def test_verdicts_on_the_papers_claims(run, checks):
     _, _, saved, printed = run
     assert saved["verdicts"] == VERDICTS
     assert saved["verdict_counts"] == {"holds": 3, "holds in part": 4, "refuted": 1}
-    paper = Path(__file__).resolve().parents[2] / "docs" / "inference.md"  # the table is quoted there
+    docs = (Path(__file__).resolve().parents[2] / "docs" / "inference.md").read_text()
+    table = docs.split("### The verdicts", 1)[1].split("### Does the library", 1)[0]
     for name, chk in checks.items():
         assert chk["claims"], name
         for c in chk["claims"]:
@@ -109,7 +110,12 @@ def test_verdicts_on_the_papers_claims(run, checks):
             assert f"{c['verdict'].upper():<14s} {c['claim']}" in printed
             assert c["condition"] in printed
     assert "library correct in 5/5 checks; paper's claims (8): holds 3, holds in part 4, refuted 1" in printed
-    assert paper.exists()
+    # docs/inference.md carries the verdict table of a full run: one row per claim, its verdict
+    # (the full defaults add n = 200 to lemma3_normality, which makes it "holds in part")
+    full = {**VERDICTS, "lemma3_normality": "holds in part"}
+    for claim, verdict in full.items():
+        row = [ln for ln in table.splitlines() if ln.startswith(f"| `{claim}` |")]
+        assert len(row) == 1 and f"**{verdict}**" in row[0], claim
 
 
 def test_no_claim_holds_that_its_own_figure_refutes(checks):
