@@ -1,6 +1,9 @@
 """Command line: argparse -> config -> library call -> store.
 
-Every input error prints one line ``wlps: error: ...`` and exits with code 2.
+Every input error prints one line ``wlps <command>: error: ...`` and exits with code 2, before
+any work or any write; an environment failure (file system, cluster) prints one line and exits
+with 1; an interrupt exits with 130 and says how to resume. ``--debug`` (or ``WLPS_DEBUG=1``)
+shows the traceback instead.
 """
 
 from __future__ import annotations
@@ -78,6 +81,9 @@ def _add_scale_args(p, out_default):
                    help="trials per stored chunk (default 250); results do not depend on it")
     p.add_argument("--resume", action="store_true",
                    help="reuse the valid chunks already in --out (the config must match)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the results in a non-empty --out (without it, or --resume, "
+                        "such a folder is refused)")
     p.add_argument("--n-jobs", type=int, default=1, help="parallel jobs (default 1)")
     p.add_argument("--backend", default="sequential",
                    help="joblib backend: sequential, loky, dask or ray (default sequential)")
@@ -99,17 +105,27 @@ def _task(args):
     )
 
 
+def _check_out(out: Path) -> None:
+    """Refuse an --out that cannot be a folder (a file, or a path under a file) as bad input."""
+    for q in (out, *out.parents):
+        if q.exists():
+            if not q.is_dir():
+                where = "is a file" if q == out else f"is under the file {q}"
+                raise ParameterError(f"out must be a folder; {out} {where}. Pass another --out.")
+            return
+
+
 def _execute(fn, cfg, args, desc):
     """Chunked, resumable, optionally parallel execution of an experiment's trials, with a
     progress bar; returns the per-trial arrays."""
     from .experiments.runner import run_trials
 
-    args.out.mkdir(parents=True, exist_ok=True)
+    _check_out(args.out)
     step, close = _progress(cfg.trials, desc)
     try:
         return run_trials(fn, cfg, cfg.trials, chunk_size=args.chunk_size, out_dir=args.out,
-                          resume=args.resume, n_jobs=args.n_jobs, backend=args.backend,
-                          address=args.address, progress=step)
+                          resume=args.resume, overwrite=args.overwrite, n_jobs=args.n_jobs,
+                          backend=args.backend, address=args.address, progress=step)
     finally:
         close()
 
@@ -119,6 +135,9 @@ def cmd_learn(args) -> int:
     from .plotting import plot_learn
     from .store import manifest, write_json
 
+    check("beta", args.beta, Interval(0.0, 1.0, closed="neither"),
+          "At beta = 0 the optimal gain is 0, on the edge of the stable gains, so wlps learn "
+          "has no optimum to compare with; use e.g. --beta 0.5.")
     cfg = LearnConfig(
         trials=args.trials, iterations=args.iterations, samples=args.samples, beta=args.beta,
         order=args.order, start=args.start, seed=args.seed,
@@ -218,7 +237,8 @@ def sensitivity_markdown(rows, cfg) -> str:
              "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         mode = lambda v: "-" if v is None else str(v)  # noqa: E731
-        lines.append(f"| {r['label']} | {r['ic_k1_share']:.3f} | {mode(r['ic_mode'])} | "
+        label = r["label"].replace("|", "\\|")  # a bare | in a label would split its cell
+        lines.append(f"| {label} | {r['ic_k1_share']:.3f} | {mode(r['ic_mode'])} | "
                      f"{r['ic_diverged_rate']:.3f} | {r['wll_k1_share']:.3f} | {mode(r['wll_mode'])} | "
                      f"{r['wll_diverged_rate']:.3f} | {r['share_samples_with_negative_weights']:.4f} |")
     lines.append("")
@@ -292,6 +312,8 @@ def cmd_bench(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="wlps", description="Weighted Likelihood Policy Search (Ueno et al., NIPS 2012)")
+    p.add_argument("--debug", action="store_true", default=False,
+                   help="show the traceback of an error (also WLPS_DEBUG=1)")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     pl = sub.add_parser("learn", help="Algorithm 1 on the paper's LQG, many trials at once")
@@ -346,21 +368,52 @@ def build_parser() -> argparse.ArgumentParser:
     pb.add_argument("--baseline-trials", type=int, default=100,
                     help="trials of the plain-numpy baseline run in the same process (default 100)")
     pb.set_defaults(func=cmd_bench)
+    for sp in sub.choices.values():  # also after the command; SUPPRESS keeps `wlps --debug cmd`
+        sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                        help="show the traceback of an error (also WLPS_DEBUG=1)")
     return p
+
+
+def _one_line(e: BaseException) -> str:
+    if isinstance(e, OSError) and e.strerror:
+        where = f": {e.filename}" if e.filename else ""
+        return f"{e.strerror}{where}"
+    return " ".join(str(e).split()) or type(e).__name__
 
 
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    debug = args.debug or os.environ.get("WLPS_DEBUG", "") not in ("", "0")
+    name = f"wlps {args.command}"
     try:
-        return args.func(args)
+        code = args.func(args)
+        sys.stdout.flush()  # a closed pipe fails here, not in the interpreter's exit-time flush
+        return code
+    except BrokenPipeError:  # `wlps learn | head -1`: the reader left; say nothing more
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())  # so the exit-time flush does not raise again
+        except (OSError, ValueError):
+            pass
+        return 141  # 128 + SIGPIPE, as a process killed by the signal
     except WlpsError as e:
-        msg = " ".join(str(e).split())
-        print(f"wlps {args.command}: error: {msg}", file=sys.stderr)
+        if debug:
+            raise
+        print(f"{name}: error: {_one_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("wlps: interrupted", file=sys.stderr)
+        if debug:
+            raise
+        hint = (f"; rerun the same command with --resume to reuse the finished chunks in {args.out}"
+                if hasattr(args, "resume") else "")
+        print(f"{name}: interrupted{hint}", file=sys.stderr)
         return 130
+    except OSError as e:  # the file system or a cluster, not the input: exit 1
+        if debug:
+            raise
+        print(f"{name}: error: {_one_line(e)} (--debug shows the traceback)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

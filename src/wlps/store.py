@@ -186,7 +186,21 @@ class ChunkStore:
                 f"--resume found a different run in {self.dir} ({what}); use a new --out or drop --resume."
             )
 
+    def check_start(self, resume: bool, overwrite: bool = False) -> None:
+        """Refuse, without touching the folder, a resume of another run or a new run into a
+        folder that holds results (unless ``overwrite``)."""
+        if self.dir.exists() and not self.dir.is_dir():
+            raise ParameterError(f"out must be a folder; {self.dir} is a file. Pass a new --out.")
+        if resume:
+            self.check_resume()
+        elif not overwrite and self.dir.is_dir() and any(self.dir.iterdir()):
+            raise ParameterError(
+                f"{self.dir} already holds results; pass --resume to continue that run, "
+                f"--overwrite to replace it, or a new --out.")
+
     def start(self, resume: bool) -> None:
+        """Open the folder: keep the chunks (resume) or delete them, and record this run. Call
+        :meth:`check_start` first."""
         self.chunk_dir.mkdir(parents=True, exist_ok=True)
         if resume:
             self.check_resume()

@@ -58,3 +58,13 @@ def test_bad_runner_arguments(kw, match):
 def test_ray_local(reference):
     pytest.importorskip("ray")  # optional extra wlps[ray]; not installed by the test command
     _same(reference, run_trials(figure1_trials, FIG, FIG.trials, chunk_size=6, n_jobs=2, backend="ray"))
+
+
+def test_a_non_empty_folder_is_refused_without_resume_or_overwrite(tmp_path):
+    cfg = Figure1Config(trials=4, iterations=2, samples=40)
+    first = run_trials(figure1_trials, cfg, 4, chunk_size=2, out_dir=tmp_path)
+    before = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
+    with pytest.raises(ParameterError, match="already holds results"):
+        run_trials(figure1_trials, cfg, 4, chunk_size=2, out_dir=tmp_path)
+    assert {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()} == before
+    _same(first, run_trials(figure1_trials, cfg, 4, chunk_size=2, out_dir=tmp_path, overwrite=True))

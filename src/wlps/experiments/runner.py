@@ -34,7 +34,11 @@ def _backend(backend: str, n_jobs: int, address: str | None):
         except ImportError:
             raise ParameterError("backend 'dask' needs dask[distributed]; pip install 'wlps[dask]'.") from None
         if address:
-            client, cluster = Client(address), None
+            try:
+                client, cluster = Client(address, timeout="10s"), None
+            except (OSError, TimeoutError) as e:  # an environment failure: exit 1, not a traceback
+                raise ConnectionError(f"cannot reach the Dask scheduler at {address}: "
+                                      f"{' '.join(str(e).split())}") from e
         else:
             cluster = LocalCluster(n_workers=n_jobs, threads_per_worker=1, processes=True,
                                    dashboard_address=None)
@@ -69,9 +73,32 @@ def _backend(backend: str, n_jobs: int, address: str | None):
             yield
 
 
+def _check_backend(backend: str, address: str | None) -> None:
+    """Refuse a backend whose package is missing or an address that is not one, before any
+    results folder is touched."""
+    if backend == "dask":
+        try:
+            from distributed.comm import parse_address, parse_host_port
+        except ImportError:
+            raise ParameterError("backend 'dask' needs dask[distributed]; pip install 'wlps[dask]'.") from None
+        if address:
+            try:
+                scheme, loc = parse_address(address)
+                if scheme in ("tcp", "tls"):
+                    parse_host_port(loc)
+            except (ValueError, TypeError):
+                raise ParameterError(f"address must be a Dask scheduler address such as "
+                                     f"'tcp://host:8786'; got {address!r}.") from None
+    elif backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise ParameterError("backend 'ray' needs ray; pip install 'wlps[ray]'.") from None
+
+
 def run_trials(fn, config, n_trials: int, *, chunk_size: int = 250, out_dir: Path | None = None,
-               resume: bool = False, n_jobs: int = 1, backend: str = "sequential",
-               address: str | None = None, progress=None) -> dict:
+               resume: bool = False, overwrite: bool = False, n_jobs: int = 1,
+               backend: str = "sequential", address: str | None = None, progress=None) -> dict:
     """Run ``fn(config, range, n_threads=...) -> per-trial arrays`` over all trials.
 
     Parameters
@@ -83,6 +110,10 @@ def run_trials(fn, config, n_trials: int, *, chunk_size: int = 250, out_dir: Pat
         Where completed chunks are stored (``out_dir/chunks``). None keeps them in memory.
     resume : bool
         Reuse the valid chunks already in ``out_dir`` (the config must match).
+    overwrite : bool
+        Replace the run in a non-empty ``out_dir``; without it (or ``resume``) such a folder is
+        refused. Every check, and the connection to a cluster, happens before the folder is
+        touched, so a failed or refused run leaves the previous results intact.
     n_jobs, backend, address
         joblib parallelism. With more than one job, each worker's kernel runs on one thread.
     progress : callable(n_trials_done) or None
@@ -91,7 +122,7 @@ def run_trials(fn, config, n_trials: int, *, chunk_size: int = 250, out_dir: Pat
     -------
     dict of per-trial arrays for trials ``0..n_trials-1``, in order.
     """
-    from ..store import ChunkStore, concat_chunks
+    from ..store import ChunkStore
 
     check("n_trials", n_trials, Interval(1, None, integer=True))
     check("chunk_size", chunk_size, Interval(1, None, integer=True))
@@ -101,11 +132,23 @@ def run_trials(fn, config, n_trials: int, *, chunk_size: int = 250, out_dir: Pat
         raise ParameterError(f"address is only for the dask or ray backends; got backend {backend!r}.")
     if resume and out_dir is None:
         raise ParameterError("resume needs an output folder (--out) holding the earlier chunks.")
+    _check_backend(backend, address)
     cfg_dict = config.to_dict()
     store = None
-    done: dict[int, dict] = {}
     if out_dir is not None:
         store = ChunkStore(out_dir, cfg_dict, n_trials, chunk_size)
+        store.check_start(resume, overwrite)
+    with contextlib.ExitStack() as stack:
+        if backend != "sequential":  # connect (or fail) before the folder is touched
+            stack.enter_context(_backend(backend, n_jobs, address))
+        return _run_chunks(store, fn, config, n_trials, chunk_size, resume, n_jobs, backend, progress)
+
+
+def _run_chunks(store, fn, config, n_trials, chunk_size, resume, n_jobs, backend, progress):
+    from ..store import concat_chunks
+
+    done: dict[int, dict] = {}
+    if store is not None:
         store.start(resume)
         if resume:
             done = store.done()
@@ -116,7 +159,7 @@ def run_trials(fn, config, n_trials: int, *, chunk_size: int = 250, out_dir: Pat
         progress(sum(ranges[i][1] - ranges[i][0] for i in done))
     todo = [i for i in range(len(ranges)) if i not in done]
     threads = 1 if (n_jobs > 1 or backend not in ("sequential",)) else None
-    for i, arrays in _run(todo, fn, config, ranges, threads, backend, n_jobs, address):
+    for i, arrays in _run(todo, fn, config, ranges, threads, backend, n_jobs):
         if store is not None:
             store.write(i, arrays)
         done[i] = arrays
@@ -129,9 +172,10 @@ def run_trials(fn, config, n_trials: int, *, chunk_size: int = 250, out_dir: Pat
     return concat_chunks([done[i] for i in range(len(ranges))])
 
 
-def _run(todo, fn, config, ranges, threads, backend, n_jobs, address):
-    """Yield ``(index, arrays)`` as chunks finish. The sequential backend runs them in this
-    process without joblib (whose import alone costs ~0.1 s of every CLI run)."""
+def _run(todo, fn, config, ranges, threads, backend, n_jobs):
+    """Yield ``(index, arrays)`` as chunks finish, inside the backend :func:`run_trials` entered.
+    The sequential backend runs them in this process without joblib (whose import alone costs
+    ~0.1 s of every CLI run)."""
     if not todo:
         return
     if backend == "sequential":
@@ -140,9 +184,8 @@ def _run(todo, fn, config, ranges, threads, backend, n_jobs, address):
         return
     from joblib import delayed
 
-    with _backend(backend, n_jobs, address):
-        yield from _completed(todo, lambda i: delayed(_indexed)(i, fn, config, *ranges[i], threads),
-                              n_jobs)
+    yield from _completed(todo, lambda i: delayed(_indexed)(i, fn, config, *ranges[i], threads),
+                          n_jobs)
 
 
 def _completed(todo, make_task, n_jobs):
