@@ -274,6 +274,10 @@ class LinearGaussianPolicy:
         """A policy that acts with fixed parameters."""
         p = np.array(params, dtype=float)
         self.split(p)
+        if not np.isfinite(p).all():  # a nan gain would act with nan actions, silently
+            bad = np.flatnonzero(~np.isfinite(p))
+            raise NonFiniteError(f"params must be finite; {bad.size} of {p.size} are nan or inf "
+                                 f"(first at index {bad[0]}).")
         p.setflags(write=False)
         return BoundPolicy(self, p)
 
