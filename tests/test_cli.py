@@ -276,3 +276,29 @@ def test_sensitivity_table_has_eight_cells_in_every_row():
     assert len(table) == 2 + len(rows)
     for ln in table:
         assert len(re.split(r"(?<!\\)\|", ln)) == 8 + 2, ln  # 8 cells between 9 bare bars
+
+
+def _generated_bad_values():
+    """A value outside the declared constraint of every numeric flag of learn and figure1."""
+    from wlps.cli import _floats, _opt_float, _orders, build_parser
+
+    bad = {int: "-1", float: "nan", _opt_float: "nan", _floats: "nan,0", _orders: "0"}
+    special = {"--n-jobs": "0"}  # -1 may come to mean all cores (joblib's convention)
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    for command in ("learn", "figure1"):
+        for action in sub.choices[command]._actions:
+            if action.option_strings and action.type in bad:
+                flag = action.option_strings[0]
+                yield pytest.param(command, flag, special.get(flag, bad[action.type]), action.dest,
+                                   id=f"{command}{flag}")
+
+
+@pytest.mark.parametrize("command, flag, value, dest", list(_generated_bad_values()))
+def test_every_numeric_flag_is_refused_out_of_range_before_any_write(command, flag, value, dest,
+                                                                     tmp_path, capsys):
+    code, _, err = run([command, "--trials", "2", "--iterations", "2", "--samples", "30",
+                        flag, value, "--out", str(tmp_path / "new")], capsys)
+    lines = err.strip().splitlines()
+    assert (code, len(lines)) == (2, 1), err
+    assert dest.split("_")[0] in lines[0] or flag in lines[0], lines[0]
+    assert not (tmp_path / "new").exists()

@@ -9,6 +9,7 @@ shows the traceback instead.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import time
@@ -34,8 +35,10 @@ def _floats(text: str) -> tuple:
     try:
         vals = tuple(float(v) for v in text.split(","))
     except ValueError:
+        vals = ()
+    if not vals or not all(map(math.isfinite, vals)):  # a nan start failed inside the first trial
         raise argparse.ArgumentTypeError(
-            f"expected comma-separated numbers such as '0,-0.5'; got {text!r}") from None
+            f"expected comma-separated finite numbers such as '0,-0.5'; got {text!r}")
     return vals
 
 
@@ -135,14 +138,15 @@ def cmd_learn(args) -> int:
     from .plotting import plot_learn
     from .store import manifest, write_json
 
-    check("beta", args.beta, Interval(0.0, 1.0, closed="neither"),
-          "At beta = 0 the optimal gain is 0, on the edge of the stable gains, so wlps learn "
-          "has no optimum to compare with; use e.g. --beta 0.5.")
     cfg = LearnConfig(
         trials=args.trials, iterations=args.iterations, samples=args.samples, beta=args.beta,
         order=args.order, start=args.start, seed=args.seed,
         negative_weights=args.negative_weights, task=_task(args),
     )
+    if cfg.beta == 0:  # the library allows it; the comparison with the optimum does not
+        check("beta", cfg.beta, Interval(0.0, 1.0, closed="neither"),
+              "At beta = 0 the optimal gain is 0, on the edge of the stable gains, so wlps learn "
+              "has no optimum to compare with; use e.g. --beta 0.5.")
     if len(cfg.start) > cfg.order + 1:
         raise ParameterError(f"start has {len(cfg.start)} coefficients; order {cfg.order} takes at most {cfg.order + 1}.")
     t0 = time.perf_counter()
