@@ -106,3 +106,14 @@ def test_kill_9_then_resume_equals_an_uninterrupted_run(tmp_path):
     b = json.loads((cut / "figure1.json").read_text())
     a.pop("timings"), b.pop("timings")
     assert a == b
+
+
+def test_result_files_get_the_permissions_of_an_ordinary_file(tmp_path):
+    old = os.umask(0o022)
+    try:
+        p = write_json(tmp_path / "r.json", {"a": 1})
+        ordinary = tmp_path / "plain"
+        ordinary.write_text("x")
+    finally:
+        os.umask(old)
+    assert p.stat().st_mode & 0o777 == ordinary.stat().st_mode & 0o777 == 0o644
