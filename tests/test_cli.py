@@ -302,3 +302,17 @@ def test_every_numeric_flag_is_refused_out_of_range_before_any_write(command, fl
     assert (code, len(lines)) == (2, 1), err
     assert dest.split("_")[0] in lines[0] or flag in lines[0], lines[0]
     assert not (tmp_path / "new").exists()
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["bench", "figure1", "--trials", "5"], "--trials"),
+    (["bench", "figure1", "--samples", "5", "--iterations", "3"], "--iterations, --samples"),
+    (["bench", "core", "--seeds", "3"], "--seeds"),
+    (["bench", "learning", "--repeats", "2"], "--repeats"),
+    (["bench", "--out", "x"], "--out"),  # the default target is core
+])
+def test_bench_refuses_the_flags_of_another_target(argv, needle, capsys):
+    code, out, err = run(argv, capsys)
+    lines = err.strip().splitlines()
+    assert (code, len(lines), out) == (2, 1, ""), err
+    assert needle in lines[0] and "does not take" in lines[0]

@@ -284,9 +284,28 @@ def cmd_verify(args) -> int:
     return 0 if saved["passed"] else 1  # a refuted claim is a finding, a wrong library part a failure
 
 
+#: The flags each ``wlps bench`` target takes, with their defaults; another target's flag is refused
+#: rather than silently ignored.
+BENCH_FLAGS = {
+    "core": {"trials": 1000, "iterations": 200, "samples": 200, "baseline_trials": 100},
+    "figure1": {"repeats": 5, "baseline_trials": 100},
+    "learning": {"seeds": 100, "out": None},
+}
+
+
 def cmd_bench(args) -> int:
     from .experiments import bench
 
+    takes = BENCH_FLAGS[args.what]
+    ignored = sorted({k for flags in BENCH_FLAGS.values() for k in flags}
+                     - set(takes) - {k for k in vars(args) if getattr(args, k) is None})
+    if ignored:
+        names = ", ".join("--" + k.replace("_", "-") for k in ignored)
+        raise ParameterError(f"bench {args.what} does not take {names}; it takes "
+                             f"{', '.join('--' + k.replace('_', '-') for k in takes)}.")
+    for k, default in takes.items():
+        if getattr(args, k) is None:
+            setattr(args, k, default)
     if args.what == "core":
         bench.run_core_benchmark(trials=args.trials, iterations=args.iterations, samples=args.samples,
                                  baseline_trials=args.baseline_trials, out=print)
@@ -361,16 +380,17 @@ def build_parser() -> argparse.ArgumentParser:
     pb.add_argument("what", choices=("core", "figure1", "learning"), nargs="?", default="core",
                     help="core: Algorithm 1 at 1000 x 200 x 200; figure1: the default wlps figure1; "
                          "learning: every method against the analytic optimum at 40 000 samples")
-    pb.add_argument("--seeds", type=int, default=100, help="seeds per method for 'learning' (default 100)")
+    pb.add_argument("--seeds", type=int, default=None, help="seeds per method for 'learning' (default 100)")
     pb.add_argument("--out", type=Path, default=None,
                     help="output folder for 'learning' (default results/bench-learning)")
-    pb.add_argument("--trials", type=int, default=1000)
-    pb.add_argument("--iterations", type=int, default=200)
-    pb.add_argument("--samples", type=int, default=200)
-    pb.add_argument("--repeats", type=int, default=5,
+    pb.add_argument("--trials", type=int, default=None, help="trials for 'core' (default 1000)")
+    pb.add_argument("--iterations", type=int, default=None, help="iterations for 'core' (default 200)")
+    pb.add_argument("--samples", type=int, default=None, help="samples per iteration for 'core' (default 200)")
+    pb.add_argument("--repeats", type=int, default=None,
                     help="fresh wlps figure1 processes timed for 'figure1' (median; default 5)")
-    pb.add_argument("--baseline-trials", type=int, default=100,
-                    help="trials of the plain-numpy baseline run in the same process (default 100)")
+    pb.add_argument("--baseline-trials", type=int, default=None,
+                    help="trials of the plain-numpy baseline run in the same process, for 'core' "
+                         "and 'figure1' (default 100)")
     pb.set_defaults(func=cmd_bench)
     for sp in sub.choices.values():  # also after the command; SUPPRESS keeps `wlps --debug cmd`
         sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
