@@ -316,3 +316,20 @@ def test_bench_refuses_the_flags_of_another_target(argv, needle, capsys):
     lines = err.strip().splitlines()
     assert (code, len(lines), out) == (2, 1, ""), err
     assert needle in lines[0] and "does not take" in lines[0]
+
+
+def test_progress_off_a_terminal_is_a_line_every_interval(capsys):
+    from wlps.cli import _progress
+
+    now = [0.0]
+    step, close = _progress(10, "wlps figure1", every_s=30.0, clock=lambda: now[0])
+    step(2)
+    now[0] = 29.0
+    step(2)  # nothing yet: a short run stays quiet
+    assert capsys.readouterr().err == ""
+    now[0] = 31.0
+    step(3)
+    now[0] = 40.0
+    step(3)
+    close()
+    assert capsys.readouterr().err.splitlines() == ["wlps figure1: 7/10 done (70 %) after 31 s"]

@@ -51,12 +51,27 @@ def _opt_float(text: str):
         raise argparse.ArgumentTypeError(f"expected a number or 'none'; got {text!r}") from None
 
 
-def _progress(total: int, desc: str):
-    """A tqdm bar on a terminal, nothing otherwise; returns (callback, close)."""
-    from tqdm import tqdm
+def _progress(total: int, desc: str, *, every_s: float = 30.0, clock=time.monotonic):
+    """A tqdm bar on a terminal; elsewhere (CI logs, a file) one line every ``every_s`` seconds,
+    so a short run prints nothing and a long one is never silent for minutes. Returns
+    (callback, close)."""
+    if sys.stderr.isatty():
+        from tqdm import tqdm
 
-    bar = tqdm(total=total, desc=desc, unit="trial", disable=not sys.stderr.isatty(), leave=False)
-    return bar.update, bar.close
+        bar = tqdm(total=total, desc=desc, unit="trial", leave=False)
+        return bar.update, bar.close
+    t0 = clock()
+    state = {"done": 0, "last": t0}
+
+    def update(n=1):
+        state["done"] += n
+        now = clock()
+        if now - state["last"] >= every_s:
+            state["last"] = now
+            print(f"{desc}: {state['done']}/{total} done ({100 * state['done'] / total:.0f} %) "
+                  f"after {now - t0:.0f} s", file=sys.stderr, flush=True)
+
+    return update, lambda: None
 
 
 def _add_task_args(p, *, reset_default, offset_default):
