@@ -117,3 +117,63 @@ def test_result_files_get_the_permissions_of_an_ordinary_file(tmp_path):
     finally:
         os.umask(old)
     assert p.stat().st_mode & 0o777 == ordinary.stat().st_mode & 0o777 == 0o644
+
+
+def _tamper(path, change, *, fix_sha):
+    """Rewrite chunk ``path`` with ``change(arrays)`` applied (valid zip CRCs, the same config
+    hash and range); with ``fix_sha`` also record the new SHA-256 in chunks.json, as a careful
+    editor would."""
+    import hashlib
+    import io
+
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **change(arrays))  # deflated, so an oversized member stays a small file
+    path.write_bytes(buf.getvalue())
+    if fix_sha:
+        m = json.loads((path.parent.parent / "chunks.json").read_text())
+        entry = next(c for c in m["chunks"] if c["file"] == path.name)
+        entry["sha256"] = hashlib.sha256(buf.getvalue()).hexdigest()
+        (path.parent.parent / "chunks.json").write_text(json.dumps(m))
+
+
+def _edit_values(a):
+    a = dict(a)
+    a["sel_ic"] = np.where(a["sel_ic"] == 1, 3, a["sel_ic"])  # counts moved from k=1 to k=3
+    return a
+
+
+def _drop_array(a):
+    return {k: v for k, v in a.items() if k != "sel_ic"}
+
+
+def _wrong_shape(a):
+    return dict(a, sel_ic=a["sel_ic"][..., :1])
+
+
+def _oversized(a):
+    return dict(a, sel_ic=np.zeros((a["sel_ic"].shape[0], 2_000_000), a["sel_ic"].dtype))
+
+
+CHUNK_CFG = Figure1Config(trials=8, iterations=3, samples=40)
+
+
+@pytest.mark.parametrize("change, fix_sha, why", [
+    (_edit_values, False, "SHA-256"),
+    (_drop_array, False, "SHA-256"),
+    (_drop_array, True, "its arrays are"),
+    (_wrong_shape, True, "'sel_ic' is"),
+    (_oversized, True, "more than its shape allows"),
+])
+def test_a_tampered_chunk_is_redone_and_reported(change, fix_sha, why, tmp_path):
+    ref = run_trials(figure1_trials, CHUNK_CFG, 8, chunk_size=4, out_dir=tmp_path)
+    _tamper(tmp_path / "chunks" / "chunk-00001.npz", change, fix_sha=fix_sha)
+    store = ChunkStore(tmp_path, CHUNK_CFG.to_dict(), 8, 4)
+    assert set(store.done()) == {0}
+    assert why in store.rejected[1]
+    reports = []
+    _same(ref, run_trials(figure1_trials, CHUNK_CFG, 8, chunk_size=4, out_dir=tmp_path, resume=True,
+                          report=reports.append))
+    assert reports == [f"resumed 1 chunk, redid 1: chunk 1: {store.rejected[1]}"]
+    assert set(ChunkStore(tmp_path, CHUNK_CFG.to_dict(), 8, 4).done()) == {0, 1}

@@ -143,7 +143,8 @@ def _execute(fn, cfg, args, desc):
     try:
         return run_trials(fn, cfg, cfg.trials, chunk_size=args.chunk_size, out_dir=args.out,
                           resume=args.resume, overwrite=args.overwrite, n_jobs=args.n_jobs,
-                          backend=args.backend, address=args.address, progress=step)
+                          backend=args.backend, address=args.address, progress=step,
+                          report=lambda line: print(f"{desc}: {line}", file=sys.stderr))
     finally:
         close()
 

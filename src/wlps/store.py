@@ -168,6 +168,9 @@ class ChunkStore:
         self.n_trials = n_trials
         self.chunk_size = chunk_size
         self.chunk_dir = self.dir / "chunks"
+        self._sha: dict[int, str] = {}  # SHA-256 of each chunk file this run wrote or accepted
+        self.schema: dict | None = None  # name -> [dtype, per-trial shape] of the arrays
+        self.rejected: dict[int, str] = {}  # chunk index -> why it was not reused
 
     def ranges(self) -> list[tuple[int, int]]:
         return [(lo, min(lo + self.chunk_size, self.n_trials)) for lo in range(0, self.n_trials, self.chunk_size)]
@@ -218,34 +221,70 @@ class ChunkStore:
         write_json(self.dir / "run.json", {"config": self.config, "config_hash": self.hash,
                                            "n_trials": self.n_trials, "chunk_size": self.chunk_size})
 
-    def load(self, i: int):
-        """The arrays of chunk i, or None if absent, partial, corrupted or of another run."""
+    def _recorded(self) -> tuple[dict[int, str], dict | None]:
+        """The SHA-256 of each chunk and the array schema that chunks.json of this run records."""
+        try:
+            m = read_json(self.dir / "chunks.json")
+            if m.get("config_hash") != self.hash or m.get("chunk_size") != self.chunk_size:
+                return {}, None
+            return {int(c["index"]): str(c["sha256"]) for c in m.get("chunks", [])
+                    if c.get("sha256")}, m.get("schema")
+        except (OSError, ValueError, TypeError, KeyError, AttributeError):
+            return {}, None
+
+    def load(self, i: int, recorded=None):
+        """The arrays of chunk i, or None if absent, edited, partial, corrupted, of another run
+        or of another schema (the reason is kept in ``rejected[i]``)."""
+        self.rejected.pop(i, None)
         p = self.path(i)
         if not p.exists():
             return None
+        sha, schema = recorded if recorded is not None else self._recorded()
         lo, hi = self.ranges()[i]
+
+        def reject(why):
+            self.rejected[i] = why
+            return None
+
         try:
-            with zipfile.ZipFile(p) as zf:
+            raw = p.read_bytes()
+        except OSError as e:
+            return reject(f"unreadable ({e.strerror})")
+        digest = hashlib.sha256(raw).hexdigest()
+        if i not in sha:  # killed between the chunk and the map, or written by an older wlps
+            return reject("chunks.json records no SHA-256 for it")
+        if sha[i] != digest:  # an edit, even one that keeps the zip CRCs valid
+            return reject("its SHA-256 is not the one recorded in chunks.json")
+        try:
+            with zipfile.ZipFile(io.BytesIO(raw)) as zf:
+                if schema is not None and (why := _oversized(zf, schema, hi - lo)):
+                    return reject(why)  # checked before anything is decompressed
                 if zf.testzip() is not None:  # reads every member and checks its CRC-32
-                    return None
-            with np.load(p, allow_pickle=False) as z:
+                    return reject("a member fails its CRC-32")
+            with np.load(io.BytesIO(raw), allow_pickle=False) as z:
                 data = {k: z[k] for k in z.files}
-        except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError):
-            return None
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as e:
+            return reject(f"unreadable ({type(e).__name__})")
         if str(data.pop("__config_hash__", "")) != self.hash:
-            return None
+            return reject("of another config")
         rng = data.pop("__range__", None)
         if rng is None or tuple(int(v) for v in rng) != (lo, hi):
-            return None
+            return reject("of another trial range")
         t = data.get("trial")
         if t is None or not np.array_equal(t, np.arange(lo, hi)):
-            return None
+            return reject("its trial indices do not match")
+        if schema is not None and (why := _schema_mismatch(data, schema, hi - lo)):
+            return reject(why)
+        self._sha[i] = digest
+        if self.schema is None:
+            self.schema = schema
         return data
 
     def done(self) -> dict[int, dict]:
+        recorded = self._recorded()
         out = {}
         for i in range(len(self.ranges())):
-            d = self.load(i)
+            d = self.load(i, recorded)
             if d is not None:
                 out[i] = d
         return out
@@ -254,15 +293,48 @@ class ChunkStore:
         lo, hi = self.ranges()[i]
         buf = io.BytesIO()
         np.savez(buf, __config_hash__=np.array(self.hash), __range__=np.array([lo, hi]), **arrays)
-        _atomic_write_bytes(self.path(i), buf.getvalue())
+        raw = buf.getvalue()
+        _atomic_write_bytes(self.path(i), raw)
+        self._sha[i] = hashlib.sha256(raw).hexdigest()
+        if self.schema is None:
+            self.schema = {k: [np.asarray(v).dtype.str, list(np.shape(v)[1:])] for k, v in arrays.items()}
 
     def write_chunk_map(self, done: set, extra=None) -> None:
         m = {"config_hash": self.hash, "n_trials": self.n_trials, "chunk_size": self.chunk_size,
-             "chunks": [{"index": i, "trials": list(r), "file": self.path(i).name, "done": i in done}
+             "schema": self.schema,
+             "chunks": [{"index": i, "trials": list(r), "file": self.path(i).name, "done": i in done,
+                         "sha256": self._sha.get(i) if i in done else None}
                         for i, r in enumerate(self.ranges())]}
         if extra:
             m.update(extra)
         write_json(self.dir / "chunks.json", m)
+
+
+def _oversized(zf, schema: dict, n: int) -> str | None:
+    """Why a member would decompress to more than its array can hold, or None."""
+    for info in zf.infolist():
+        name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+        if name in ("__config_hash__", "__range__"):
+            limit = 1024
+        elif name in schema:
+            dtype, shape = schema[name]
+            limit = n * int(np.prod(shape, dtype=np.int64)) * np.dtype(dtype).itemsize
+        else:
+            return f"an unexpected member {info.filename!r}"
+        if info.file_size > limit + 1024:  # + the .npy header
+            return f"member {name!r} holds {info.file_size} bytes, more than its shape allows"
+    return None
+
+
+def _schema_mismatch(data: dict, schema: dict, n: int) -> str | None:
+    """Why the arrays of a chunk differ from the recorded names, dtypes and shapes, or None."""
+    if set(data) != set(schema):
+        return f"its arrays are {sorted(data)}, not {sorted(schema)}"
+    for k, (dtype, shape) in schema.items():
+        v = data[k]
+        if v.dtype.str != dtype or list(v.shape) != [n, *shape]:
+            return f"{k!r} is {v.dtype.str} {list(v.shape)}, not {dtype} {[n, *shape]}"
+    return None
 
 
 def _diff(a: dict, b: dict, prefix="") -> list[str]:

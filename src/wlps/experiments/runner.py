@@ -98,7 +98,8 @@ def _check_backend(backend: str, address: str | None) -> None:
 
 def run_trials(fn, config, n_trials: int, *, chunk_size: int = 250, out_dir: Path | None = None,
                resume: bool = False, overwrite: bool = False, n_jobs: int = 1,
-               backend: str = "sequential", address: str | None = None, progress=None) -> dict:
+               backend: str = "sequential", address: str | None = None, progress=None,
+               report=None) -> dict:
     """Run ``fn(config, range, n_threads=...) -> per-trial arrays`` over all trials.
 
     Parameters
@@ -117,6 +118,8 @@ def run_trials(fn, config, n_trials: int, *, chunk_size: int = 250, out_dir: Pat
     n_jobs, backend, address
         joblib parallelism. With more than one job, each worker's kernel runs on one thread.
     progress : callable(n_trials_done) or None
+    report : callable(str) or None
+        Gets one line on resume: ``"resumed 3 chunks, redid 1: chunk 2: <why>"``.
 
     Returns
     -------
@@ -141,10 +144,11 @@ def run_trials(fn, config, n_trials: int, *, chunk_size: int = 250, out_dir: Pat
     with contextlib.ExitStack() as stack:
         if backend != "sequential":  # connect (or fail) before the folder is touched
             stack.enter_context(_backend(backend, n_jobs, address))
-        return _run_chunks(store, fn, config, n_trials, chunk_size, resume, n_jobs, backend, progress)
+        return _run_chunks(store, fn, config, n_trials, chunk_size, resume, n_jobs, backend, progress,
+                           report)
 
 
-def _run_chunks(store, fn, config, n_trials, chunk_size, resume, n_jobs, backend, progress):
+def _run_chunks(store, fn, config, n_trials, chunk_size, resume, n_jobs, backend, progress, report):
     from ..store import concat_chunks
 
     done: dict[int, dict] = {}
@@ -152,6 +156,8 @@ def _run_chunks(store, fn, config, n_trials, chunk_size, resume, n_jobs, backend
         store.start(resume)
         if resume:
             done = store.done()
+            if report is not None:
+                report(_resume_line(len(done), store.rejected))
         ranges = store.ranges()
     else:
         ranges = [(lo, min(lo + chunk_size, n_trials)) for lo in range(0, n_trials, chunk_size)]
@@ -170,6 +176,15 @@ def _run_chunks(store, fn, config, n_trials, chunk_size, resume, n_jobs, backend
     if store is not None and not todo:
         store.write_chunk_map(set(done))
     return concat_chunks([done[i] for i in range(len(ranges))])
+
+
+def _resume_line(n_done: int, rejected: dict) -> str:
+    line = f"resumed {n_done} chunk{'' if n_done == 1 else 's'}"
+    if rejected:
+        first = min(rejected)
+        more = f" (and {len(rejected) - 1} more)" if len(rejected) > 1 else ""
+        line += f", redid {len(rejected)}: chunk {first}: {rejected[first]}{more}"
+    return line
 
 
 def _run(todo, fn, config, ranges, threads, backend, n_jobs):
