@@ -102,7 +102,8 @@ def _add_scale_args(p, out_default):
     p.add_argument("--overwrite", action="store_true",
                    help="replace the results in a non-empty --out (without it, or --resume, "
                         "such a folder is refused)")
-    p.add_argument("--n-jobs", type=int, default=1, help="parallel jobs (default 1)")
+    p.add_argument("--n-jobs", type=int, default=1,
+                   help="parallel jobs; -1 = all cores; at most one per core (default 1)")
     p.add_argument("--backend", default="sequential",
                    help="joblib backend: sequential, loky, dask or ray (default sequential)")
     p.add_argument("--address", default=None,

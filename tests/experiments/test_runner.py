@@ -68,3 +68,15 @@ def test_a_non_empty_folder_is_refused_without_resume_or_overwrite(tmp_path):
         run_trials(figure1_trials, cfg, 4, chunk_size=2, out_dir=tmp_path)
     assert {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()} == before
     _same(first, run_trials(figure1_trials, cfg, 4, chunk_size=2, out_dir=tmp_path, overwrite=True))
+
+
+def test_n_jobs_minus_one_is_all_cores_and_too_many_jobs_are_capped(reference):
+    import os
+
+    notes = []
+    _same(reference, run_trials(figure1_trials, FIG, FIG.trials, chunk_size=8, n_jobs=1000,
+                                backend="loky", report=notes.append))
+    cores = os.cpu_count()
+    assert notes == [f"n_jobs 1000 is more than the {cores} cores; using {cores}"] if cores <= 4 else \
+        notes == ["n_jobs 1000 is more than the 4 chunks; using 4"]
+    _same(reference, run_trials(figure1_trials, FIG, FIG.trials, chunk_size=8, n_jobs=-1, backend="loky"))

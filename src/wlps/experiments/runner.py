@@ -10,6 +10,7 @@ sizes. Backends are joblib's: ``sequential``, ``loky`` (local processes), ``dask
 from __future__ import annotations
 
 import contextlib
+import os
 from pathlib import Path
 
 from .._validation import Interval, OneOf, ParameterError, check
@@ -116,7 +117,9 @@ def run_trials(fn, config, n_trials: int, *, chunk_size: int = 250, out_dir: Pat
         refused. Every check, and the connection to a cluster, happens before the folder is
         touched, so a failed or refused run leaves the previous results intact.
     n_jobs, backend, address
-        joblib parallelism. With more than one job, each worker's kernel runs on one thread.
+        joblib parallelism; ``n_jobs=-1`` means all cores. A local backend gets at most one job
+        per core and per chunk (more is capped, with a line to ``report``). With more than one
+        job, each worker's kernel runs on one thread.
     progress : callable(n_trials_done) or None
     report : callable(str) or None
         Gets one line on resume: ``"resumed 3 chunks, redid 1: chunk 2: <why>"``.
@@ -129,13 +132,15 @@ def run_trials(fn, config, n_trials: int, *, chunk_size: int = 250, out_dir: Pat
 
     check("n_trials", n_trials, Interval(1, None, integer=True))
     check("chunk_size", chunk_size, Interval(1, None, integer=True))
-    check("n_jobs", n_jobs, Interval(1, None, integer=True))
+    if n_jobs != -1 and not Interval(1, None, integer=True).accepts(n_jobs):
+        raise ParameterError(f"n_jobs must be -1 (all cores) or an integer >= 1; got {n_jobs!r}.")
     check("backend", backend, OneOf(BACKENDS))
     if address and backend not in ("dask", "ray"):
         raise ParameterError(f"address is only for the dask or ray backends; got backend {backend!r}.")
     if resume and out_dir is None:
         raise ParameterError("resume needs an output folder (--out) holding the earlier chunks.")
     _check_backend(backend, address)
+    n_jobs = _bounded_jobs(n_jobs, backend, address, -(-n_trials // chunk_size), report)
     cfg_dict = config.to_dict()
     store = None
     if out_dir is not None:
@@ -146,6 +151,21 @@ def run_trials(fn, config, n_trials: int, *, chunk_size: int = 250, out_dir: Pat
             stack.enter_context(_backend(backend, n_jobs, address))
         return _run_chunks(store, fn, config, n_trials, chunk_size, resume, n_jobs, backend, progress,
                            report)
+
+
+def _bounded_jobs(n_jobs: int, backend: str, address, n_chunks: int, report) -> int:
+    """-1 -> all cores; a local backend gets at most one worker per core and per chunk (1000 jobs
+    on 2 cores forked ~180 workers that never finished)."""
+    cores = os.cpu_count() or 1
+    if n_jobs == -1:
+        n_jobs = cores
+    if address:  # a remote cluster: its cores are not ours to count
+        return min(n_jobs, n_chunks)
+    bounded = max(1, min(n_jobs, cores, n_chunks))
+    if bounded < n_jobs and report is not None and backend != "sequential":
+        why = f"the {cores} cores" if bounded == cores else f"the {n_chunks} chunks"
+        report(f"n_jobs {n_jobs} is more than {why}; using {bounded}")
+    return bounded
 
 
 def _run_chunks(store, fn, config, n_trials, chunk_size, resume, n_jobs, backend, progress, report):
