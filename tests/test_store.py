@@ -177,3 +177,20 @@ def test_a_tampered_chunk_is_redone_and_reported(change, fix_sha, why, tmp_path)
                           report=reports.append))
     assert reports == [f"resumed 1 chunk, redid 1: chunk 1: {store.rejected[1]}"]
     assert set(ChunkStore(tmp_path, CHUNK_CFG.to_dict(), 8, 4).done()) == {0, 1}
+
+
+def test_git_commit_comes_from_the_install_record_not_the_surrounding_repo(tmp_path):
+    from pathlib import Path
+
+    from wlps.store import _git_commit
+
+    repo = Path(__file__).resolve().parent.parent
+    assert _git_commit({"url": "https://x/y.git", "vcs_info": {"vcs": "git", "commit_id": "abc123"}}) == "abc123"
+    # a wheel, or a plain directory install, has no checkout to ask, wherever it was unpacked
+    assert _git_commit({"url": "file:///somewhere/wlps.whl", "archive_info": {}}) is None
+    assert _git_commit({"url": "file:///not/editable", "dir_info": {}}) is None
+    editable = {"url": repo.as_uri(), "dir_info": {"editable": True}}
+    assert _git_commit(editable, source=tmp_path / "wlps" / "store.py") is None  # not that checkout's file
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True, text=True)
+    if head.returncode == 0:
+        assert _git_commit(editable, source=repo / "src" / "wlps" / "store.py") == head.stdout.strip()

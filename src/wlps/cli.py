@@ -172,7 +172,8 @@ def cmd_learn(args) -> int:
     plot_learn(data, args.out / "learn.png")
     wall = time.perf_counter() - t0
     write_json(args.out / "manifest.json",
-               manifest(command="learn", config=cfg.to_dict(), seed=cfg.seed, wall_time_s=wall))
+               manifest(command="learn", config=cfg.to_dict(), seed=cfg.seed, wall_time_s=wall,
+                        extra={"backend": args.backend, "n_jobs": args.n_jobs}))
     s = data["summary"]["theta1"]
     print(f"wlps learn: {cfg.trials} trials x {cfg.iterations} x {cfg.samples} in {wall:.1f} s "
           f"({data['timings']['env_steps_per_s'] / 1e6:.1f} M env steps/s)")
@@ -239,7 +240,7 @@ def cmd_figure1(args) -> int:
     wall = time.perf_counter() - t0
     write_json(args.out / "manifest.json",
                manifest(command="figure1", config=cfg.to_dict(), seed=cfg.seed, wall_time_s=wall,
-                        extra={"files": files}))
+                        extra={"files": files, "backend": args.backend, "n_jobs": args.n_jobs}))
     for arm in ("ic", "wll"):
         a = data["arms"][arm]
         print(f"  {arm:>3s}: counts {a['counts']}, diverged {a['diverged']}, mode k={a['mode']}, "

@@ -88,11 +88,35 @@ def read_json(path):
         return json.loads(f.read())
 
 
-def _git_commit() -> str | None:
+def _git_commit(direct_url: dict | None = None, source: Path | None = None) -> str | None:
+    """The commit wlps was installed from, per its PEP 610 ``direct_url.json``: the recorded
+    ``vcs_info.commit_id`` of a VCS install, or the HEAD of the local checkout of an editable
+    install that this very file lies in. Never the commit of whatever repository an installed
+    copy happens to sit in."""
+    if direct_url is None:
+        try:
+            from importlib.metadata import PackageNotFoundError, distribution
+
+            direct_url = json.loads(distribution("wlps").read_text("direct_url.json") or "null")
+        except (PackageNotFoundError, ValueError, OSError):
+            return None
+    if not isinstance(direct_url, dict):
+        return None
+    vcs = direct_url.get("vcs_info")
+    if isinstance(vcs, dict) and vcs.get("commit_id"):
+        return str(vcs["commit_id"])
+    url = str(direct_url.get("url", ""))
+    if not (direct_url.get("dir_info") or {}).get("editable") or not url.startswith("file://"):
+        return None  # a wheel or sdist: no checkout to ask
+    from urllib.parse import unquote, urlparse
+
+    checkout = Path(unquote(urlparse(url).path)).resolve()
+    source = (source or Path(__file__)).resolve()
+    if checkout not in source.parents:
+        return None
     try:
-        here = Path(__file__).resolve().parent
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True,
-                             timeout=5)
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=checkout, capture_output=True,
+                             text=True, timeout=5)
         return out.stdout.strip() or None if out.returncode == 0 else None
     except (OSError, subprocess.SubprocessError):
         return None
