@@ -281,3 +281,8 @@ def test_shape_errors():
         model.initial_params(np.zeros(3))
     with pytest.raises(ShapeError):
         LinearGaussianPolicy(Polynomial(order=1, d_x=2)).log_prob(np.zeros(2), np.zeros((3, 3)), np.zeros(3))
+
+
+def test_bind_refuses_non_finite_params():
+    with pytest.raises(ParameterError, match="finite"):
+        LinearGaussianPolicy(Polynomial(1)).bind([0.0, np.nan])

@@ -96,3 +96,13 @@ def test_select_model_table_and_errors():
         select_model([], X, U, np.ones(100))
     with pytest.raises(ParameterError, match="weights must be one of"):
         criterion_from_llf("ic", 1.0, 2, 10, 10.0, weights="scaled")
+
+
+def test_select_model_names_must_match_the_models():
+    from wlps import LinearGaussianPolicy, Polynomial, select_model
+    from wlps._validation import ParameterError
+
+    X = np.linspace(-1, 1, 50)
+    with pytest.raises(ParameterError, match="one entry per model"):
+        select_model([LinearGaussianPolicy(Polynomial(k)) for k in (1, 2)], X, -0.5 * X, np.ones(50),
+                     names=["only one"])
