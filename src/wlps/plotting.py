@@ -101,8 +101,11 @@ def plot_figure1(data: dict, path) -> None:
     ax.set_ylabel("trials")
     cfg = data["config"]
     t = cfg["task"]
+    learner = cfg.get("learner", "paper")
+    rule = "" if learner == "paper" and cfg.get("select_every", 1) == 1 else (
+        f"; {learner} learner, criterion over {cfg.get('select_every', 1)} batches")
     ax.set_title(
-        f"Selected polynomial order after {cfg['iterations']} iterations ({cfg['trials']} trials)\n"
+        f"Selected polynomial order after {cfg['iterations']} iterations ({cfg['trials']} trials){rule}\n"
         f"reading ({cfg['reading']}), {cfg['weights']} weights, c={t['reward_offset']:g}, "
         f"|x|<={t['reset_bound']}, |u|<={t['action_bound']}, beta={cfg['beta']}, n={cfg['samples']}",
         fontsize=9)
