@@ -84,8 +84,9 @@ def _add_task_args(p, *, reset_default, offset_default):
                    help="x_1 ~ N(MEAN, SD^2) (default 0,1)")
     p.add_argument("--no-carry-over", action="store_true",
                    help="restart every iteration from x_1 instead of continuing the chain")
-    p.add_argument("--negative-weights", default="allow", choices=("allow", "stop"),
-                   help="a sample with Q_i < 0: solve eq. 7 while concave (allow) or stop the trial")
+    p.add_argument("--negative-weights", default="allow", choices=("allow", "solve", "stop"),
+                   help="a sample with Q_i < 0: solve eq. 7 while concave (allow), whenever it has a "
+                        "root (solve), or stop the trial")
 
 
 def _add_scale_args(p, out_default):
@@ -346,6 +347,12 @@ def cmd_bench(args) -> int:
         for name, m in data["methods"].items():
             print(f"{name:>12s} {m['frac_within_1pct']:10.2f} {m['abs_gain_error_median']:13.4f} "
                   f"{m['median_excess_cost']:11.3g} {m['theta1_median']:10.4f} {m['steps_per_s']:9.3g}")
+        from .search.baselines.registry import METHODS
+
+        for name in METHODS:
+            if bl.missing_dependency(name):
+                print(f"  {name} left out: it needs the {bl.missing_dependency(name)!r} package "
+                      f"(pip install 'wlps[{bl.missing_dependency(name)}]')")
         print(f"wlps bench learning: {args.seeds} seeds in {time.perf_counter() - t0:.1f} s; wrote "
               f"learning.json, learning.md, learning.png to {out}")
     return 0

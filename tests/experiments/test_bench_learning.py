@@ -93,3 +93,16 @@ def test_diverging_trials_are_frozen_and_flagged():
     out = bl.run_batched(spec.make(start, None, 3), bl.LQGTask(), [0, 1], n_iter=3)
     assert list(out["stopped"]) == [False, True]
     assert np.all(np.isfinite(out["path"]))
+
+
+def test_a_method_whose_package_is_missing_is_named(monkeypatch):
+    import dataclasses
+
+    from wlps.experiments import bench_learning as bl
+    from wlps.search.baselines import registry
+
+    assert bl.missing_dependency("wlps") is None
+    fake = dataclasses.replace(registry.METHODS["cmaes"], requires="no_such_package_xyz")
+    monkeypatch.setitem(registry.METHODS, "cmaes", fake)
+    assert bl.missing_dependency("cmaes") == "no_such_package_xyz"
+    assert "cmaes" not in bl.default_methods()

@@ -161,3 +161,16 @@ def test_cli_learner_flag_records_the_rule(tmp_path, capsys):
     assert main(["figure1", "--select-every", "0", "--trials", "2", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "select_every" in err[0]
+
+
+def test_cli_accepts_the_documented_negative_weights_policies(tmp_path):
+    """docs/figure1.md documents allow|solve|stop; the CLI takes all three."""
+    import json
+
+    from wlps.cli import main
+
+    for policy in ("allow", "solve", "stop"):
+        out = tmp_path / policy
+        assert main(["figure1", "--negative-weights", policy, "--reward-offset", "5", "--trials", "2",
+                     "--iterations", "5", "--out", str(out)]) == 0
+        assert json.loads((out / "figure1.json").read_text())["config"]["negative_weights"] == policy

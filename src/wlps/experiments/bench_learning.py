@@ -99,11 +99,17 @@ def default_methods(*, beta: float = 0.99, episode_length: int = 20, n: int = 20
     model = LinearGaussianPolicy(Polynomial(order=PROTOCOL["order"]), variance=variance)
     out = {}
     for name, m in METHODS.items():
-        if m.requires is not None and importlib.util.find_spec(m.requires) is None:
+        if missing_dependency(name) is not None:
             continue
         h = {**m.tuned(M, episode_length), **(hyper or {}).get(name, {})}
         out[name] = MethodSpec(name, m.description.format(**h), h, m, model, beta, episode_length)
     return out
+
+
+def missing_dependency(name: str) -> str | None:
+    """The optional package that registered method ``name`` needs and that is not installed."""
+    req = METHODS[name].requires
+    return req if req is not None and importlib.util.find_spec(req) is None else None
 
 
 def _benign_record(n: int):
