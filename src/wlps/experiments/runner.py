@@ -24,6 +24,16 @@ def _task(fn, config, lo, hi, n_threads):
     return fn(config, range(lo, hi), n_threads=n_threads)
 
 
+#: What each cluster backend needs installed: (package, extra).
+_NEEDS = {"dask": ("dask[distributed]", "dask"), "ray": ("ray", "ray")}
+
+
+def _missing(backend: str) -> ParameterError:
+    """The one error for a cluster backend whose package is not installed."""
+    pkg, extra = _NEEDS[backend]
+    return ParameterError(f"backend {backend!r} needs {pkg}; pip install 'wlps[{extra}]'.")
+
+
 @contextlib.contextmanager
 def _backend(backend: str, n_jobs: int, address: str | None):
     """Enter a joblib backend; for dask/ray connect to ``address`` or start a local cluster."""
@@ -33,7 +43,7 @@ def _backend(backend: str, n_jobs: int, address: str | None):
         try:
             from dask.distributed import Client, LocalCluster
         except ImportError:
-            raise ParameterError("backend 'dask' needs dask[distributed]; pip install 'wlps[dask]'.") from None
+            raise _missing("dask") from None
         if address:
             try:
                 client, cluster = Client(address, timeout="10s"), None
@@ -56,7 +66,7 @@ def _backend(backend: str, n_jobs: int, address: str | None):
             import ray
             from ray.util.joblib import register_ray
         except ImportError:
-            raise ParameterError("backend 'ray' needs ray; pip install 'wlps[ray]'.") from None
+            raise _missing("ray") from None
         started = False
         if not ray.is_initialized():
             ray.init(address=address or None, num_cpus=None if address else n_jobs,
@@ -81,7 +91,7 @@ def _check_backend(backend: str, address: str | None) -> None:
         try:
             from distributed.comm import parse_address, parse_host_port
         except ImportError:
-            raise ParameterError("backend 'dask' needs dask[distributed]; pip install 'wlps[dask]'.") from None
+            raise _missing("dask") from None
         if address:
             try:
                 scheme, loc = parse_address(address)
@@ -94,7 +104,7 @@ def _check_backend(backend: str, address: str | None) -> None:
         try:
             import ray  # noqa: F401
         except ImportError:
-            raise ParameterError("backend 'ray' needs ray; pip install 'wlps[ray]'.") from None
+            raise _missing("ray") from None
 
 
 def run_trials(fn, config, n_trials: int, *, chunk_size: int = 250, out_dir: Path | None = None,
