@@ -2,9 +2,12 @@
 
 import gymnasium as gym
 import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode
 
 from wlps import Identity, LinearGaussianPolicy
-from wlps.rollout import rollout
+from wlps._validation import ParameterError, ParameterTypeError
+from wlps.rollout import VectorEnvSampler, make_vector_env, rollout
 from wlps.search.wlps import WLPS
 
 
@@ -65,3 +68,189 @@ def test_baselines_run_on_a_gymnasium_env_with_any_model():
     assert p.run(quiet).stop_reason == "max_iter"
     env.close()
     env2.close()
+
+
+# ----------------------------------------------------------------------------- vector envs
+
+
+class _Clock(gym.Env):
+    """Episodes of exactly ``length`` steps: the observation is the step within the episode
+    (0 .. length - 1), the reward is that step + 1 (never 0), and the episode ends after
+    ``length`` steps, terminated or (``truncate``) truncated."""
+
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (1,), dtype=np.float64)
+    action_space = gym.spaces.Box(-np.inf, np.inf, (1,), dtype=np.float64)
+
+    def __init__(self, length, truncate=False):
+        self.length, self.truncate = length, truncate
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.k = 0
+        return np.array([0.0]), {}
+
+    def step(self, action):
+        self.k += 1
+        end = self.k == self.length
+        return np.array([float(self.k)]), float(self.k), end and not self.truncate, end and self.truncate, {}
+
+
+def _clocks(mode, lengths=(3, 5), truncate=(False, True)):
+    fns = [lambda L=L, tr=tr: _Clock(L, tr) for L, tr in zip(lengths, truncate)]
+    return gym.vector.SyncVectorEnv(fns, autoreset_mode=mode)
+
+
+def _model(d_x=1):
+    return LinearGaussianPolicy(Identity(d_x=d_x), variance=1.0)
+
+
+@pytest.mark.parametrize("mode", list(AutoresetMode))
+def test_autoreset_steps_never_enter_the_sample(mode):
+    """Sub-env 0 terminates every 3 steps, sub-env 1 is truncated every 5: in every autoreset
+    mode each segment is the clock 0, 1, .., L-1, 0, ... with reward x + 1 (the reset step of
+    NEXT_STEP would show x = L or reward 0), flagged where the episode ends, the segment end
+    truncated; the second call continues the clocks."""
+    envs = _clocks(mode)
+    s = VectorEnvSampler(envs, _model(), 12, np.random.default_rng(0))
+    H = 6
+    for call in range(2):
+        b = s(np.zeros(2))
+        for i, L in enumerate((3, 5)):
+            rows = slice(i * H, (i + 1) * H)
+            x = b.X[rows, 0]
+            start = x[0]
+            np.testing.assert_array_equal(x, (start + np.arange(H)) % L)
+            np.testing.assert_array_equal(b.rewards[rows], x + 1)
+            end = x == L - 1
+            if i == 0:  # terminated episodes, and the segment cut truncated unless it ended there
+                np.testing.assert_array_equal(b.terminated[rows], end)
+                np.testing.assert_array_equal(b.truncated[rows], np.r_[np.zeros(H - 1, bool), not end[-1]])
+            else:  # the env's truncation and the segment cut, never terminated
+                assert not b.terminated[rows].any()
+                np.testing.assert_array_equal(b.truncated[rows], end | (np.arange(H) == H - 1))
+        assert not (b.terminated & b.truncated).any()
+        if call == 0:
+            np.testing.assert_array_equal(b.X[[0, H], 0], [0, 0])
+    # the clocks continue across calls: sub-env 0 (L=3) at 12 transitions, sub-env 1 (L=5) at 12
+    np.testing.assert_array_equal(b.X[[0, H], 0], [0, 1])
+    # every step counted: 2 calls x 6 vector steps x 2 sub-envs, and with NEXT_STEP the reset
+    # steps too: call 1 takes 7 vector steps (sub-env 0 resets once inside its 6 rows, sub-env 1
+    # once), call 2 takes 8 (sub-env 0 starts with the reset of its call-1 end, then resets once)
+    assert s.env_steps == (2 * (7 + 8) if mode == AutoresetMode.NEXT_STEP else 2 * 2 * 6)
+    envs.close()
+
+
+def _pendulum_sampler(seed, n_envs=3, n=240, **kw):
+    envs = make_vector_env("Pendulum-v1", n_envs, max_episode_steps=50)
+    return envs, VectorEnvSampler(envs, _model(3), n, np.random.default_rng(seed), **kw)
+
+
+def test_vector_runs_are_bit_identical_for_a_seed():
+    """Two runs from the same seed: the same batches, bit for bit (sync SAME_STEP Pendulum and
+    CartPole's native NEXT_STEP vector env); another seed differs."""
+    from wlps.features import Identity as Id
+    from wlps.policies import SoftmaxPolicy
+
+    p = np.array([0.0, -1.0, 0.5, -0.2])
+
+    def pendulum(seed):
+        envs, s = _pendulum_sampler(seed)
+        out = [s(p), s(p)]
+        envs.close()
+        return out
+
+    def cartpole(seed):
+        envs = make_vector_env("CartPole-v1", 4)
+        assert envs.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+        m = SoftmaxPolicy(Id(d_x=4), n_actions=2)
+        s = VectorEnvSampler(envs, m, 400, np.random.default_rng(seed))
+        return [s(np.array([0.0, 0.5, 1.0, 2.0, 1.0])) for _ in range(2)]
+
+    for run in (pendulum, cartpole):
+        a, b, c = run(7), run(7), run(8)
+        for x, y in zip(a, b):
+            for f in ("X", "U", "rewards", "terminated", "truncated", "next_state"):
+                np.testing.assert_array_equal(getattr(x, f), getattr(y, f))
+        assert not np.array_equal(a[0].U, c[0].U)
+
+
+def test_each_segment_is_its_sub_envs_own_stream():
+    """Brute force: replaying sub-env i's recorded actions in a fresh single Pendulum-v1 reset
+    with the vector env's seed + i (and, after each episode end, reset from its own generator,
+    as the autoreset does) reproduces its segment's states, rewards and flags exactly."""
+    envs, s = _pendulum_sampler(11, n_envs=3, n=3 * 80)
+    seed = int(np.random.default_rng(11).integers(2**31))  # the sampler's first draw
+    b = s(np.array([0.0, -1.0, 0.5, -0.2]))
+    for i in range(3):
+        env = gym.make("Pendulum-v1", max_episode_steps=50)
+        obs, _ = env.reset(seed=seed + i)
+        rows = range(80 * i, 80 * (i + 1))
+        for j in rows:
+            np.testing.assert_array_equal(b.X[j], obs)
+            obs, r, te, tr, _ = env.step(b.U[j])
+            assert b.rewards[j] == r and b.terminated[j] == te
+            assert b.truncated[j] == (tr or j == rows[-1])
+            if te or tr:
+                obs, _ = env.reset()
+        assert b.truncated[80 * i + 49]  # the time limit inside the segment
+        env.close()
+    envs.close()
+
+
+def test_vector_sample_matches_the_stationary_reward_of_the_lqg():
+    """On 8 endless 1-D LQG chains (wlps.envs.lqr.LQREnv, the paper's task with c = 0) the
+    policy u ~ N(-0.6 x, 0.5) has the stationary mean reward of lqr_truth (after a burn-in
+    call); 4 standard errors from 40 block means of 100 steps."""
+    from wlps.envs import lqr_truth as rt
+    from wlps.envs.lqr import LQREnv
+    from wlps.features import Polynomial
+
+    envs = gym.vector.SyncVectorEnv([LQREnv] * 8, autoreset_mode=AutoresetMode.SAME_STEP)
+    model = LinearGaussianPolicy(Polynomial(order=1), variance=0.5)
+    s = VectorEnvSampler(envs, model, 8 * 500, np.random.default_rng(3))
+    s(np.array([0.0, -0.6]))
+    b = s(np.array([0.0, -0.6]))
+    blocks = b.rewards.reshape(40, 100).mean(axis=1)
+    se = blocks.std(ddof=1) / np.sqrt(40)
+    one = np.eye(1)
+    truth = rt.stationary_reward(one, one, one, one, np.array([[-0.6]]), None, 0.5 * one, 0.25 * one)
+    assert abs(blocks.mean() - truth) < 4 * se, (blocks.mean(), truth, se)
+    other = rt.stationary_reward(one, one, one, one, np.array([[-0.3]]), None, 0.5 * one, 0.25 * one)
+    assert abs(other - truth) > 8 * se  # the band separates policies: the test can fail
+    envs.close()
+
+
+def test_policy_is_evaluated_once_per_vector_step(monkeypatch):
+    calls = []
+    sample = LinearGaussianPolicy.sample
+
+    def counting(self, params, X, rng):
+        calls.append(np.shape(X))
+        return sample(self, params, X, rng)
+
+    monkeypatch.setattr(LinearGaussianPolicy, "sample", counting)
+    envs, s = _pendulum_sampler(0, n_envs=4, n=4 * 30)
+    s(np.zeros(4))
+    assert calls == [(4, 3)] * 30
+    envs.close()
+
+
+def test_mean_action_sampler_acts_with_the_mean():
+    envs, s = _pendulum_sampler(0, n_envs=2, n=40, action_noise=False)
+    p = np.array([0.1, -1.0, 0.5, -0.2])
+    b = s(p)
+    np.testing.assert_allclose(b.U[:, 0], 0.1 + b.X @ p[1:], rtol=1e-13)
+    envs.close()
+
+
+def test_vector_sampler_refuses_bad_input_before_sampling():
+    with pytest.raises(ParameterTypeError, match="^envs must be a gymnasium.vector.VectorEnv.*make_vec"):
+        VectorEnvSampler(gym.make("Pendulum-v1"), _model(3), 10, np.random.default_rng(0))
+    envs = make_vector_env("Pendulum-v1", 3)
+    with pytest.raises(ParameterError, match=r"^n must be a multiple of the 3 sub-environments; got 10\. Use n=9"):
+        VectorEnvSampler(envs, _model(3), 10, np.random.default_rng(0))
+    with pytest.raises(ParameterError, match="mode"):
+        make_vector_env("Pendulum-v1", 2, mode="threads")
+    with pytest.raises(ParameterError, match="no native vector"):
+        make_vector_env("Pendulum-v1", 2, mode="vector_entry_point")
+    envs.close()

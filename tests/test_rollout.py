@@ -331,6 +331,13 @@ def test_every_sampling_path_stops_a_diverging_search_as_diverged():
         "GymEpisodeSampler": GymEpisodeSampler(env, model, 200, 20, rng),
         "rollout": lambda p: rollout(env, model.bind(p), 200, rng)[0],
     }
+    from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+    from wlps.rollout import VectorEnvSampler
+
+    for mode in AutoresetMode:  # the step info, also under SAME_STEP's final_info
+        venv = SyncVectorEnv([lambda: LQGEnv(LQGTask())] * 2, autoreset_mode=mode)
+        samplers[f"VectorEnvSampler {mode.value}"] = VectorEnvSampler(venv, model, 200, rng)
     for name, sampler in samplers.items():
         _, search = _diverging_search()
         res = search.run(sampler)
@@ -397,15 +404,32 @@ _ACT_CASES = {
 }
 
 
+class _SpacesVectorEnv(gym.vector.VectorEnv):
+    """A vector env of two sub-environments with the given single spaces; sampling fails loudly."""
+
+    def __init__(self, observation_space, action_space):
+        self.num_envs = 2
+        self.single_observation_space, self.single_action_space = observation_space, action_space
+
+    def reset(self, *, seed=None, options=None):
+        raise AssertionError("reset called: the space check must come before any sampling")
+
+    def step(self, actions):
+        raise AssertionError("step called: the space check must come before any sampling")
+
+
 def _samplers(env):
-    """Each sampler's entry point on ``env``, with a 1-D Gaussian order-1 policy."""
-    from wlps.rollout import EnvSampler, GymEpisodeSampler
+    """Each sampler's entry point on ``env`` (the vector sampler on a vector env of its spaces),
+    with a 1-D Gaussian order-1 policy."""
+    from wlps.rollout import EnvSampler, GymEpisodeSampler, VectorEnvSampler
 
     model = LinearGaussianPolicy(Polynomial(order=1), variance=0.5)
+    venv = _SpacesVectorEnv(env.observation_space, env.action_space)
     return {
         "rollout": lambda: rollout(env, model.bind(np.zeros(2)), 10, np.random.default_rng(0)),
         "EnvSampler": lambda: EnvSampler(env, model, 10, np.random.default_rng(0)),
         "GymEpisodeSampler": lambda: GymEpisodeSampler(env, model, 10, 5, np.random.default_rng(0)),
+        "VectorEnvSampler": lambda: VectorEnvSampler(venv, model, 10, np.random.default_rng(0)),
     }
 
 

@@ -16,6 +16,10 @@ the search stops with reason "diverged" and is never updated on a diverged sampl
 - :func:`lqg_episodes`, :class:`LQGEpisodeSampler`, :class:`GymEpisodeSampler`: ``M``
   consecutive episodes per iteration, each marked ``truncated`` at its last row, for the
   episodic and parameter-exploring methods.
+- :class:`VectorEnvSampler`: ``n`` steps of a ``gymnasium.vector`` env (its ``n_envs``
+  sub-environments stepped together, the policy evaluated once per vector step), in the
+  contract of :class:`GymEpisodeSampler`; :func:`make_vector_env` builds the fastest vector
+  form of a registered id.
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ import numpy as np
 from ._validation import Interval, ParameterError, ShapeError, check, check_finite
 
 __all__ = ["Batch", "rollout", "check_spaces", "EnvSampler", "LQGSampler", "LQGEpisodeSampler", "GymEpisodeSampler",
-           "lqg_episodes", "episode_shape", "episode_flags"]
+           "VectorEnvSampler", "make_vector_env", "lqg_episodes", "episode_shape", "episode_flags"]
 
 
 @dataclass(frozen=True)
@@ -416,3 +420,244 @@ class GymEpisodeSampler:
         return Batch(X=np.concatenate([b.X for b in parts]), U=np.concatenate([b.U for b in parts]),
                      rewards=np.concatenate([b.rewards for b in parts]), terminated=term,
                      truncated=trunc, next_state=parts[-1].next_state)
+
+
+# ----------------------------------------------------------------------------- vector envs
+def make_vector_env(env_id: str, n_envs: int, *, mode: str = "auto", **kwargs):
+    """A ``gymnasium.vector`` env of ``n_envs`` copies of ``env_id``, in the form that steps fastest.
+
+    Parameters
+    ----------
+    env_id : str
+        A registered Gymnasium id.
+    n_envs : int >= 1
+    mode : {"auto", "vector_entry_point", "sync", "async"}
+        "auto" takes the id's native vector implementation when it has one (e.g. CartPole-v1's
+        ``CartPoleVectorEnv``, one numpy step for all sub-environments) and else a
+        ``SyncVectorEnv``; "async" steps each sub-environment in its own process (it pays only
+        when one ``env.step`` costs much more than the inter-process round trip, see
+        docs/benchmarks.md).
+    **kwargs
+        Passed to ``gymnasium.make`` (e.g. ``max_episode_steps``).
+
+    Sync and async envs are built with ``autoreset_mode=SAME_STEP`` (every step is a
+    transition; the reset observation replaces the final one) and without copying
+    observations; a native vector env keeps its own mode (CartPole's is NEXT_STEP), which
+    :class:`VectorEnvSampler` handles too.
+    """
+    import gymnasium as gym
+    from gymnasium.vector import AutoresetMode
+
+    from ._validation import OneOf
+
+    check("n_envs", n_envs, Interval(1, None, integer=True))
+    check("mode", mode, OneOf(("auto", "vector_entry_point", "sync", "async")))
+    spec = gym.spec(env_id)
+    if mode == "auto":
+        mode = "vector_entry_point" if spec.vector_entry_point is not None else "sync"
+    if mode == "vector_entry_point":
+        if spec.vector_entry_point is None:
+            raise ParameterError(f"mode: {env_id} has no native vector implementation "
+                                 "(vector_entry_point); use mode='sync' or 'auto'.")
+        return gym.make_vec(env_id, num_envs=n_envs, vectorization_mode=mode, **kwargs)
+    return gym.make_vec(env_id, num_envs=n_envs, vectorization_mode=mode,
+                        vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP, "copy": False}, **kwargs)
+
+
+def _autoreset_mode(envs):
+    """The vector env's autoreset mode (gymnasium >= 1.0 writes it into ``metadata``)."""
+    from gymnasium.vector import AutoresetMode
+
+    mode = getattr(envs, "metadata", {}).get("autoreset_mode", AutoresetMode.NEXT_STEP)
+    return AutoresetMode(mode)
+
+
+def _diverged(info, n_envs: int, done, same_step: bool) -> bool:
+    """Whether a sub-environment's step set ``info["diverged"]`` (a vector info: values and
+    their ``"_diverged"`` mask). With SAME_STEP the info of a sub-environment whose episode
+    ended is its reset's, and its step's info is under ``"final_info"``."""
+
+    def flags(d):
+        v = d.get("diverged") if isinstance(d, dict) else None
+        if v is None:
+            return np.zeros(n_envs, dtype=bool)
+        return np.asarray(v, dtype=bool).reshape(n_envs) & np.asarray(d.get("_diverged", True), dtype=bool)
+
+    div = flags(info)
+    if same_step and done.any():
+        div = np.where(done, flags(info.get("final_info", {})), div)
+    return bool(div.any())
+
+
+class VectorEnvSampler:
+    """Sample sequences from a ``gymnasium.vector`` env, in the contract of :class:`GymEpisodeSampler`.
+
+    ``sampler(params)`` acts with ``params`` (a vector of ``model`` or a BoundPolicy) in all
+    ``n_envs = envs.num_envs`` sub-environments at once, ``H = n / n_envs`` transitions each,
+    and returns one :class:`Batch` of ``n`` rows: sub-environment 0's ``H`` steps, then
+    sub-environment 1's, ... Each sub-environment's segment is marked ``truncated`` at its
+    last row (unless it terminated there), so Q^beta never runs from one sub-environment into
+    the next; the env's own episode ends keep their ``terminated`` / ``truncated`` flags.
+    Each call continues every sub-environment from where the previous call left it. Returns
+    None if a sub-environment reported ``info["diverged"]``.
+
+    The policy is evaluated once per vector step on the ``(n_envs, d_x)`` observations
+    (``model.sample``; with ``action_noise=False`` the mean action, or for a policy of
+    discrete actions the most probable one).
+
+    Autoreset (``envs.metadata["autoreset_mode"]``, gymnasium >= 1.0):
+
+    - SAME_STEP: every step is a transition; the reset observation of an ended episode is the
+      next state of that sub-environment.
+    - NEXT_STEP (gymnasium's default, and CartPole's native vector env): the step after an
+      episode end only resets that sub-environment (its action is ignored, its reward is 0);
+      that row never enters the sample. The sampler steps until every sub-environment has
+      ``H`` transitions, so a sub-environment with fewer reset steps than another takes a few
+      steps whose rows are dropped (counted in :attr:`env_steps`).
+    - DISABLED: the sampler resets each ended sub-environment itself
+      (``reset(options={"reset_mask": ...})``).
+
+    Parameters
+    ----------
+    envs : gymnasium.vector.VectorEnv
+        E.g. from :func:`make_vector_env`. Its single spaces are checked before any sampling
+        (:func:`check_spaces`).
+    model : policy model
+        :class:`~wlps.policies.linear_gaussian.LinearGaussianPolicy` (Box actions) or
+        :class:`~wlps.policies.softmax.SoftmaxPolicy` (Discrete actions).
+    n : int
+        Samples per call; a multiple of ``n_envs``.
+    rng : numpy.random.Generator
+        Draws the actions and the seed of the first ``envs.reset`` (sub-environment ``i`` gets
+        ``seed + i``; later resets continue each sub-environment's own generator), so a run is
+        bit-identical for a given ``rng`` state.
+    action_noise : bool
+        False acts with the mean (or most probable) action.
+
+    Attributes
+    ----------
+    env_steps : int
+        Sub-environment steps taken so far, every one counted (autoreset steps and dropped
+        rows included); ``n`` per call with SAME_STEP and DISABLED.
+    episode_returns : list of float
+        Undiscounted returns of the episodes that ended during the last call (summed over the
+        calls they spanned), in the order they ended.
+    """
+
+    def __init__(self, envs, model, n: int, rng: np.random.Generator, *, action_noise: bool = True):
+        from ._validation import ParameterTypeError
+
+        check("n", n, Interval(1, None, integer=True))
+        n_envs = getattr(envs, "num_envs", None)
+        if not isinstance(n_envs, int) or not hasattr(envs, "single_action_space"):
+            raise ParameterTypeError(
+                f"envs must be a gymnasium.vector.VectorEnv; got {type(envs).__name__}. Use "
+                "gymnasium.make_vec(id, num_envs) or wlps.rollout.make_vector_env, or EnvSampler for one env."
+            )
+        check_spaces(envs, model, "VectorEnvSampler")
+        if n % n_envs:
+            raise ParameterError(
+                f"n must be a multiple of the {n_envs} sub-environments; got {n}. Use n={max(n_envs, n - n % n_envs)}."
+            )
+        self.envs, self.model, self.n, self.rng = envs, model, n, rng
+        self.n_envs, self.H = n_envs, n // n_envs
+        self.action_noise = action_noise
+        self.mode = _autoreset_mode(envs)
+        act = envs.single_action_space
+        self._discrete = hasattr(act, "n") and not getattr(act, "shape", None)
+        self._act_shape = (n_envs,) + tuple(getattr(act, "shape", None) or ())
+        self._d_x = int(np.prod(envs.single_observation_space.shape or (1,)))
+        self._obs = None
+        self._resetting = np.zeros(n_envs, dtype=bool)  # NEXT_STEP: the next step only resets
+        self._ep_return = np.zeros(n_envs)
+        self.env_steps = 0
+        self.episode_returns: list[float] = []
+
+    def _policy(self, params):
+        """``f(X (n_envs, d_x)) -> actions (n_envs, d_u)``: one evaluation per vector step."""
+        bound = _bound(self.model, params)
+        model, p = bound.model, bound.params
+        if self.action_noise:
+            rng = self.rng
+            return lambda X: model.sample(p, X, rng)
+        if hasattr(bound, "greedy"):
+            return bound.greedy
+        return bound.mean
+
+    def _env_action(self, u):
+        if self._discrete:
+            return np.asarray(u).reshape(self.n_envs).astype(np.int64)
+        return u.reshape(self._act_shape)
+
+    def __call__(self, params):
+        from gymnasium.vector import AutoresetMode
+
+        act = self._policy(params)
+        envs, N, H = self.envs, self.n_envs, self.H
+        if self._obs is None:
+            self._obs, _ = envs.reset(seed=int(self.rng.integers(2**31)))
+            self._resetting[:] = False
+        d_u = self.model.d_u
+        X = np.empty((H, N, self._d_x))
+        U = np.empty((H, N, d_u))
+        R = np.empty((H, N))
+        TE = np.empty((H, N), dtype=bool)
+        TR = np.empty((H, N), dtype=bool)
+        obs, ep = self._obs, self._ep_return
+        returns = []
+        diverged = False
+        if self.mode is AutoresetMode.NEXT_STEP:
+            count = np.zeros(N, dtype=np.int64)
+            envs_idx = np.arange(N)
+            while count.min() < H:
+                x = np.asarray(obs, dtype=float).reshape(N, -1)
+                u = np.asarray(act(x), dtype=float).reshape(N, d_u)
+                obs, r, te, tr, info = envs.step(self._env_action(u))
+                self.env_steps += N
+                real = ~self._resetting  # the rows that are transitions
+                take = real & (count < H)
+                if take.all():
+                    X[count, envs_idx], U[count, envs_idx], R[count, envs_idx] = x, u, r
+                    TE[count, envs_idx], TR[count, envs_idx] = te, tr
+                else:
+                    c, e = count[take], envs_idx[take]
+                    X[c, e], U[c, e], R[c, e], TE[c, e], TR[c, e] = x[take], u[take], r[take], te[take], tr[take]
+                count += take
+                done = np.logical_or(te, tr)
+                ep += np.where(real, r, 0.0)
+                if (done & real).any():
+                    returns.extend(ep[done & real].tolist())
+                    ep[done & real] = 0.0
+                self._resetting = done
+                if _diverged(info, N, done & real, False):
+                    diverged = True
+                    break
+        else:
+            same = self.mode is AutoresetMode.SAME_STEP
+            for t in range(H):
+                x = np.asarray(obs, dtype=float).reshape(N, -1)
+                u = np.asarray(act(x), dtype=float).reshape(N, d_u)
+                obs, r, te, tr, info = envs.step(self._env_action(u))
+                self.env_steps += N
+                X[t], U[t], R[t], TE[t], TR[t] = x, u, r, te, tr
+                ep += r
+                done = np.logical_or(te, tr)
+                if done.any():
+                    returns.extend(ep[done].tolist())
+                    ep[done] = 0.0
+                if _diverged(info, N, done, same):
+                    diverged = True
+                    break
+                if done.any() and not same:  # DISABLED: reset the ended sub-environments here
+                    obs, _ = envs.reset(options={"reset_mask": done})
+        self._obs = obs
+        self.episode_returns = returns
+        if diverged:
+            return None
+        # sub-environment-major order: env 0's H rows, then env 1's, ...
+        X, U = X.transpose(1, 0, 2).reshape(self.n, -1), U.transpose(1, 0, 2).reshape(self.n, d_u)
+        R, TE, TR = R.T.ravel(), TE.T.ravel(), TR.T.ravel()
+        TR[H - 1::H] = True
+        TR &= ~TE
+        return Batch(X=X, U=U, rewards=R, terminated=TE, truncated=TR,
+                     next_state=np.asarray(obs, dtype=float).reshape(N, -1)[-1].copy())
