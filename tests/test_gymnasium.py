@@ -115,6 +115,8 @@ def test_autoreset_steps_never_enter_the_sample(mode):
     H = 6
     for call in range(2):
         b = s(np.zeros(2))
+        # episodes of 1 + 2 + 3 and 1 + .. + 5 (one carried over the calls), in the order they end
+        assert s.episode_returns == [6.0, 15.0, 6.0]
         for i, L in enumerate((3, 5)):
             rows = slice(i * H, (i + 1) * H)
             x = b.X[rows, 0]
@@ -220,18 +222,82 @@ def test_vector_sample_matches_the_stationary_reward_of_the_lqg():
     envs.close()
 
 
-def test_policy_is_evaluated_once_per_vector_step(monkeypatch):
+@pytest.mark.parametrize("kind", ["gaussian", "softmax"])
+def test_policy_is_evaluated_once_per_vector_step(monkeypatch, kind):
+    """The features are computed once per vector step, on the (n_envs, d_x) observations."""
+    from wlps.features import Identity as Id
+    from wlps.policies import SoftmaxPolicy
+
     calls = []
-    sample = LinearGaussianPolicy.sample
+    transform = Id.transform
 
-    def counting(self, params, X, rng):
+    def counting(self, X):
         calls.append(np.shape(X))
-        return sample(self, params, X, rng)
+        return transform(self, X)
 
-    monkeypatch.setattr(LinearGaussianPolicy, "sample", counting)
-    envs, s = _pendulum_sampler(0, n_envs=4, n=4 * 30)
-    s(np.zeros(4))
-    assert calls == [(4, 3)] * 30
+    monkeypatch.setattr(Id, "transform", counting)
+    if kind == "gaussian":
+        envs, s = _pendulum_sampler(0, n_envs=4, n=4 * 30)
+        s(np.zeros(4))
+        assert calls == [(4, 3)] * 30
+    else:  # CartPole's native env: NEXT_STEP, one evaluation per vector step, reset steps too
+        envs = make_vector_env("CartPole-v1", 4)
+        s = VectorEnvSampler(envs, SoftmaxPolicy(Id(d_x=4), n_actions=2), 4 * 30, np.random.default_rng(0))
+        s(np.zeros(5))
+        assert calls == [(4, 4)] * (s.env_steps // 4) and s.env_steps > 4 * 30
+    envs.close()
+
+
+def test_gaussian_actions_are_model_sample_bit_for_bit():
+    """The block of normals drawn per call is what one LinearGaussianPolicy.sample per vector
+    step draws from the same generator: the actions are equal to the last bit."""
+    envs, s = _pendulum_sampler(5, n_envs=3, n=3 * 60)
+    model, p = _model(3), np.array([0.2, -1.0, 0.5, -0.3])
+    b = s(p)
+    rng = np.random.default_rng(5)
+    rng.integers(2**31)  # the reset seed
+    X, U = b.X.reshape(3, 60, 3), b.U.reshape(3, 60, 1)
+    for t in range(60):
+        np.testing.assert_array_equal(model.sample(p, X[:, t], rng), U[:, t])
+    envs.close()
+
+
+class _Still(gym.Env):
+    """A state that never moves (``x`` fixed at construction) and never ends; 3 actions."""
+
+    action_space = gym.spaces.Discrete(3)
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (2,), dtype=np.float64)
+
+    def __init__(self, x):
+        self.x = np.array(x, dtype=float)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return self.x.copy(), {}
+
+    def step(self, action):
+        return self.x.copy(), float(action), False, False, {}
+
+
+def test_softmax_actions_have_the_policys_law():
+    """The Gumbel-max draw of the vector sampler has SoftmaxPolicy's probabilities: the action
+    counts at three fixed states over 3 x 4000 draws are within 4 binomial standard errors of
+    n pi(a|x) (model.mean), and a policy with other parameters is outside that band."""
+    from wlps.features import Identity as Id
+    from wlps.policies import SoftmaxPolicy
+
+    states = [[0.0, 0.0], [1.0, -0.5], [-2.0, 1.5]]
+    envs = gym.vector.SyncVectorEnv([lambda x=x: _Still(x) for x in states], autoreset_mode=AutoresetMode.SAME_STEP)
+    model = SoftmaxPolicy(Id(d_x=2), n_actions=3)
+    p = np.array([0.3, -0.8, 0.5, -0.2, 0.4, 0.9])
+    H = 4000
+    b = VectorEnvSampler(envs, model, 3 * H, np.random.default_rng(2))(p)
+    P = model.mean(p, np.array(states))
+    counts = np.stack([np.bincount(b.U[i * H:(i + 1) * H, 0].astype(int), minlength=3) for i in range(3)])
+    se = np.sqrt(H * P * (1 - P))
+    assert np.all(np.abs(counts - H * P) < 4 * se), (counts, H * P)
+    other = model.mean(0.8 * p, np.array(states))
+    assert np.any(np.abs(counts - H * other) > 4 * se)
     envs.close()
 
 

@@ -378,11 +378,15 @@ class LQGEpisodeSampler(_LQGChain):
 
 
 class _MeanPolicy:
+    """Acts with the mean action, or for a policy of discrete actions the most probable one
+    (a softmax's ``mean`` is its action probabilities, not an action)."""
+
     def __init__(self, bound):
         self.bound = bound
 
     def act(self, x, rng):
-        return self.bound.mean(np.asarray(x, dtype=float).reshape(1, -1))[0]
+        x = np.asarray(x, dtype=float).reshape(1, -1)
+        return self.bound.greedy(x)[0] if hasattr(self.bound, "greedy") else self.bound.mean(x)[0]
 
 
 class GymEpisodeSampler:
@@ -573,91 +577,162 @@ class VectorEnvSampler:
         self.env_steps = 0
         self.episode_returns: list[float] = []
 
-    def _policy(self, params):
-        """``f(X (n_envs, d_x)) -> actions (n_envs, d_u)``: one evaluation per vector step."""
-        bound = _bound(self.model, params)
-        model, p = bound.model, bound.params
-        if self.action_noise:
-            rng = self.rng
-            return lambda X: model.sample(p, X, rng)
-        if hasattr(bound, "greedy"):
-            return bound.greedy
-        return bound.mean
-
     def _env_action(self, u):
         if self._discrete:
-            return np.asarray(u).reshape(self.n_envs).astype(np.int64)
+            return u.reshape(self.n_envs).astype(np.int64)
         return u.reshape(self._act_shape)
 
     def __call__(self, params):
         from gymnasium.vector import AutoresetMode
 
-        act = self._policy(params)
-        envs, N, H = self.envs, self.n_envs, self.H
+        actor = _BatchActor(_bound(self.model, params), self.action_noise)
+        envs, N, H, rng = self.envs, self.n_envs, self.H, self.rng
         if self._obs is None:
-            self._obs, _ = envs.reset(seed=int(self.rng.integers(2**31)))
+            self._obs, _ = envs.reset(seed=int(rng.integers(2**31)))
             self._resetting[:] = False
-        d_u = self.model.d_u
-        X = np.empty((H, N, self._d_x))
-        U = np.empty((H, N, d_u))
-        R = np.empty((H, N))
-        TE = np.empty((H, N), dtype=bool)
-        TR = np.empty((H, N), dtype=bool)
-        obs, ep = self._obs, self._ep_return
-        returns = []
-        diverged = False
-        if self.mode is AutoresetMode.NEXT_STEP:
-            count = np.zeros(N, dtype=np.int64)
-            envs_idx = np.arange(N)
-            while count.min() < H:
-                x = np.asarray(obs, dtype=float).reshape(N, -1)
-                u = np.asarray(act(x), dtype=float).reshape(N, d_u)
+        next_step = self.mode is AutoresetMode.NEXT_STEP
+        same_step = self.mode is AutoresetMode.SAME_STEP
+        # one row per vector step; with NEXT_STEP the reset steps are recorded too, marked in
+        # `real`, and dropped below (the sampler steps until each sub-env has H real rows)
+        rec = _Record(H + (H // 4 + 2 if next_step else 0), N, self._d_x, actor.d_u)
+        obs, resetting, t, diverged = self._obs, self._resetting, 0, False
+        need = H
+        while need > 0 and not diverged:
+            rec.reserve(t + need)
+            Z = actor.noise(rng, need, N)
+            for j in range(need):
+                x = rec.X[t]
+                x[...] = np.reshape(obs, (N, -1))
+                u = actor(x, Z[j] if Z is not None else None, rng)
                 obs, r, te, tr, info = envs.step(self._env_action(u))
-                self.env_steps += N
-                real = ~self._resetting  # the rows that are transitions
-                take = real & (count < H)
-                if take.all():
-                    X[count, envs_idx], U[count, envs_idx], R[count, envs_idx] = x, u, r
-                    TE[count, envs_idx], TR[count, envs_idx] = te, tr
-                else:
-                    c, e = count[take], envs_idx[take]
-                    X[c, e], U[c, e], R[c, e], TE[c, e], TR[c, e] = x[take], u[take], r[take], te[take], tr[take]
-                count += take
+                rec.U[t], rec.R[t], rec.TE[t], rec.TR[t], rec.real[t] = u.reshape(N, -1), r, te, tr, ~resetting
                 done = np.logical_or(te, tr)
-                ep += np.where(real, r, 0.0)
-                if (done & real).any():
-                    returns.extend(ep[done & real].tolist())
-                    ep[done & real] = 0.0
-                self._resetting = done
-                if _diverged(info, N, done & real, False):
+                t += 1
+                if info and _diverged(info, N, done, same_step):
                     diverged = True
                     break
-        else:
-            same = self.mode is AutoresetMode.SAME_STEP
-            for t in range(H):
-                x = np.asarray(obs, dtype=float).reshape(N, -1)
-                u = np.asarray(act(x), dtype=float).reshape(N, d_u)
-                obs, r, te, tr, info = envs.step(self._env_action(u))
-                self.env_steps += N
-                X[t], U[t], R[t], TE[t], TR[t] = x, u, r, te, tr
-                ep += r
-                done = np.logical_or(te, tr)
-                if done.any():
-                    returns.extend(ep[done].tolist())
-                    ep[done] = 0.0
-                if _diverged(info, N, done, same):
-                    diverged = True
-                    break
-                if done.any() and not same:  # DISABLED: reset the ended sub-environments here
+                if next_step:
+                    resetting = done
+                elif not same_step and done.any():  # DISABLED: reset the ended sub-envs here
                     obs, _ = envs.reset(options={"reset_mask": done})
-        self._obs = obs
-        self.episode_returns = returns
+            need = H - int(rec.real[:t].sum(axis=0).min())
+        self.env_steps += t * N
+        self._obs, self._resetting = obs, resetting
+        self.episode_returns = rec.episode_returns(t, self._ep_return)
         if diverged:
             return None
-        # sub-environment-major order: env 0's H rows, then env 1's, ...
-        X, U = X.transpose(1, 0, 2).reshape(self.n, -1), U.transpose(1, 0, 2).reshape(self.n, d_u)
-        R, TE, TR = R.T.ravel(), TE.T.ravel(), TR.T.ravel()
-        TR[H - 1::H] = True
+        X, U, R, TE, TR = rec.segments(t, H)
+        TR[H - 1::H] = True  # each sub-env's segment ends truncated, unless it terminated there
         TR &= ~TE
         return Batch(X=X, U=U, rewards=R, terminated=TE, truncated=TR,
                      next_state=np.asarray(obs, dtype=float).reshape(N, -1)[-1].copy())
+
+
+class _Record:
+    """The rows of ``n_envs`` sub-environments, one per vector step (``X[t, i]``: contiguous
+    writes in the loop), grown on demand; :meth:`segments` puts them in the sample's order."""
+
+    _FIELDS = ("X", "U", "R", "TE", "TR", "real")
+
+    def __init__(self, cap, n_envs, d_x, d_u):
+        self.N = n_envs
+        self.X, self.U, self.R = np.empty((cap, n_envs, d_x)), np.empty((cap, n_envs, d_u)), np.empty((cap, n_envs))
+        self.TE, self.TR, self.real = (np.empty((cap, n_envs), dtype=bool) for _ in range(3))
+
+    def reserve(self, steps):
+        cap = self.X.shape[0]
+        if steps > cap:
+            grow = max(steps, 2 * cap) - cap
+            for name in self._FIELDS:
+                a = getattr(self, name)
+                setattr(self, name, np.concatenate([a, np.empty((grow,) + a.shape[1:], a.dtype)]))
+
+    def segments(self, t, H):
+        """Each sub-env's first ``H`` real rows, concatenated sub-env after sub-env: (N H, ...)."""
+        fields = ("X", "U", "R", "TE", "TR")
+        real = self.real[:t]
+        if t == H and real.all():
+            return tuple(np.swapaxes(getattr(self, f)[:H], 0, 1).reshape((self.N * H,) + getattr(self, f).shape[2:])
+                         for f in fields)
+        keep = np.flatnonzero((real & (np.cumsum(real, axis=0) <= H)).T)  # sub-env-major
+        return tuple(np.swapaxes(getattr(self, f)[:t], 0, 1).reshape((self.N * t,) + getattr(self, f).shape[2:])
+                     .take(keep, axis=0) for f in fields)
+
+    def episode_returns(self, t, running) -> list[float]:
+        """Undiscounted returns of the episodes that ended in steps ``:t`` (every real row, the
+        dropped ones too), in the order they ended (sub-envs in order within a step);
+        ``running`` (N,) carries each sub-env's unfinished sum over calls, updated in place."""
+        if t == 0:
+            return []
+        real = self.real[:t].T
+        r = np.where(real, self.R[:t].T, 0.0)  # (N, t), sub-env-major
+        r[:, 0] += running
+        done = ((self.TE[:t] | self.TR[:t]).T & real).ravel()
+        last = np.zeros((self.N, t), dtype=bool)
+        last[:, -1] = True
+        cut = np.flatnonzero(done | last.ravel())
+        sums = np.diff(np.cumsum(r.ravel())[cut], prepend=0.0)
+        ended, at_last = done[cut], last.ravel()[cut]
+        running[:] = np.where(ended[at_last], 0.0, sums[at_last])
+        env, step = np.divmod(cut[ended], t)
+        return sums[ended][np.lexsort((env, step))].tolist()
+
+
+class _BatchActor:
+    """A policy's actions for the ``(n_envs, d_x)`` observations of one vector step.
+
+    The parameters are split once per call, and the random numbers of a chunk of steps are
+    drawn in one block, which is what keeps the rollout's overhead small against
+    ``env.step``:
+
+    - :class:`~wlps.policies.linear_gaussian.LinearGaussianPolicy`: ``mean + sd * z`` with
+      the block of standard normals a ``model.sample`` per step would draw, in its order (a
+      Generator fills a block as it fills the rows one by one), so the actions equal
+      ``model.sample``'s bit for bit;
+    - :class:`~wlps.policies.softmax.SoftmaxPolicy`: the Gumbel-max draw
+      ``argmax_a (theta_a' phi(x) + g_a)``, ``g_a`` i.i.d. standard Gumbel, which has exactly
+      the softmax law (one ``argmax`` per step instead of the normalisation and the inverse
+      cdf of ``model.sample``, 3-6x cheaper on CartPole-v1; ``tests/test_gymnasium.py``
+      checks the frequencies against ``model.mean``);
+    - any other model: its own ``sample`` once per step.
+
+    With ``action_noise=False``: the mean action, or for a policy of discrete actions the
+    most probable one (``greedy``).
+    """
+
+    def __init__(self, bound, action_noise: bool):
+        from .policies.linear_gaussian import LinearGaussianPolicy
+        from .policies.softmax import SoftmaxPolicy
+
+        model, p = bound.model, bound.params
+        self.d_u = model.d_u
+        self.transform = model.features.transform
+        self.kind = ("gaussian" if type(model) is LinearGaussianPolicy else
+                     "softmax" if type(model) is SoftmaxPolicy else "other")
+        if not action_noise:
+            self.kind, self._act = "mean", getattr(bound, "greedy", None) or bound.mean
+        elif self.kind == "gaussian":
+            self.Theta, var = model.split(p)
+            self.sd = np.sqrt(var)
+        elif self.kind == "softmax":
+            self.Theta = model.split(p)
+        else:
+            self._act = lambda X, rng: model.sample(p, X, rng)
+
+    def noise(self, rng, T: int, N: int):
+        """The random numbers of ``T`` vector steps, or None when the model draws its own."""
+        if self.kind == "gaussian":
+            return rng.standard_normal((T, N, self.d_u))
+        if self.kind == "softmax":
+            g = rng.standard_exponential(size=(T, N, self.Theta.shape[1]))
+            return -np.log(g, out=g)  # standard Gumbel: -log Exp(1)
+        return None
+
+    def __call__(self, X, z, rng) -> np.ndarray:
+        if self.kind == "gaussian":  # LinearGaussianPolicy.sample: mean + sd * N(0, 1)
+            return self.transform(X) @ self.Theta + self.sd * z
+        if self.kind == "softmax":  # Gumbel-max: the softmax law
+            return np.argmax(self.transform(X) @ self.Theta + z, axis=1)
+        if self.kind == "mean":
+            return np.asarray(self._act(X), dtype=float)
+        return np.asarray(self._act(X, rng), dtype=float)
