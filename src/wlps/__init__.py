@@ -3,15 +3,17 @@
 Ueno, Hayashi, Washio and Kawahara, "Weighted Likelihood Policy Search with Model Selection",
 NIPS 2012. Data flows one way: env -> rollout -> returns -> estimation -> selection -> search.
 
-The public names below are imported on first use (PEP 562): ``import wlps`` has no global side
-effect and imports neither scipy, matplotlib, numba nor joblib.
+The public names below are imported on first use (PEP 562): ``import wlps`` imports neither
+gymnasium, scipy, matplotlib, numba nor joblib. Its one global effect: once gymnasium is imported
+(or at once, if it already is), the ids ``wlps/LQG-v0`` and ``wlps/LQR-v0`` are registered
+(:mod:`wlps.envs.registration`).
 
 >>> from wlps import WLPS, SelectingWLPS, LQGEnv, LinearGaussianPolicy, Polynomial
 """
 
 from typing import TYPE_CHECKING
 
-from ._lazy import attach
+from ._lazy import attach, on_import
 
 __version__ = "0.1.0"
 
@@ -46,6 +48,17 @@ _EXPORTS = {
 
 __getattr__, __dir__, _names = attach(__name__, _EXPORTS)
 __all__ = ["__version__", *_names]
+
+
+def _register_gymnasium_ids():
+    from .envs.registration import register_envs
+
+    register_envs()
+
+
+# gym.make("wlps/LQG-v0") after `import wlps`: the ids are registered when gymnasium is imported
+# (now if it is already), so that importing wlps alone imports no gymnasium
+on_import("gymnasium", _register_gymnasium_ids)
 
 if TYPE_CHECKING:  # what static tools and IDEs see; at run time __getattr__ imports on demand
     from ._validation import (

@@ -259,23 +259,74 @@ def test_task_is_frozen_and_records_itself():
 
 
 # ----------------------------------------------------------------------------- registration
+def _fresh(code: str) -> list:
+    out = subprocess.run([sys.executable, "-c", "import json, sys, warnings\n" + code],
+                         capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+_CHECK = (
+    "from gymnasium.utils.env_checker import check_env\n"
+    "def checked(env):\n"
+    "    with warnings.catch_warnings(record=True) as w:\n"
+    "        warnings.simplefilter('always')\n"
+    "        check_env(env.unwrapped, skip_render_check=True)\n"
+    "    return [str(m.message) for m in w if 'infinity' not in str(m.message)\n"
+    "            and 'symmetric and normalized' not in str(m.message)]\n"
+)
+
+
 def test_registration_without_gymnasium_at_import_wlps():
-    """``import wlps`` registers nothing and imports no gymnasium; ``gym.make`` with the module
-    prefix works from a fresh interpreter; importing wlps.envs registers, idempotently."""
+    """``import wlps`` imports no gymnasium, and once gymnasium is imported ``gym.make('wlps/LQG-v0')``
+    works and passes check_env (1-D LQG, 1-D and 3-D LQR); the hook leaves gymnasium its own
+    loader and removes itself; a find_spec probe before the import does not disarm it."""
     code = (
-        "import json, sys\n"
+        "import importlib.util\n"
         "import wlps\n"
         "before = 'gymnasium' in sys.modules\n"
+        "importlib.util.find_spec('gymnasium')\n"
         "import gymnasium as gym\n"
-        "cold = 'wlps/LQG-v0' in gym.registry\n"
-        "env = gym.make('wlps.envs:wlps/LQG-v0')\n"
-        "from wlps.envs import register_envs\n"
-        "ids = register_envs()\n"
-        "lqr = gym.make('wlps/LQR-v0', A=[[0.5, 0.1], [0.0, 0.9]], B=[[1.0], [0.5]])\n"
-        "print(json.dumps([before, cold, type(env.unwrapped).__name__, ids,\n"
-        "                  env.spec.max_episode_steps, lqr.observation_space.shape]))\n"
+        + _CHECK +
+        "ids = [i for i in ('wlps/LQG-v0', 'wlps/LQR-v0') if i in gym.registry]\n"
+        "lqg = gym.make('wlps/LQG-v0')\n"
+        "lqr3 = gym.make('wlps/LQR-v0', A=[[1.05, 0.1, 0], [0, 0.9, 0.2], [0, 0, 0.8]],\n"
+        "                B=[[1.0, 0], [0.5, 0.2], [0, 1.0]], Q=[[1, 0, 0], [0, 0.5, 0], [0, 0, 2]],\n"
+        "                R=[[0.1, 0], [0, 0.3]], noise_cov=[[0.25, 0, 0], [0, 0.09, 0], [0, 0, 0.16]])\n"
+        "bad = checked(lqg) + checked(gym.make('wlps/LQR-v0')) + checked(lqr3)\n"
+        "hooks = [type(f).__name__ for f in sys.meta_path if type(f).__module__ == 'wlps._lazy']\n"
+        "own = type(gym.__loader__).__name__ == type(gym.__spec__.loader).__name__ == 'SourceFileLoader'\n"
+        "print(json.dumps([before, ids, type(lqg.unwrapped).__name__, lqg.spec.max_episode_steps,\n"
+        "                  lqr3.observation_space.shape, bad, hooks, own]))\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    before, cold, name, ids, steps, shape = json.loads(out.stdout.strip().splitlines()[-1])
-    assert (before, cold, name) == (False, False, "LQGEnv")
-    assert ids == ["wlps/LQG-v0", "wlps/LQR-v0"] and steps == 200 and shape == [2]
+    before, ids, name, steps, shape, bad, hooks, own = _fresh(code)
+    assert before is False and ids == ["wlps/LQG-v0", "wlps/LQR-v0"]
+    assert (name, steps, shape) == ("LQGEnv", 200, [3])
+    assert bad == [] and hooks == [] and own
+
+
+@pytest.mark.parametrize("order", [
+    "import gymnasium as gym\nimport wlps\n",              # gymnasium first: registered at once
+    "import wlps\nimport gymnasium.spaces\nimport gymnasium as gym\n",  # through a submodule
+    "import wlps.envs\nimport gymnasium as gym\n",         # wlps.envs imports gymnasium itself
+    "import gymnasium as gym\n",                            # the module-prefix form, cold
+], ids=["gymnasium-first", "submodule", "wlps.envs", "prefix"])
+def test_registration_in_any_import_order(order):
+    make = "'wlps.envs:wlps/LQG-v0'" if "wlps" not in order else "'wlps/LQG-v0'"
+    bad = _fresh(order + _CHECK + f"print(json.dumps(checked(gym.make({make}))))\n")
+    assert bad == []
+
+
+def test_on_import_calls_back_once_after_the_import_and_never_breaks_it(tmp_path, monkeypatch):
+    from wlps._lazy import _AfterImport, on_import
+
+    (tmp_path / "wlps_probe_pkg.py").write_text("VALUE = 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    seen = []
+    on_import("wlps_probe_pkg", lambda: seen.append(sys.modules["wlps_probe_pkg"].VALUE))
+    assert seen == [] and "wlps_probe_pkg" not in sys.modules
+    import wlps_probe_pkg  # noqa: F401
+
+    assert seen == [1] and not any(isinstance(f, _AfterImport) for f in sys.meta_path)
+    del sys.modules["wlps_probe_pkg"]
+    with pytest.warns(RuntimeWarning, match="after importing json failed: ZeroDivisionError"):
+        on_import("json", lambda: 1 / 0)  # imported already: called at once; its error a warning

@@ -1,15 +1,18 @@
 """Gymnasium ids of the wlps environments: ``wlps/LQG-v0`` and ``wlps/LQR-v0``.
 
 Gymnasium >= 1.0 has no plugin entry points (it dropped them at 1.0), so an id becomes known
-when the module that registers it is imported. Importing :mod:`wlps.envs` registers these ids
-(:func:`register_envs`, idempotent); ``import wlps`` alone does not, since it imports no
-gymnasium. Either of these works from a fresh interpreter::
+when the module that registers it is imported. ``import wlps`` does not import gymnasium (it
+costs ~0.3 s, numpy included, against ~20 ms for wlps); it registers a hook
+(:func:`wlps._lazy.on_import`) that calls :func:`register_envs` right after gymnasium is
+imported, or at once if it already is. So from a fresh interpreter::
 
+    import wlps
     import gymnasium as gym
-    env = gym.make("wlps.envs:wlps/LQG-v0")   # gymnasium imports wlps.envs first
-
-    import wlps.envs
+    env = gym.make("wlps/LQG-v0")
     env = gym.make("wlps/LQR-v0", A=..., B=..., Q=..., R=..., noise_cov=...)
+
+and without ``import wlps``, ``gym.make("wlps.envs:wlps/LQG-v0")`` (gymnasium imports
+wlps.envs first). :func:`register_envs` is idempotent.
 
 Episodes: ``wlps/LQG-v0`` is the paper's task (:class:`~wlps.envs.lqg.LQGEnv`, c = 10), cut
 by a ``TimeLimit`` into episodes of 200 steps (the paper's samples per iteration); a truncated
