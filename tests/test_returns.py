@@ -326,3 +326,29 @@ def test_scalar_rewards():
 def test_non_boolean_mask_values():
     with pytest.raises(ShapeError):
         discounted_returns(np.ones(3), 0.9, terminated=np.array([0, 2, 0]))
+
+
+def test_boundaries_equal_the_plain_backward_recursion_bit_for_bit():
+    """The sweep over segments computes Q_t = r_t + beta (cont_t Q_{t+1} + trunc_t V_t) with the
+    recursion's own operations: equal to the last bit to a plain loop over t, on (3, 500)
+    rewards with random boundaries and a bootstrap."""
+    rng = np.random.default_rng(4)
+    r = rng.standard_normal((3, 500))
+    term = rng.random((3, 500)) < 0.02
+    trunc = (rng.random((3, 500)) < 0.03) & ~term
+    boot = rng.standard_normal((3, 500))
+    beta = 0.97
+    want = np.empty_like(r)
+    for b in range(3):
+        nxt = 0.0
+        for t in range(499, -1, -1):
+            last = t == 499
+            tail = 0.0 if (term[b, t] or trunc[b, t] or last) else nxt
+            if (trunc[b, t] or last) and not term[b, t]:
+                tail = tail + boot[b, t]
+            nxt = r[b, t] + beta * tail
+            want[b, t] = nxt
+    got = discounted_returns(r, beta, terminated=term, truncated=trunc, bootstrap=boot)
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(discounted_returns(r[1], beta, terminated=term[1], truncated=trunc[1],
+                                                     bootstrap=boot[1]), want[1])

@@ -90,16 +90,33 @@ def discounted_returns(
         )
     stop_c = stop_c.copy()
     stop_c[..., -1] |= ~stop_t[..., -1]  # the record always ends at n
-    cont = ~(stop_t | stop_c)
-    q = np.empty_like(r)
-    nxt = np.zeros(r.shape[:-1])
-    for t in range(n - 1, -1, -1):
-        tail = np.where(cont[..., t], nxt, 0.0)
-        if boot is not None:
-            tail = tail + np.where(stop_c[..., t], boot[..., t], 0.0)
-        nxt = r[..., t] + beta * tail
-        q[..., t] = nxt
-    return q
+    return _segment_sweep(r, beta, stop_t | stop_c, None if boot is None else np.where(stop_c, boot, 0.0))
+
+
+def _segment_sweep(r, beta, stop, tail):
+    """``Q_t = r_t + beta Q_{t+1}`` within segments that end at ``stop`` (where the next term
+    is ``tail``, or 0), along the last axis.
+
+    All segments are swept at once, by steps-to-their-end k = 0, 1, ..: as many numpy steps as
+    the longest segment has rows (not n), with the operations of the plain backward
+    recursion, so the result is the same to the last bit.
+    """
+    shape, n = r.shape, r.shape[-1]
+    r, stop = r.reshape(-1, n), stop.reshape(-1, n)
+    # steps to the segment's end: 0 at a stop, 1 + that of the next row elsewhere
+    idx = np.where(stop, np.arange(n), n)
+    end = np.minimum.accumulate(idx[:, ::-1], axis=1)[:, ::-1]
+    k = (end - np.arange(n)).ravel()
+    flat = r.ravel()
+    q = np.empty_like(flat)
+    order = np.argsort(k, kind="stable")
+    bounds = np.searchsorted(k[order], np.arange(k.max() + 2))
+    at = order[bounds[0]:bounds[1]]  # k = 0: the stops
+    q[at] = flat[at] + beta * (tail.reshape(-1)[at] if tail is not None else 0.0)
+    for j in range(1, k.max() + 1):
+        at = order[bounds[j]:bounds[j + 1]]
+        q[at] = flat[at] + beta * q[at + 1]
+    return q.reshape(shape)
 
 
 def _as_mask(name, mask, shape):
