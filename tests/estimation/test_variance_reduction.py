@@ -11,6 +11,7 @@ from wlps.envs.lqg import LQGTask
 from wlps.estimation import cov_sandwich, weighted_mle
 from wlps.estimation.variance_reduction import baseline_coef, control_variate_fit, score_controls
 from wlps.features import Polynomial
+from wlps.features.maps import poly_features
 from wlps.policies import LinearGaussianPolicy
 from wlps.returns import discounted_returns
 from wlps.rollout import Batch
@@ -33,7 +34,8 @@ def _one(X, U, Rw, value_order=0):
     n = X.size
     Q = discounted_returns(Rw, BETA)
     fit = weighted_mle(POLICY, X, U, Q, negative_weights="allow")
-    F = Advantages(BETA, 1.0, value_order=value_order).value_features(X[:, None], segment_time_to_go(n))
+    v = poly_features(X, value_order)                                   # the value features of Advantages:
+    F = np.concatenate([v, BETA ** segment_time_to_go(n)[:, None] * v], axis=1)  # v(x), beta^h v(x)
     return fit, Q, F, score_controls(POLICY, THETA, X, U, F)
 
 
