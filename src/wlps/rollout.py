@@ -78,6 +78,22 @@ class Batch:
         return self.X.shape[0]
 
 
+def action_clip(space):
+    """``u -> clip(u, low, high)`` for a Box action space with finite bounds, else None.
+
+    The samplers record the action the policy drew (its likelihood is that of the unclipped
+    draw) and hand the environment the clipped one: the environment the policy acts in is
+    ``env(clip(u))``, so the weighted likelihood and the IC stay those of the Gaussian.
+    """
+    low, high = getattr(space, "low", None), getattr(space, "high", None)
+    if low is None or getattr(space, "n", None) is not None:
+        return None
+    low, high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
+    if not (np.isfinite(low).any() or np.isfinite(high).any()):
+        return None
+    return lambda u: np.clip(u, low, high)
+
+
 def _bound(model, params):
     """``params`` as a policy that acts: a BoundPolicy as it is, a vector bound to ``model``."""
     return params if hasattr(params, "model") else model.bind(params)
@@ -170,10 +186,11 @@ def rollout(env, policy, n: int, rng: np.random.Generator, *, state=None) -> tup
         state, _ = env.reset(seed=int(rng.integers(2**31)))
     xs, us, rs, term, trunc, div = [], [], [], [], [], []
     shape = getattr(env.action_space, "shape", None)
+    clip = action_clip(env.action_space)
     for _ in range(n):
         x = np.asarray(state, dtype=float).ravel()
         u = np.asarray(policy.act(x, rng), dtype=float).ravel()
-        obs, r, te, tr, info = env.step(u.reshape(shape) if shape else (
+        obs, r, te, tr, info = env.step((clip(u.reshape(shape)) if clip else u.reshape(shape)) if shape else (
             int(u[0]) if hasattr(env.action_space, "n") and u.size == 1 else u))
         xs.append(x)
         us.append(u)
@@ -569,6 +586,7 @@ class VectorEnvSampler:
         self.mode = _autoreset_mode(envs)
         act = envs.single_action_space
         self._discrete = hasattr(act, "n") and not getattr(act, "shape", None)
+        self._clip = None if self._discrete else action_clip(act)
         self._act_shape = (n_envs,) + tuple(getattr(act, "shape", None) or ())
         self._d_x = int(np.prod(envs.single_observation_space.shape or (1,)))
         self._obs = None
@@ -580,7 +598,8 @@ class VectorEnvSampler:
     def _env_action(self, u):
         if self._discrete:
             return u.reshape(self.n_envs).astype(np.int64)
-        return u.reshape(self._act_shape)
+        u = u.reshape(self._act_shape)
+        return self._clip(u) if self._clip else u  # the sample keeps the unclipped draw
 
     def __call__(self, params):
         from gymnasium.vector import AutoresetMode
@@ -596,6 +615,7 @@ class VectorEnvSampler:
         # `real`, and dropped below (the sampler steps until each sub-env has H real rows)
         rec = _Record(H + (H // 4 + 2 if next_step else 0), N, self._d_x, actor.d_u)
         obs, resetting, t, diverged = self._obs, self._resetting, 0, False
+        to_env = self._env_action
         need = H
         while need > 0 and not diverged:
             rec.reserve(t + need)
@@ -603,18 +623,23 @@ class VectorEnvSampler:
             for j in range(need):
                 x = rec.X[t]
                 x[...] = np.reshape(obs, (N, -1))
-                u = actor(x, Z[j] if Z is not None else None, rng)
-                obs, r, te, tr, info = envs.step(self._env_action(u))
-                rec.U[t], rec.R[t], rec.TE[t], rec.TR[t], rec.real[t] = u.reshape(N, -1), r, te, tr, ~resetting
-                done = np.logical_or(te, tr)
+                u = actor(x, None if Z is None else Z[j], rng)
+                obs, r, te, tr, info = envs.step(to_env(u))
+                rec.U[t], rec.R[t], rec.TE[t], rec.TR[t] = u.reshape(N, -1), r, te, tr
                 t += 1
-                if info and _diverged(info, N, done, same_step):
-                    diverged = True
-                    break
-                if next_step:
-                    resetting = done
-                elif not same_step and done.any():  # DISABLED: reset the ended sub-envs here
-                    obs, _ = envs.reset(options={"reset_mask": done})
+                if next_step:  # the step after an episode end only resets: not a transition
+                    rec.real[t - 1] = ~resetting
+                    resetting = te | tr
+                    if info and _diverged(info, N, resetting, False):
+                        diverged = True
+                        break
+                elif info or not same_step:
+                    done = te | tr
+                    if info and _diverged(info, N, done, same_step):
+                        diverged = True
+                        break
+                    if not same_step and done.any():  # DISABLED: reset the ended sub-envs here
+                        obs, _ = envs.reset(options={"reset_mask": done})
             need = H - int(rec.real[:t].sum(axis=0).min())
         self.env_steps += t * N
         self._obs, self._resetting = obs, resetting
@@ -637,7 +662,8 @@ class _Record:
     def __init__(self, cap, n_envs, d_x, d_u):
         self.N = n_envs
         self.X, self.U, self.R = np.empty((cap, n_envs, d_x)), np.empty((cap, n_envs, d_u)), np.empty((cap, n_envs))
-        self.TE, self.TR, self.real = (np.empty((cap, n_envs), dtype=bool) for _ in range(3))
+        self.TE, self.TR = np.empty((cap, n_envs), dtype=bool), np.empty((cap, n_envs), dtype=bool)
+        self.real = np.ones((cap, n_envs), dtype=bool)  # NEXT_STEP writes its reset steps False
 
     def reserve(self, steps):
         cap = self.X.shape[0]
@@ -645,7 +671,8 @@ class _Record:
             grow = max(steps, 2 * cap) - cap
             for name in self._FIELDS:
                 a = getattr(self, name)
-                setattr(self, name, np.concatenate([a, np.empty((grow,) + a.shape[1:], a.dtype)]))
+                more = (np.ones if name == "real" else np.empty)((grow,) + a.shape[1:], a.dtype)
+                setattr(self, name, np.concatenate([a, more]))
 
     def segments(self, t, H):
         """Each sub-env's first ``H`` real rows, concatenated sub-env after sub-env: (N H, ...)."""
