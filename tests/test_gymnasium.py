@@ -320,3 +320,32 @@ def test_vector_sampler_refuses_bad_input_before_sampling():
     with pytest.raises(ParameterError, match="no native vector"):
         make_vector_env("Pendulum-v1", 2, mode="vector_entry_point")
     envs.close()
+
+
+# ----------------------------------------------------------------------------- wlps bench gym
+@pytest.mark.parametrize("argv, says", [
+    (["bench", "gym"], "env is required"),
+    (["bench", "gym", "--env", "Nope-v0"], "not a registered Gymnasium id"),
+    (["bench", "core", "--env", "CartPole-v1"], "bench core does not take --env"),
+    (["bench", "gym", "--env", "CartPole-v1", "--n-envs", "0"], "n_envs must be an integer >= 1"),
+    (["bench", "gym", "--env", "CartPole-v1", "--samples", "100"], "samples must be a multiple of n_envs (16)"),
+    (["bench", "gym", "--env", "CartPole-v1", "--steps", "10"], "steps must be an integer >= 3200"),
+])
+def test_bench_gym_refuses_bad_input_in_one_line(argv, says, capsys):
+    from wlps.cli import main
+
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("wlps bench: error: ") and says in err and err.count("\n") == 1, err
+
+
+def test_bench_gym_prints_both_rates_and_their_ratio(capsys):
+    from wlps.experiments.bench_gym import run_gym_benchmark
+
+    lines = []
+    data = run_gym_benchmark("Pendulum-v1", n_envs=2, steps=800, samples=400, repeats=1, out=lines.append)
+    assert data["iterations"] == 2 and data["stop_reasons"] == ["max_iter"]
+    assert data["training_env_steps"] == 800  # SAME_STEP: every step a transition, all counted
+    assert data["ratio"] == pytest.approx(data["training_steps_per_s"] / data["raw_steps_per_s"])
+    assert "raw envs.step" in lines[2] and "training: WLPS, LinearGaussianPolicy" in lines[3]
+    assert lines[4].startswith(f"ratio training / raw: {data['ratio']:.2f}")

@@ -309,6 +309,7 @@ BENCH_FLAGS = {
     "core": {"trials": 1000, "iterations": 200, "samples": 200, "baseline_trials": 100},
     "figure1": {"repeats": 5, "baseline_trials": 100},
     "learning": {"seeds": 100, "out": None},
+    "gym": {"env": None, "n_envs": 16, "steps": 100_000, "samples": None, "mode": "auto", "repeats": 3},
 }
 
 
@@ -328,6 +329,8 @@ def cmd_bench(args) -> int:
     if args.what == "core":
         bench.run_core_benchmark(trials=args.trials, iterations=args.iterations, samples=args.samples,
                                  baseline_trials=args.baseline_trials, out=print)
+    elif args.what == "gym":
+        _bench_gym(args)
     elif args.what == "figure1":
         bench.run_figure1_benchmark(baseline_trials=min(args.baseline_trials, 50),
                                     repeats=args.repeats, out=print)
@@ -356,6 +359,18 @@ def cmd_bench(args) -> int:
         print(f"wlps bench learning: {args.seeds} seeds in {time.perf_counter() - t0:.1f} s; wrote "
               f"learning.json, learning.md, learning.png to {out}")
     return 0
+
+
+def _bench_gym(args) -> None:
+    """``wlps bench gym``: training env steps/s beside raw env.step of the same vector env."""
+    from .experiments.bench_gym import run_gym_benchmark
+
+    step, close = _progress(2 * args.repeats, "wlps bench gym")
+    try:
+        run_gym_benchmark(args.env, n_envs=args.n_envs, steps=args.steps, samples=args.samples,
+                          mode=args.mode, repeats=args.repeats, out=print, progress=step)
+    finally:
+        close()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -402,17 +417,27 @@ def build_parser() -> argparse.ArgumentParser:
     pv.set_defaults(func=cmd_verify)
 
     pb = sub.add_parser("bench", help="throughput benchmarks: wall time, env steps/s, peak RSS, ratios")
-    pb.add_argument("what", choices=("core", "figure1", "learning"), nargs="?", default="core",
+    pb.add_argument("what", choices=("core", "figure1", "learning", "gym"), nargs="?", default="core",
                     help="core: Algorithm 1 at 1000 x 200 x 200; figure1: the default wlps figure1; "
                          "learning: every method against the analytic optimum at 40 000 samples")
     pb.add_argument("--seeds", type=int, default=None, help="seeds per method for 'learning' (default 100)")
     pb.add_argument("--out", type=Path, default=None,
                     help="output folder for 'learning' (default results/bench-learning)")
+    pb.add_argument("--env", default=None, metavar="ID",
+                    help="Gymnasium id for 'gym' (required there), e.g. CartPole-v1")
+    pb.add_argument("--n-envs", type=int, default=None, help="sub-environments for 'gym' (default 16)")
+    pb.add_argument("--steps", type=int, default=None,
+                    help="env steps per measurement for 'gym' (default 100000)")
+    pb.add_argument("--mode", choices=("auto", "vector_entry_point", "sync", "async"), default=None,
+                    help="vector env for 'gym': auto = the id's native vector env if it has one, else "
+                         "sync (default auto)")
     pb.add_argument("--trials", type=int, default=None, help="trials for 'core' (default 1000)")
     pb.add_argument("--iterations", type=int, default=None, help="iterations for 'core' (default 200)")
-    pb.add_argument("--samples", type=int, default=None, help="samples per iteration for 'core' (default 200)")
+    pb.add_argument("--samples", type=int, default=None,
+                    help="samples per iteration for 'core' (default 200) and 'gym' (default 200 x --n-envs)")
     pb.add_argument("--repeats", type=int, default=None,
-                    help="fresh wlps figure1 processes timed for 'figure1' (median; default 5)")
+                    help="fresh wlps figure1 processes timed for 'figure1' (median; default 5), "
+                         "paired measurements for 'gym' (median; default 3)")
     pb.add_argument("--baseline-trials", type=int, default=None,
                     help="trials of the plain-numpy baseline run in the same process, for 'core' "
                          "and 'figure1' (default 100)")

@@ -1,0 +1,159 @@
+"""``wlps bench gym``: the training loop's env steps/s beside raw ``env.step`` of the same vector env.
+
+Both paths run in this process on one vector env (:func:`wlps.rollout.make_vector_env`: the
+id's native vector implementation when it has one, else a ``SyncVectorEnv``), alternately, so
+that a change of machine load hits both:
+
+- raw: ``envs.step`` on actions drawn beforehand from the action space, nothing else;
+- training: the real ask/tell loop, :class:`~wlps.search.wlps.WLPS` with a linear policy
+  (:class:`~wlps.policies.softmax.SoftmaxPolicy` for Discrete actions,
+  :class:`~wlps.policies.linear_gaussian.LinearGaussianPolicy` for Box ones, on the raw
+  observation plus a bias) and :class:`~wlps.search.weightings.ShiftedReturns` weights (of any
+  reward sign), sampling through :class:`~wlps.rollout.VectorEnvSampler`: every env step the
+  sampler takes is counted (autoreset steps too), and the time includes each update.
+
+The ratio is training steps/s over raw steps/s, the median over the paired repeats.
+"""
+
+from __future__ import annotations
+
+import resource
+import statistics
+import time
+
+import numpy as np
+
+from .._validation import Interval, ParameterError, check
+
+__all__ = ["run_gym_benchmark", "linear_model"]
+
+
+def linear_model(envs):
+    """The linear policy of the bench for a vector env's single spaces: softmax or Gaussian."""
+    from gymnasium import spaces
+
+    from ..features.maps import Identity
+    from ..policies.linear_gaussian import LinearGaussianPolicy
+    from ..policies.softmax import SoftmaxPolicy
+
+    obs, act = envs.single_observation_space, envs.single_action_space
+    d_x = int(np.prod(obs.shape))
+    if isinstance(act, spaces.Discrete):
+        return SoftmaxPolicy(Identity(d_x=d_x), n_actions=int(act.n))
+    return LinearGaussianPolicy(Identity(d_x=d_x), variance=1.0, d_u=int(np.prod(act.shape)))
+
+
+def _raw(envs, vector_steps: int, seed: int) -> float:
+    """Wall seconds of ``vector_steps`` calls of ``envs.step`` on pre-drawn actions."""
+    envs.action_space.seed(seed)
+    actions = [envs.action_space.sample() for _ in range(vector_steps)]
+    envs.reset(seed=seed)
+    t0 = time.perf_counter()
+    for a in actions:
+        envs.step(a)
+    return time.perf_counter() - t0
+
+
+def _training(envs, model, iterations: int, samples: int, seed: int):
+    """``(env steps, wall seconds, stop reason)`` of WLPS through VectorEnvSampler."""
+    from ..rollout import VectorEnvSampler
+    from ..search.weightings import ShiftedReturns
+    from ..search.wlps import WLPS
+
+    sampler = VectorEnvSampler(envs, model, samples, np.random.default_rng(seed))
+    search = WLPS(model, model.initial_params(), weighting=ShiftedReturns(beta=0.99), max_iter=iterations)
+    t0 = time.perf_counter()
+    res = search.run(sampler)
+    return sampler.env_steps, time.perf_counter() - t0, res.stop_reason
+
+
+def _check_env_id(env_id):
+    import gymnasium as gym
+
+    if not isinstance(env_id, str) or not env_id:
+        raise ParameterError("env is required: name a Gymnasium id, e.g. --env CartPole-v1.")
+    try:
+        gym.spec(env_id)
+    except gym.error.Error as e:
+        raise ParameterError(f"env {env_id!r} is not a registered Gymnasium id ({' '.join(str(e).split())}); "
+                             "e.g. CartPole-v1 or Pendulum-v1.") from None
+
+
+def run_gym_benchmark(env_id: str, *, n_envs: int = 16, steps: int = 100_000, samples: int | None = None,
+                      mode: str = "auto", repeats: int = 3, seed: int = 0, out=print, progress=None) -> dict:
+    """Measure and print training and raw env steps/s of ``env_id``; return the numbers.
+
+    Parameters
+    ----------
+    env_id : str
+        A registered Gymnasium id.
+    n_envs : int
+        Sub-environments of the vector env.
+    steps : int
+        Env steps per measurement (each of raw and training), rounded to whole iterations.
+    samples : int or None
+        Samples per WLPS iteration, a multiple of ``n_envs``; None: ``200 n_envs``.
+    mode : {"auto", "vector_entry_point", "sync", "async"}
+        See :func:`wlps.rollout.make_vector_env`.
+    repeats : int
+        Paired measurements (raw, then training); medians are reported.
+    seed : int
+        Seeds the actions of both paths and the resets.
+    """
+    from ..rollout import make_vector_env
+
+    check("n_envs", n_envs, Interval(1, None, integer=True))
+    check("repeats", repeats, Interval(1, None, integer=True))
+    samples = 200 * n_envs if samples is None else samples
+    check("samples", samples, Interval(n_envs, None, integer=True),
+          f"Use a multiple of --n-envs ({n_envs}), e.g. {200 * n_envs}.")
+    if samples % n_envs:
+        raise ParameterError(f"samples must be a multiple of n_envs ({n_envs}); got {samples}. "
+                             f"Use {samples - samples % n_envs or n_envs}.")
+    check("steps", steps, Interval(samples, None, integer=True),
+          f"Take at least one iteration of {samples} samples.")
+    _check_env_id(env_id)
+    envs = make_vector_env(env_id, n_envs, mode=mode)
+    try:
+        model = linear_model(envs)
+        iterations = steps // samples
+        raw, train, stops = [], [], set()
+        for r in range(repeats):
+            wall = _raw(envs, iterations * samples // n_envs, seed + r)
+            raw.append((iterations * samples, wall))
+            if progress:
+                progress()
+            n_steps, wall, stop = _training(envs, model, iterations, samples, seed + r)
+            train.append((n_steps, wall))
+            stops.add(stop)
+            if progress:
+                progress()
+        kind = type(envs).__name__
+        autoreset = getattr(envs, "metadata", {}).get("autoreset_mode")
+    finally:
+        envs.close()
+    raw_rate = [n / w for n, w in raw]
+    train_rate = [n / w for n, w in train]
+    ratios = [t / r for t, r in zip(train_rate, raw_rate)]
+    data = {
+        "env": env_id, "n_envs": n_envs, "vector_env": kind,
+        "autoreset_mode": getattr(autoreset, "value", str(autoreset)), "model": type(model).__name__,
+        "samples_per_iteration": samples, "iterations": iterations, "repeats": repeats, "seed": seed,
+        "raw_steps_per_s": statistics.median(raw_rate), "raw_wall_s": statistics.median(w for _, w in raw),
+        "training_steps_per_s": statistics.median(train_rate),
+        "training_wall_s": statistics.median(w for _, w in train),
+        "training_env_steps": statistics.median(n for n, _ in train),
+        "ratio": statistics.median(ratios), "ratio_min": min(ratios), "ratio_max": max(ratios),
+        "stop_reasons": sorted(stops),
+        # peak resident set of this process (Linux reports KiB)
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    }
+    out(f"wlps bench gym: {env_id}, {n_envs} sub-envs ({kind}, autoreset {data['autoreset_mode']}), "
+        f"{iterations} iterations x {samples} samples, median of {repeats} paired repeats")
+    out(f"{'path':44s} {'env steps/s':>12s} {'wall s':>8s}")
+    out(f"{'raw envs.step (pre-drawn actions)':44s} {data['raw_steps_per_s']:12,.0f} {data['raw_wall_s']:8.3f}")
+    out(f"{'training: WLPS, ' + data['model'] + ', VectorEnvSampler':44s} "
+        f"{data['training_steps_per_s']:12,.0f} {data['training_wall_s']:8.3f}")
+    out(f"ratio training / raw: {data['ratio']:.2f} (repeats {data['ratio_min']:.2f}-{data['ratio_max']:.2f}); "
+        f"peak RSS {data['peak_rss_mb']:.0f} MiB; search stopped by {', '.join(data['stop_reasons'])}")
+    return data
