@@ -168,6 +168,25 @@ def test_discounted_value_of_the_riccati_policy_in_3d_against_monte_carlo():
     assert abs(V(x1) - V(np.zeros(3))) > 10 * se  # the state-dependent part is resolved
 
 
+def test_riccati_gain_beats_perturbed_gains_in_monte_carlo_by_the_analytic_margin():
+    """The DARE gain by simulation: with common random numbers from x_1, the discounted return
+    of u = K* x + N(0, S) exceeds that of each perturbed gain K* + dK, and the mean difference
+    is V_K*(x_1) - V_K(x_1) from policy_value within 4 standard errors."""
+    task = _task3()
+    _, K = rt.discounted_lqr(A3, B3, Q3, R3, BETA)
+    x1 = np.array([1.0, -2.0, 0.5])
+    n_chains, n_steps = 400, 300  # BETA ** 300 ~ 2e-7: the cut-off tail is negligible
+    disc = BETA ** np.arange(n_steps)
+    best, _ = _chains(task, K, np.zeros(2), S3, x1, n_chains, n_steps, np.random.default_rng(7))
+    V_best = rt.policy_value(A3, B3, Q3, R3, K, None, S3, W3, BETA)(x1)
+    for j, dK in enumerate((0.15 * np.ones_like(K), -0.1 * np.eye(2, 3))):
+        other, _ = _chains(task, K + dK, np.zeros(2), S3, x1, n_chains, n_steps, np.random.default_rng(7))
+        gap = disc @ (best - other)
+        se = gap.std(ddof=1) / math.sqrt(n_chains)
+        margin = V_best - rt.policy_value(A3, B3, Q3, R3, K + dK, None, S3, W3, BETA)(x1)
+        assert margin > 8 * se and abs(gap.mean() - margin) < 4 * se, (j, gap.mean(), margin, se)
+
+
 # ----------------------------------------------------------------------------- validation
 def test_matrix_errors_name_the_matrix():
     with pytest.raises(ShapeError, match="B must be a 3 x"):
