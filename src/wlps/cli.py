@@ -310,6 +310,7 @@ BENCH_FLAGS = {
     "figure1": {"repeats": 5, "baseline_trials": 100},
     "learning": {"seeds": 100, "out": None},
     "gym": {"env": None, "n_envs": 16, "steps": 100_000, "samples": None, "mode": "auto", "repeats": 3},
+    "model-based": {"seeds": 100, "out": None},
 }
 
 
@@ -334,6 +335,8 @@ def cmd_bench(args) -> int:
     elif args.what == "figure1":
         bench.run_figure1_benchmark(baseline_trials=min(args.baseline_trials, 50),
                                     repeats=args.repeats, out=print)
+    elif args.what == "model-based":
+        _bench_model_based(args)
     else:
         from .experiments import bench_learning as bl
 
@@ -359,6 +362,27 @@ def cmd_bench(args) -> int:
         print(f"wlps bench learning: {args.seeds} seeds in {time.perf_counter() - t0:.1f} s; wrote "
               f"learning.json, learning.md, learning.png to {out}")
     return 0
+
+
+def _bench_model_based(args) -> None:
+    """``wlps bench model-based``: model-free, model-based and hybrid WLPS (issue 11, docs/model_based.md)."""
+    from .experiments import bench_model_based as mb
+
+    check("seeds", args.seeds, Interval(1, None, integer=True))
+    out = args.out or Path("results/bench-model-based")
+    _check_out(out)
+    n_jobs = min(2, os.cpu_count() or 1)
+    step, close = _progress(mb.n_tasks(args.seeds), "wlps bench model-based")
+    t0 = time.perf_counter()
+    try:
+        data = mb.main_bench_model_based(out, seeds=args.seeds, progress=step, n_jobs=n_jobs)
+    finally:
+        close()
+    for line in mb.summary_lines(data):
+        print(line)
+    print(f"wlps bench model-based: {args.seeds} seeds x 3 learners x 2 cases in "
+          f"{time.perf_counter() - t0:.1f} s on {n_jobs} processes; wrote model_based.json, "
+          f"model_based.md, model_based.png to {out}")
 
 
 def _bench_gym(args) -> None:
@@ -417,12 +441,15 @@ def build_parser() -> argparse.ArgumentParser:
     pv.set_defaults(func=cmd_verify)
 
     pb = sub.add_parser("bench", help="throughput benchmarks: wall time, env steps/s, peak RSS, ratios")
-    pb.add_argument("what", choices=("core", "figure1", "learning", "gym"), nargs="?", default="core",
+    pb.add_argument("what", choices=("core", "figure1", "learning", "gym", "model-based"), nargs="?", default="core",
                     help="core: Algorithm 1 at 1000 x 200 x 200; figure1: the default wlps figure1; "
-                         "learning: every method against the analytic optimum at 40 000 samples")
-    pb.add_argument("--seeds", type=int, default=None, help="seeds per method for 'learning' (default 100)")
+                         "learning: every method against the analytic optimum at 40 000 samples; "
+                         "model-based: model-free, model-based and hybrid WLPS, well and misspecified")
+    pb.add_argument("--seeds", type=int, default=None,
+                    help="seeds per method for 'learning' and 'model-based' (default 100)")
     pb.add_argument("--out", type=Path, default=None,
-                    help="output folder for 'learning' (default results/bench-learning)")
+                    help="output folder for 'learning' (default results/bench-learning) and "
+                         "'model-based' (default results/bench-model-based)")
     pb.add_argument("--env", default=None, metavar="ID",
                     help="Gymnasium id for 'gym' (required there), e.g. CartPole-v1")
     pb.add_argument("--n-envs", type=int, default=None, help="sub-environments for 'gym' (default 16)")

@@ -84,3 +84,19 @@ def test_zero_coefficients_are_the_plain_fit_and_shapes_are_checked():
         control_variate_fit(fit, C[:10])
     with pytest.raises(ShapeError, match="coef must have shape"):
         control_variate_fit(fit, C, np.zeros((3, C.shape[1])))
+
+
+def test_optimal_baseline_minimises_the_trace_of_the_hc0_sandwich():
+    from wlps.estimation.variance_reduction import optimal_baseline
+
+    X, U, Rw = _sequences(1, 200, seed=9)
+    fit, Q, F, C = _one(X[0], U[0], Rw[0], value_order=1)
+    beta = optimal_baseline(fit, F, THETA)
+    trace = lambda b: np.trace(control_variate_fit(fit, C, baseline_coef(b, 2), maxlags=0).cov)  # noqa: E731
+    best = trace(beta)
+    for j in range(beta.size):
+        for eps in (-1e-3, 1e-3):
+            step = np.zeros_like(beta)
+            step[j] = eps * max(1.0, abs(beta[j]))
+            assert trace(beta + step) > best
+    assert best < trace(np.linalg.lstsq(F, Q, rcond=None)[0])

@@ -49,7 +49,7 @@ import numpy as np
 from .._validation import ShapeError, check_finite
 from . import covariance as _cov
 
-__all__ = ["score_controls", "baseline_coef", "ControlVariateFit", "control_variate_fit"]
+__all__ = ["score_controls", "baseline_coef", "optimal_baseline", "ControlVariateFit", "control_variate_fit"]
 
 
 def score_controls(model, params, X, U, F) -> np.ndarray:
@@ -73,6 +73,50 @@ def baseline_coef(beta_coef, n_params: int) -> np.ndarray:
     shared by every parameter, for the controls of :func:`score_controls`."""
     b = np.asarray(beta_coef, dtype=float).ravel()
     return np.kron(np.eye(n_params), b[None, :])
+
+
+def optimal_baseline(fit, F, behaviour) -> np.ndarray:
+    r"""The baseline :math:`b = F^\top \beta` of minimum estimated variance (§5.2, baselines only).
+
+    Within the members :math:`\Lambda = I_p \otimes \beta^\top` (one baseline shared by every
+    parameter, as :class:`~wlps.search.weightings.Advantages` subtracts), the HC0 sandwich
+    of :math:`\hat\theta_\Lambda` has trace
+    :math:`\sum_i \| A_n^{-1} (w_i \psi_{\hat\theta, i} - F_i^\top \beta\, \psi_{\theta', i}) \|^2`,
+    a least-squares problem in :math:`\beta` (rows ``(i, k)``), solved by
+    :func:`wlps.linalg.weighted_solve`. When :math:`\hat\theta \approx \theta'` it is the
+    regression of :math:`w_i` on :math:`F_i` weighted by :math:`\|A_n^{-1}\psi_i\|^2`, against
+    the unweighted regression of ``Advantages``.
+
+    Parameters
+    ----------
+    fit : WeightedFitResult
+    F : (n, q)
+        Baseline features of the states and known quantities (not of the actions).
+    behaviour : (p,)
+        The parameters that drew the actions.
+
+    Returns
+    -------
+    beta : (q,)
+    """
+    from ..linalg import weighted_solve
+
+    F = np.asarray(F, dtype=float)
+    n = fit.nobs
+    if F.ndim != 2 or F.shape[0] != n:
+        raise ShapeError(f"F must have shape ({n}, q); got {F.shape}.")
+    check_finite("F", F)
+    A = _cov.bread(fit)
+    a = np.linalg.solve(A, _cov.weighted_scores(fit).T).T                    # (n, p)
+    d = np.linalg.solve(A, fit.model.score(behaviour, fit.X, fit.U).T).T     # (n, p)
+    D = (d[:, :, None] * F[:, None, :]).reshape(-1, F.shape[1])
+    beta, ok, cond = weighted_solve(D, a.ravel(), np.ones(D.shape[0]))
+    if not ok:
+        from .._validation import RankDeficientError
+
+        raise RankDeficientError(f"the baseline features are collinear (condition number {float(cond):.3g}); "
+                                 "use fewer features.")
+    return beta
 
 
 @dataclass(frozen=True)
