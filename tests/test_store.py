@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from wlps.experiments.figure1 import Figure1Config, figure1_trials
-from wlps.experiments.runner import run_trials
-from wlps.store import ChunkStore, ConfigMismatchError, write_json
+from wlps.experiments.runner import chunk_store, run_trials
+from wlps.store import ConfigMismatchError, write_json
 
 CFG = Figure1Config(trials=40, iterations=6, samples=60)
 
@@ -49,7 +49,7 @@ def test_resume_redoes_missing_corrupted_and_foreign_chunks(tmp_path):
     out = tmp_path / "run"
     first = run_trials(figure1_trials, CFG, CFG.trials, chunk_size=7, out_dir=out)
     _same(ref, first)
-    store = ChunkStore(out, CFG.to_dict(), CFG.trials, 7)
+    store = chunk_store(figure1_trials, CFG, out, CFG.trials, 7)
     files = sorted((out / "chunks").glob("chunk-*.npz"))
     assert len(files) == 6
     files[0].unlink()  # missing
@@ -126,13 +126,16 @@ def _tamper(path, change, *, fix_sha):
     import hashlib
     import io
 
+    import inspect
+
     with np.load(path) as z:
         arrays = {k: z[k] for k in z.files}
+    m = json.loads((path.parent.parent / "chunks.json").read_text())
+    changed = change(arrays, m) if len(inspect.signature(change).parameters) == 2 else change(arrays)
     buf = io.BytesIO()
-    np.savez_compressed(buf, **change(arrays))  # deflated, so an oversized member stays a small file
+    np.savez_compressed(buf, **changed)  # deflated, so an oversized member stays a small file
     path.write_bytes(buf.getvalue())
     if fix_sha:
-        m = json.loads((path.parent.parent / "chunks.json").read_text())
         entry = next(c for c in m["chunks"] if c["file"] == path.name)
         entry["sha256"] = hashlib.sha256(buf.getvalue()).hexdigest()
         (path.parent.parent / "chunks.json").write_text(json.dumps(m))
@@ -156,6 +159,27 @@ def _oversized(a):
     return dict(a, sel_ic=np.zeros((a["sel_ic"].shape[0], 2_000_000), a["sel_ic"].dtype))
 
 
+def _impossible_order(a):
+    return dict(a, sel_ic=np.where(a["sel_ic"] == 1, 9, a["sel_ic"]))  # the issue's order 9
+
+
+def _counts_do_not_add_up(a):
+    failed = a["failed_ic"].copy()
+    failed[0] = True  # counted as diverged, yet it still has an order at the last iteration
+    return dict(a, failed_ic=failed)
+
+
+def _nan_policy(a):
+    final = a["final_wll"].copy()
+    final[1, 1] = np.nan  # a trial that did not stop has a policy
+    return dict(a, final_wll=final)
+
+
+def _drop_array_and_its_schema(a, chunk_map):
+    chunk_map["schema"].pop("sel_ic")  # the schema to check against comes from the code, not here
+    return _drop_array(a)
+
+
 CHUNK_CFG = Figure1Config(trials=8, iterations=3, samples=40)
 
 
@@ -163,20 +187,24 @@ CHUNK_CFG = Figure1Config(trials=8, iterations=3, samples=40)
     (_edit_values, False, "SHA-256"),
     (_drop_array, False, "SHA-256"),
     (_drop_array, True, "its arrays are"),
+    (_drop_array_and_its_schema, True, "its arrays are"),
     (_wrong_shape, True, "'sel_ic' is"),
     (_oversized, True, "more than its shape allows"),
+    (_impossible_order, True, "sel_ic holds the order 9, not one of the candidates"),
+    (_counts_do_not_add_up, True, "do not add up to the 4 trials"),
+    (_nan_policy, True, "final_wll holds NaN"),
 ])
 def test_a_tampered_chunk_is_redone_and_reported(change, fix_sha, why, tmp_path):
     ref = run_trials(figure1_trials, CHUNK_CFG, 8, chunk_size=4, out_dir=tmp_path)
     _tamper(tmp_path / "chunks" / "chunk-00001.npz", change, fix_sha=fix_sha)
-    store = ChunkStore(tmp_path, CHUNK_CFG.to_dict(), 8, 4)
+    store = chunk_store(figure1_trials, CHUNK_CFG, tmp_path, 8, 4)
     assert set(store.done()) == {0}
     assert why in store.rejected[1]
     reports = []
     _same(ref, run_trials(figure1_trials, CHUNK_CFG, 8, chunk_size=4, out_dir=tmp_path, resume=True,
                           report=reports.append))
     assert reports == [f"resumed 1 chunk, redid 1: chunk 1: {store.rejected[1]}"]
-    assert set(ChunkStore(tmp_path, CHUNK_CFG.to_dict(), 8, 4).done()) == {0, 1}
+    assert set(chunk_store(figure1_trials, CHUNK_CFG, tmp_path, 8, 4).done()) == {0, 1}
 
 
 def test_git_commit_comes_from_the_install_record_not_the_surrounding_repo(tmp_path):
@@ -194,3 +222,43 @@ def test_git_commit_comes_from_the_install_record_not_the_surrounding_repo(tmp_p
     head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True, text=True)
     if head.returncode == 0:
         assert _git_commit(editable, source=repo / "src" / "wlps" / "store.py") == head.stdout.strip()
+
+
+def test_the_chunk_checks_accept_what_each_code_path_produces():
+    """The schema and value rules must hold for real output (else every resume redoes all)."""
+    from wlps.envs.lqg import LQGTask
+    from wlps.experiments.chunk_checks import chunk_rules
+    from wlps.experiments.learn import LearnConfig, learn_trials
+    from wlps.store import _schema_mismatch
+
+    unstable = LQGTask(reward_offset=5.0, reset_bound=5.0, action_bound=5.0)
+    cases = [(figure1_trials, Figure1Config(trials=6, iterations=4, samples=40)),
+             (figure1_trials, Figure1Config(trials=6, iterations=4, samples=30, reading="b", orders=(2, 4))),
+             (figure1_trials, Figure1Config(trials=4, iterations=4, samples=30, learner="recommended")),
+             (figure1_trials, Figure1Config(trials=12, iterations=6, samples=40, start=(0.0, -0.1),
+                                            negative_weights="stop", task=unstable)),
+             (learn_trials, LearnConfig(trials=6, iterations=4, samples=30)),
+             (learn_trials, LearnConfig(trials=12, iterations=6, samples=20, negative_weights="stop",
+                                        task=LQGTask(reward_offset=0.0)))]
+    stopped = 0
+    for fn, cfg in cases:
+        arrays = fn(cfg, range(cfg.trials))
+        schema, values = chunk_rules(fn, cfg)
+        assert _schema_mismatch(arrays, schema, cfg.trials) is None
+        assert values(arrays) is None
+        stopped += int(np.sum(arrays["failed_ic"] if "failed_ic" in arrays else arrays["status"] != 0))
+    assert stopped > 0  # the rules for stopped trials ran on some
+
+
+def test_more_trials_on_resume_reuse_the_chunks_with_the_same_range(tmp_path):
+    small, big = Figure1Config(trials=10, iterations=3, samples=40), Figure1Config(trials=16, iterations=3, samples=40)
+    run_trials(figure1_trials, small, 10, chunk_size=4, out_dir=tmp_path)
+    kept = {p.name: (p.read_bytes(), p.stat().st_mtime_ns) for p in sorted((tmp_path / "chunks").glob("*.npz"))[:2]}
+    reports, seen = [], []
+    got = run_trials(figure1_trials, big, 16, chunk_size=4, out_dir=tmp_path, resume=True,
+                     report=reports.append, progress=seen.append)
+    _same(run_trials(figure1_trials, big, 16, chunk_size=16), got)
+    assert reports == ["resumed 2 chunks, redid 1: chunk 2: it holds trials [8, 10), not [8, 12)"]
+    assert seen[0] == 8  # chunks 0 and 1 reused, untouched
+    assert {n: (p.read_bytes(), p.stat().st_mtime_ns) for n, p in
+            ((n, tmp_path / "chunks" / n) for n in kept)} == kept

@@ -17,7 +17,7 @@ import numpy as np
 
 from ._validation import ParameterError
 
-__all__ = ["write_json", "write_text", "read_json", "manifest", "to_jsonable", "ChunkStore",
+__all__ = ["write_json", "write_text", "write_bytes", "read_json", "manifest", "to_jsonable", "ChunkStore",
            "ConfigMismatchError", "config_hash", "concat_chunks"]
 
 
@@ -57,9 +57,11 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(e, OSError) and e.filename is None:  # ENOSPC from write(): say which file
+            raise OSError(e.errno, e.strerror, str(path)) from e
         raise
     try:  # make the rename itself durable
         dfd = os.open(path.parent, os.O_RDONLY)
@@ -81,6 +83,22 @@ def write_json(path, obj) -> Path:
 def write_text(path, text: str) -> Path:
     _atomic_write_bytes(Path(path), text.encode())
     return Path(path)
+
+
+def write_bytes(path, data: bytes) -> Path:
+    """Write ``data`` atomically (a PNG, for example), with the mode of the other result files."""
+    _atomic_write_bytes(Path(path), bytes(data))
+    return Path(path)
+
+
+def _check_writable(folder: Path) -> None:
+    """Raise the OSError a write into ``folder`` would raise (read-only, immutable, full of
+    inodes...), by creating and removing a temporary file: as root, permission bits say nothing."""
+    try:
+        with tempfile.TemporaryFile(dir=folder, prefix=".wlps-probe."):
+            pass
+    except OSError as e:
+        raise OSError(e.errno, f"cannot write into the results folder ({e.strerror})", str(folder)) from e
 
 
 def read_json(path):
@@ -180,20 +198,30 @@ class ChunkStore:
     """Completed chunks of trials, each an atomic ``.npz`` file that carries its own identity.
 
     A chunk file holds the per-trial arrays of trials ``[lo, hi)`` plus ``__config_hash__``
-    and ``__range__``. On resume, a chunk counts as done only if its file opens, every array
-    passes the zip CRC, and hash, range and trial indices match; anything else is redone. So a
-    kill -9 at any moment loses at most the chunks in flight.
+    and ``__range__``. On resume, a chunk counts as done only if its SHA-256 is the one
+    chunks.json records, no member would decompress beyond its recorded shape, every array
+    passes the zip CRC, hash, range, trial indices, names, dtypes and shapes match, and
+    ``check_values(arrays)`` (the value ranges of the experiment) finds nothing wrong; anything
+    else is redone. So a kill -9 at any moment loses at most the chunks in flight. ``schema``
+    (name -> ``[dtype string, per-trial shape]``, from the experiment's code) is what every chunk
+    must hold; without it, the schema chunks.json records is used.
+
+    ``config`` describes one trial (the number of trials is ``n_trials``, not part of its
+    hash), so a run extended to more trials with the same chunk size keeps its chunks.
     """
 
-    def __init__(self, directory, config: dict, n_trials: int, chunk_size: int):
+    def __init__(self, directory, config: dict, n_trials: int, chunk_size: int, *, schema=None,
+                 check_values=None):
         self.dir = Path(directory)
         self.config = to_jsonable(config)
         self.hash = config_hash(config)
         self.n_trials = n_trials
         self.chunk_size = chunk_size
+        self.check_values = check_values  # callable(arrays) -> why they are impossible, or None
         self.chunk_dir = self.dir / "chunks"
         self._sha: dict[int, str] = {}  # SHA-256 of each chunk file this run wrote or accepted
-        self.schema: dict | None = None  # name -> [dtype, per-trial shape] of the arrays
+        self.expected = schema  # what the experiment's code says a chunk holds
+        self.schema: dict | None = schema  # name -> [dtype, per-trial shape] of the arrays
         self.rejected: dict[int, str] = {}  # chunk index -> why it was not reused
 
     def ranges(self) -> list[tuple[int, int]]:
@@ -211,9 +239,14 @@ class ChunkStore:
             old = read_json(run)
         except (OSError, ValueError):
             return  # unreadable: treat as absent, the chunks are checked one by one
-        if old.get("config_hash") != self.hash or old.get("chunk_size") != self.chunk_size or \
-                old.get("n_trials") != self.n_trials:
-            diffs = _diff(old.get("config", {}), self.config)
+        if not isinstance(old, dict):
+            return
+        # run.json of a wlps that hashed the number of trials too: the same run if only that differs
+        cfg = old.get("config") if isinstance(old.get("config"), dict) else {}
+        legacy = {k: v for k, v in cfg.items() if k != "trials"}
+        same = old.get("config_hash") == self.hash or config_hash(legacy) == self.hash
+        if not same or old.get("chunk_size") != self.chunk_size:
+            diffs = _diff(legacy, self.config)
             if old.get("chunk_size") != self.chunk_size:
                 diffs.append(f"chunk_size: {old.get('chunk_size')} vs {self.chunk_size}")
             what = "; ".join(diffs[:3]) or "config hash differs"
@@ -232,6 +265,9 @@ class ChunkStore:
             raise ParameterError(
                 f"{self.dir} already holds results; pass --resume to continue that run, "
                 f"--overwrite to replace it, or a new --out.")
+        for folder in (self.dir, self.chunk_dir):  # fail here, not after deleting the old chunks
+            if folder.is_dir():
+                _check_writable(folder)
 
     def start(self, resume: bool) -> None:
         """Open the folder: keep the chunks (resume) or delete them, and record this run. Call
@@ -252,7 +288,7 @@ class ChunkStore:
             if m.get("config_hash") != self.hash or m.get("chunk_size") != self.chunk_size:
                 return {}, None
             return {int(c["index"]): str(c["sha256"]) for c in m.get("chunks", [])
-                    if c.get("sha256")}, m.get("schema")
+                    if c.get("sha256")}, _valid_schema(m.get("schema"))
         except (OSError, ValueError, TypeError, KeyError, AttributeError):
             return {}, None
 
@@ -264,6 +300,8 @@ class ChunkStore:
         if not p.exists():
             return None
         sha, schema = recorded if recorded is not None else self._recorded()
+        if self.expected is not None:
+            schema = self.expected
         lo, hi = self.ranges()[i]
 
         def reject(why):
@@ -279,9 +317,11 @@ class ChunkStore:
             return reject("chunks.json records no SHA-256 for it")
         if sha[i] != digest:  # an edit, even one that keeps the zip CRCs valid
             return reject("its SHA-256 is not the one recorded in chunks.json")
+        if not isinstance(schema, dict):
+            return reject("chunks.json records no array schema")
         try:
             with zipfile.ZipFile(io.BytesIO(raw)) as zf:
-                if schema is not None and (why := _oversized(zf, schema, hi - lo)):
+                if why := _oversized(zf, schema, hi - lo):
                     return reject(why)  # checked before anything is decompressed
                 if zf.testzip() is not None:  # reads every member and checks its CRC-32
                     return reject("a member fails its CRC-32")
@@ -292,13 +332,16 @@ class ChunkStore:
         if str(data.pop("__config_hash__", "")) != self.hash:
             return reject("of another config")
         rng = data.pop("__range__", None)
-        if rng is None or tuple(int(v) for v in rng) != (lo, hi):
-            return reject("of another trial range")
+        if rng is None or rng.shape != (2,) or tuple(int(v) for v in rng) != (lo, hi):
+            return reject(f"it is not of trials [{lo}, {hi})" if rng is None or rng.shape != (2,) else
+                          f"it holds trials [{int(rng[0])}, {int(rng[1])}), not [{lo}, {hi})")
         t = data.get("trial")
         if t is None or not np.array_equal(t, np.arange(lo, hi)):
             return reject("its trial indices do not match")
-        if schema is not None and (why := _schema_mismatch(data, schema, hi - lo)):
+        if why := _schema_mismatch(data, schema, hi - lo):
             return reject(why)
+        if self.check_values is not None and (why := self.check_values(data)):
+            return reject(why)  # values no run can produce: an edit that kept the schema
         self._sha[i] = digest
         if self.schema is None:
             self.schema = schema
@@ -338,7 +381,7 @@ def _oversized(zf, schema: dict, n: int) -> str | None:
     """Why a member would decompress to more than its array can hold, or None."""
     for info in zf.infolist():
         name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
-        if name in ("__config_hash__", "__range__"):
+        if name in ("__config_hash__", "__range__"):  # 16 hex digits, two integers
             limit = 1024
         elif name in schema:
             dtype, shape = schema[name]
@@ -348,6 +391,18 @@ def _oversized(zf, schema: dict, n: int) -> str | None:
         if info.file_size > limit + 1024:  # + the .npy header
             return f"member {name!r} holds {info.file_size} bytes, more than its shape allows"
     return None
+
+
+def _valid_schema(schema) -> dict | None:
+    """``schema`` if it maps names to ``[dtype string, list of sizes]``, else None."""
+    try:
+        for dtype, shape in schema.values():
+            np.dtype(dtype)
+            if not all(isinstance(v, int) and v >= 0 for v in shape):
+                return None
+    except (AttributeError, TypeError, ValueError):
+        return None
+    return schema
 
 
 def _schema_mismatch(data: dict, schema: dict, n: int) -> str | None:

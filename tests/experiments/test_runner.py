@@ -80,3 +80,61 @@ def test_n_jobs_minus_one_is_all_cores_and_too_many_jobs_are_capped(reference):
     assert notes == [f"n_jobs 1000 is more than the {cores} cores; using {cores}"] if cores <= 4 else \
         notes == ["n_jobs 1000 is more than the 4 chunks; using 4"]
     _same(reference, run_trials(figure1_trials, FIG, FIG.trials, chunk_size=8, n_jobs=-1, backend="loky"))
+
+
+def _children(pid):
+    from pathlib import Path
+
+    out = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            out += [int(c) for c in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return out
+
+
+def _running(pid):
+    from pathlib import Path
+
+    try:  # a zombie (state Z) has ended; whether anyone reaps it is not ours to test
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] not in "ZX"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not __import__("os").path.exists("/proc/self/task"), reason="reads /proc")
+@pytest.mark.parametrize("signame", ["SIGINT", "SIGKILL"])
+def test_no_loky_worker_is_left_5_s_after_the_parent_is_interrupted_or_killed(signame, tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    out = tmp_path / "run"
+    with open(tmp_path / "err", "w") as err:  # not a pipe: an orphaned worker would hold it open
+        p = subprocess.Popen([sys.executable, "-m", "wlps.cli", "figure1", "--trials", "2000",
+                              "--iterations", "10", "--samples", "40", "--chunk-size", "4",
+                              "--backend", "loky", "--n-jobs", "2", "--out", str(out)],
+                             stdout=subprocess.DEVNULL, stderr=err)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not list(out.glob("chunks/chunk-*.npz")):
+            time.sleep(0.02)  # the workers have started and finished a chunk
+        workers = [c for c in _children(p.pid)
+                   if b"loky" in Path(f"/proc/{c}/cmdline").read_bytes()]
+        assert len(workers) >= 2, "no loky worker found"
+        os.kill(p.pid, getattr(signal, signame))
+        code = p.wait(timeout=30)
+        gone = time.monotonic() + 5
+        while time.monotonic() < gone and any(map(_running, workers)):
+            time.sleep(0.05)
+        assert [w for w in workers if _running(w)] == []
+    finally:
+        if p.poll() is None:
+            p.kill()
+    if signame == "SIGINT":
+        lines = (tmp_path / "err").read_text().strip().splitlines()
+        assert (code, len(lines)) == (130, 1) and "--resume" in lines[0], lines

@@ -11,17 +11,40 @@ from __future__ import annotations
 
 import contextlib
 import os
+import threading
+import time
 from pathlib import Path
 
 from .._validation import Interval, OneOf, ParameterError, check
 
-__all__ = ["run_trials", "BACKENDS"]
+__all__ = ["run_trials", "chunk_store", "BACKENDS"]
 
 BACKENDS = ("sequential", "loky", "dask", "ray")
 
 
 def _task(fn, config, lo, hi, n_threads):
     return fn(config, range(lo, hi), n_threads=n_threads)
+
+
+_WATCHING = False
+
+
+def _end_with_parent(parent: int, every_s: float = 0.5) -> None:
+    """In a worker process that ``parent`` started (loky's), end this process soon after the
+    parent is gone: killed with -9, the parent cannot shut its workers down, and loky's idle
+    ones otherwise lived on for 5 minutes (their idle timeout). In the parent itself, or in a
+    worker of another process (a dask nanny's), do nothing."""
+    global _WATCHING
+    if _WATCHING or os.getpid() == parent or os.getppid() != parent:
+        return
+    _WATCHING = True
+
+    def watch():
+        while os.getppid() == parent:  # an orphan is adopted by another process
+            time.sleep(every_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="wlps-parent-watch", daemon=True).start()
 
 
 #: What each cluster backend needs installed: (package, extra).
@@ -134,12 +157,15 @@ def run_trials(fn, config, n_trials: int, *, chunk_size: int = 250, out_dir: Pat
     report : callable(str) or None
         Gets one line on resume: ``"resumed 3 chunks, redid 1: chunk 2: <why>"``.
 
+    A chunk is reused only if it passes every check of :class:`wlps.store.ChunkStore`,
+    including the schema and value ranges of :mod:`wlps.experiments.chunk_checks`. A trial does
+    not depend on how many trials there are, so a resume with more (or fewer) ``n_trials`` and
+    the same ``chunk_size`` reuses the chunks whose trial range is unchanged.
+
     Returns
     -------
     dict of per-trial arrays for trials ``0..n_trials-1``, in order.
     """
-    from ..store import ChunkStore
-
     check("n_trials", n_trials, Interval(1, None, integer=True))
     check("chunk_size", chunk_size, Interval(1, None, integer=True))
     if n_jobs != -1 and not Interval(1, None, integer=True).accepts(n_jobs):
@@ -151,16 +177,27 @@ def run_trials(fn, config, n_trials: int, *, chunk_size: int = 250, out_dir: Pat
         raise ParameterError("resume needs an output folder (--out) holding the earlier chunks.")
     _check_backend(backend, address)
     n_jobs = _bounded_jobs(n_jobs, backend, address, -(-n_trials // chunk_size), report)
-    cfg_dict = config.to_dict()
     store = None
     if out_dir is not None:
-        store = ChunkStore(out_dir, cfg_dict, n_trials, chunk_size)
+        store = chunk_store(fn, config, out_dir, n_trials, chunk_size)
         store.check_start(resume, overwrite)
     with contextlib.ExitStack() as stack:
         if backend != "sequential":  # connect (or fail) before the folder is touched
             stack.enter_context(_backend(backend, n_jobs, address))
         return _run_chunks(store, fn, config, n_trials, chunk_size, resume, n_jobs, backend, progress,
                            report)
+
+
+def chunk_store(fn, config, out_dir, n_trials: int, chunk_size: int):
+    """The :class:`wlps.store.ChunkStore` of ``fn`` on ``config`` in ``out_dir``, with the chunk
+    checks of :mod:`wlps.experiments.chunk_checks`. Its config hash leaves out ``trials``: a
+    trial depends only on (config, index, seed), not on how many trials there are."""
+    from ..store import ChunkStore
+    from .chunk_checks import chunk_rules
+
+    schema, values = chunk_rules(fn, config)
+    trial_cfg = {k: v for k, v in config.to_dict().items() if k != "trials"}
+    return ChunkStore(out_dir, trial_cfg, n_trials, chunk_size, schema=schema, check_values=values)
 
 
 def _bounded_jobs(n_jobs: int, backend: str, address, n_chunks: int, report) -> int:
@@ -229,18 +266,24 @@ def _run(todo, fn, config, ranges, threads, backend, n_jobs):
         return
     from joblib import delayed
 
-    yield from _completed(todo, lambda i: delayed(_indexed)(i, fn, config, *ranges[i], threads),
-                          n_jobs)
+    parent = os.getpid()
+    yield from _completed(
+        todo, lambda i: delayed(_indexed)(i, fn, config, *ranges[i], threads, parent), n_jobs)
 
 
 def _completed(todo, make_task, n_jobs):
     """Yield ``(index, arrays)`` as chunks finish. Backends that cannot stream results (ray's
     joblib backend) get the tasks in waves of ``n_jobs``, so the parent still stores each wave
     as soon as it is done."""
+    import warnings
+
     from joblib import Parallel
 
     try:
-        yield from Parallel(return_as="generator_unordered")(make_task(i) for i in todo)
+        with warnings.catch_warnings():  # an interrupt is one line (cli), not joblib's advice too
+            warnings.filterwarnings("ignore", r"\d+ tasks which were still being processed",
+                                    UserWarning)
+            yield from Parallel(return_as="generator_unordered")(make_task(i) for i in todo)
         return
     except ValueError as e:
         if "return_as" not in str(e):
@@ -249,5 +292,7 @@ def _completed(todo, make_task, n_jobs):
         yield from Parallel()(make_task(i) for i in todo[lo : lo + n_jobs])
 
 
-def _indexed(i, fn, config, lo, hi, n_threads):
+def _indexed(i, fn, config, lo, hi, n_threads, parent=None):
+    if parent is not None:
+        _end_with_parent(parent)
     return i, _task(fn, config, lo, hi, n_threads)
