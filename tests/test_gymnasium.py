@@ -319,6 +319,8 @@ def test_vector_sampler_refuses_bad_input_before_sampling():
         make_vector_env("Pendulum-v1", 2, mode="threads")
     with pytest.raises(ParameterError, match="no native vector"):
         make_vector_env("Pendulum-v1", 2, mode="vector_entry_point")
+    with pytest.raises(ParameterError, match=r"^env_id 'Nope-v0' is not a registered Gymnasium id .*CartPole-v1"):
+        make_vector_env("Nope-v0", 2)
     envs.close()
 
 

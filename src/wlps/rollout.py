@@ -473,13 +473,19 @@ def make_vector_env(env_id: str, n_envs: int, *, mode: str = "auto", **kwargs):
 
     check("n_envs", n_envs, Interval(1, None, integer=True))
     check("mode", mode, OneOf(("auto", "vector_entry_point", "sync", "async")))
-    spec = gym.spec(env_id)
+    if not isinstance(env_id, str) or not env_id:
+        raise ParameterError(f"env_id must be a Gymnasium id such as 'CartPole-v1'; got {env_id!r}.")
+    try:
+        spec = gym.spec(env_id)
+    except gym.error.Error as e:
+        raise ParameterError(f"env_id {env_id!r} is not a registered Gymnasium id ({' '.join(str(e).split())}); "
+                             "e.g. CartPole-v1 or Pendulum-v1.") from None
     if mode == "auto":
         mode = "vector_entry_point" if spec.vector_entry_point is not None else "sync"
     if mode == "vector_entry_point":
         if spec.vector_entry_point is None:
-            raise ParameterError(f"mode: {env_id} has no native vector implementation "
-                                 "(vector_entry_point); use mode='sync' or 'auto'.")
+            raise ParameterError(f"mode='vector_entry_point': {env_id} has no native vector implementation; "
+                                 "use mode='sync' or 'auto'.")
         return gym.make_vec(env_id, num_envs=n_envs, vectorization_mode=mode, **kwargs)
     return gym.make_vec(env_id, num_envs=n_envs, vectorization_mode=mode,
                         vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP, "copy": False}, **kwargs)

@@ -67,18 +67,6 @@ def _training(envs, model, iterations: int, samples: int, seed: int):
     return sampler.env_steps, time.perf_counter() - t0, res.stop_reason
 
 
-def _check_env_id(env_id):
-    import gymnasium as gym
-
-    if not isinstance(env_id, str) or not env_id:
-        raise ParameterError("env is required: name a Gymnasium id, e.g. --env CartPole-v1.")
-    try:
-        gym.spec(env_id)
-    except gym.error.Error as e:
-        raise ParameterError(f"env {env_id!r} is not a registered Gymnasium id ({' '.join(str(e).split())}); "
-                             "e.g. CartPole-v1 or Pendulum-v1.") from None
-
-
 def run_gym_benchmark(env_id: str, *, n_envs: int = 16, steps: int = 100_000, samples: int | None = None,
                       mode: str = "auto", repeats: int = 3, seed: int = 0, out=print, progress=None) -> dict:
     """Measure and print training and raw env steps/s of ``env_id``; return the numbers.
@@ -112,8 +100,9 @@ def run_gym_benchmark(env_id: str, *, n_envs: int = 16, steps: int = 100_000, sa
                              f"Use {samples - samples % n_envs or n_envs}.")
     check("steps", steps, Interval(samples, None, integer=True),
           f"Take at least one iteration of {samples} samples.")
-    _check_env_id(env_id)
-    envs = make_vector_env(env_id, n_envs, mode=mode)
+    if env_id is None:
+        raise ParameterError("env is required: name a Gymnasium id, e.g. --env CartPole-v1.")
+    envs = make_vector_env(env_id, n_envs, mode=mode)  # an unknown id: a one-line ParameterError
     try:
         model = linear_model(envs)
         iterations = steps // samples
