@@ -28,6 +28,7 @@ __all__ = [
     "check",
     "check_finite",
     "check_kwargs",
+    "as_real",
 ]
 
 
@@ -168,9 +169,26 @@ def check(name: str, value: Any, constraint: Interval | OneOf, fix: str = "") ->
     raise ParameterError(f"{name} must be {constraint.describe()}; got {_fmt(value)}.{tail}")
 
 
+def as_real(name: str, value, fix: str = "") -> np.ndarray:
+    """``value`` as a float array; complex values (whose imaginary part a cast to float drops
+    with only a warning) and non-numbers raise :class:`ParameterTypeError`."""
+    a = np.asarray(value)
+    if np.iscomplexobj(a):
+        tail = f" {fix}" if fix else ""
+        raise ParameterTypeError(
+            f"{name} must be real; got complex values (a cast to float would drop their imaginary "
+            f"part). Pass {name}.real if that is what you mean.{tail}")
+    if a.dtype.kind not in "biuf":
+        raise ParameterTypeError(f"{name} must be an array of numbers; got dtype {a.dtype}.")
+    return a.astype(float, copy=False)
+
+
 def check_finite(name: str, array: np.ndarray, fix: str = "") -> np.ndarray:
-    """Raise :class:`NonFiniteError` naming how many entries of ``array`` are NaN/inf and where."""
+    """Raise :class:`NonFiniteError` naming how many entries of ``array`` are NaN/inf and where
+    (and :class:`ParameterTypeError` for complex values, see :func:`as_real`)."""
     array = np.asarray(array)
+    if np.iscomplexobj(array):
+        as_real(name, array, fix)
     bad = ~np.isfinite(array)
     if bad.any():
         flat = np.flatnonzero(bad.ravel())

@@ -320,11 +320,8 @@ def test_start_must_fit_the_chains_own_orders():
         run_lqg_chains(LQGTask(), [bad, ChainSpec((0.0, -0.5), (3,))], trials=1, n_iter=2, n_samples=50)
 
 
-def test_zero_trials():
-    # Either a typed error or empty records; never a bare numpy error.
-    try:
-        rec = run_lqg_chains(LQGTask(), [ChainSpec((0.0, -0.5), (1,))], trials=0, n_iter=2, n_samples=50)
-    except ParameterError as e:
-        assert "\n" not in str(e)
-    else:
-        assert rec.theta.shape == (0, 1, 3, 2) and rec.status.shape == (0, 1)
+@pytest.mark.parametrize("trials", [0, range(0), range(5, 5)])
+def test_zero_trials_is_a_one_line_parameter_error(trials):
+    with pytest.raises(ParameterError, match=r"^trials must hold at least one trial; got .*\.$") as e:
+        run_lqg_chains(LQGTask(), [ChainSpec((0.0, -0.5), (1,))], trials=trials, n_iter=2, n_samples=50)
+    assert "\n" not in str(e.value)

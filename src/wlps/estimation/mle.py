@@ -15,6 +15,7 @@ from .._validation import (
     check,
     ParameterError,
     ShapeError,
+    as_real,
     check_finite,
 )
 from ..features.maps import as_states
@@ -31,7 +32,7 @@ def check_weights(weights, n: int | None = None, name: str = "weights", allow_ne
     The weighted-likelihood maximisation is defined only for finite, non-negative weights that
     are not all zero. Errors say how many entries are bad, where the first one is, and the fix.
     """
-    w = np.asarray(weights, dtype=float)
+    w = as_real(name, weights)
     if w.ndim != 1:
         raise ShapeError(f"{name} must be one-dimensional (n,); got shape {w.shape}.")
     if n is not None and w.shape[0] != n:
@@ -43,7 +44,8 @@ def check_weights(weights, n: int | None = None, name: str = "weights", allow_ne
             f"{name} must be non-negative for a weighted likelihood; {int(neg.sum())} of {w.size} are "
             f"negative (first at index {int(np.flatnonzero(neg)[0])}, value {w[neg][0]:.4g}); {WEIGHT_FIX}."
         )
-    if not w.sum() > 0 or not (w > 0).any():
+    peak = float(np.max(np.abs(w))) if w.size else 0.0
+    if not (w > 0).any() or not (w / peak).sum() > 0:  # scaled: a sum of 1e308s is not inf
         raise InvalidWeightsError(
             f"{name} are all zero or sum to <= 0, so no sample carries information; {WEIGHT_FIX}."
         )
@@ -281,10 +283,10 @@ def weighted_mle(model, X, U, weights, *, negative_weights: str = "raise", cov_t
     Only the ratios of the weights matter for ``params``; ``llf`` scales with them. Integer
     weights give the same fit as repeating rows; a zero weight is a dropped row.
     """
-    Xa = as_states(X)
+    Xa = as_states(as_real("X", X))
     n = Xa.shape[0]
     check_finite("X", Xa)
-    Ua = np.asarray(U, dtype=float)
+    Ua = as_real("U", U)
     if Ua.shape[0:1] != (n,):
         raise ShapeError(f"U must have one row per state ({n}); got shape {Ua.shape}.")
     check_finite("U", Ua)
@@ -307,17 +309,23 @@ def weighted_mle(model, X, U, weights, *, negative_weights: str = "raise", cov_t
             f"n must be at least the number of parameters per action ({need}); got {n_pos} samples "
             "with non-zero weight. Collect more samples or use a smaller model."
         )
-    params, cond = (model.fit_weighted(Xa, Ua, w) if negative_weights == "raise" else
-                    model.fit_weighted(Xa, Ua, w, negative=negative_weights))
+    # only the ratios of the weights matter for params: fit on w / max|w|, so weights near the
+    # float limit (1e306 and up once squared sums are formed) are not misread as a rank-0 design
+    scale = float(np.max(np.abs(w)))
+    v = w / scale
+    params, cond = (model.fit_weighted(Xa, Ua, v) if negative_weights == "raise" else
+                    model.fit_weighted(Xa, Ua, v, negative=negative_weights))
     check_finite("params", params, "The fit overflowed; bound the states or rescale the features.")
     with np.errstate(over="ignore", invalid="ignore"):
-        llf = float(w @ model.log_prob(params, Xa, Ua))
-    if not np.isfinite(llf):
+        llf = float(v @ model.log_prob(params, Xa, Ua)) * scale
+        wsum = float(v.sum()) * scale
+    if not np.isfinite(wsum) or not np.isfinite(llf):
+        what = "sum of the weights" if not np.isfinite(wsum) else "weighted log-likelihood"
         raise NonFiniteError(
-            "the weighted log-likelihood overflows (weights or residuals too large); rescale the "
-            "rewards or bound the states."
+            f"the {what} exceeds the float range (weights up to {scale:.3g}, or residuals too "
+            "large); only the ratios of the weights matter for the parameters, so divide the "
+            "weights by their maximum, or bound the states."
         )
-    wsum = float(w.sum())
     return WeightedFitResult(
         model=model,
         params=_readonly(params),
