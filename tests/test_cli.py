@@ -110,71 +110,8 @@ def test_plot_helper_falls_back_to_this_process_when_the_helper_dies(tmp_path, c
     assert (tmp_path / "a.png").read_bytes()[:4] == b"\x89PNG"
 
 
-# ------------------------------------------------------------------ failures never lose results
+# ------------------------------------------------------------------ failures: see tests/test_failures.py
 FIG_SMALL = ["figure1", "--trials", "8", "--iterations", "3", "--samples", "40", "--chunk-size", "2"]
-
-
-def _snapshot(folder):
-    return {p.relative_to(folder): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
-
-
-@pytest.fixture(scope="module")
-def previous_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("previous")
-    assert main(FIG_SMALL + ["--out", str(out)]) == 0
-    snap = _snapshot(out)
-    assert len([k for k in snap if k.parts[0] == "chunks"]) == 4
-    return out, snap
-
-
-def _no_dask(monkeypatch):
-    for name in ("distributed", "distributed.comm", "dask.distributed"):
-        monkeypatch.setitem(sys.modules, name, None)  # import of these now raises ImportError
-
-
-def _no_ray(monkeypatch):
-    monkeypatch.setitem(sys.modules, "ray", None)
-
-
-def _unreachable_scheduler(monkeypatch):
-    dd = pytest.importorskip("dask.distributed")
-
-    def client(*a, **k):  # what Client raises after its timeout, without waiting for it
-        raise OSError("Timed out trying to connect to tcp://127.0.0.1:1 after 10 s")
-
-    monkeypatch.setattr(dd, "Client", client)
-
-
-def _needs_dask(monkeypatch):
-    pytest.importorskip("distributed")
-
-
-@pytest.mark.parametrize("extra, setup, code, needle", [
-    (["--seed", "7", "--backend", "dask"], _no_dask, 2, "needs dask"),
-    (["--seed", "7", "--backend", "dask", "--overwrite"], _no_dask, 2, "needs dask"),
-    (["--seed", "7", "--backend", "ray", "--overwrite"], _no_ray, 2, "needs ray"),
-    (["--seed", "7", "--backend", "dask", "--address", "notaurl", "--overwrite"], _needs_dask, 2,
-     "address must be"),
-    (["--seed", "7", "--backend", "dask", "--address", "tcp://127.0.0.1:1", "--overwrite"],
-     _unreachable_scheduler, 1, "cannot reach the Dask scheduler"),
-    (["--backend", "dask", "--address", "tcp://127.0.0.1:1", "--resume"],
-     _unreachable_scheduler, 1, "cannot reach the Dask scheduler"),
-    (["--seed", "7"], None, 2, "--overwrite"),
-    (["--seed", "7", "--resume"], None, 2, "different run"),
-    (["--seed", "7", "--chunk-size", "0", "--overwrite"], None, 2, "chunk_size"),
-    (["--seed", "7", "--n-jobs", "0", "--overwrite"], None, 2, "n_jobs"),
-    (["--seed", "7", "--address", "tcp://x:1", "--overwrite"], None, 2, "address is only for"),
-])
-def test_a_failed_or_refused_run_leaves_the_previous_results_intact(
-        previous_run, extra, setup, code, needle, monkeypatch, capsys):
-    out, before = previous_run
-    if setup is not None:
-        setup(monkeypatch)
-    got, _, err = run(FIG_SMALL + extra + ["--out", str(out)], capsys)
-    lines = err.strip().splitlines()
-    assert (got, len(lines)) == (code, 1), err
-    assert needle in lines[0]
-    assert _snapshot(out) == before
 
 
 def test_overwrite_replaces_and_resume_continues_the_run(tmp_path, capsys):
@@ -187,50 +124,6 @@ def test_overwrite_replaces_and_resume_continues_the_run(tmp_path, capsys):
 
 # ------------------------------------------------------------------ every failure is one line
 LEARN_SMALL = ["learn", "--trials", "4", "--iterations", "2", "--samples", "30"]
-
-
-def _disk_full(monkeypatch):
-    import errno
-
-    import wlps.store
-
-    def full(path, data):
-        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
-
-    monkeypatch.setattr(wlps.store, "_atomic_write_bytes", full)
-
-
-def _interrupt(monkeypatch):
-    import wlps.experiments.learn
-
-    def interrupted(*a, **k):
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(wlps.experiments.learn, "learn_trials", interrupted)
-
-
-@pytest.mark.parametrize("out, extra, setup, code, needle", [
-    ("afile", [], None, 2, "is a file"),
-    ("afile/sub", [], None, 2, "under the file"),
-    ("/proc/wlps-no-such/out", [], None, 1, "/proc/wlps-no-such"),  # unwritable even as root
-    ("new", ["--beta", "0"], None, 2, "beta"),
-    ("new", [], _disk_full, 1, "No space left on device"),
-    ("new", [], _interrupt, 130, "--resume"),
-])
-def test_each_failure_is_one_line_with_its_exit_code(out, extra, setup, code, needle, tmp_path,
-                                                      monkeypatch, capsys):
-    (tmp_path / "afile").write_text("not a folder")
-    monkeypatch.chdir(tmp_path)
-    monkeypatch.delenv("WLPS_DEBUG", raising=False)
-    if setup is not None:
-        setup(monkeypatch)
-    got, _, err = run(LEARN_SMALL + extra + ["--out", out], capsys)
-    lines = err.strip().splitlines()
-    assert (got, len(lines)) == (code, 1), err
-    assert needle in lines[0] and "Traceback" not in err
-    assert (tmp_path / "afile").read_text() == "not a folder"
-    if code == 2:  # bad input is refused before any write
-        assert not (tmp_path / "new").exists()
 
 
 @pytest.mark.parametrize("argv, env", [(["--debug"] + LEARN_SMALL, None),
@@ -246,19 +139,6 @@ def test_debug_shows_the_traceback(argv, env, tmp_path, monkeypatch):
         monkeypatch.setenv("WLPS_DEBUG", env)
     with pytest.raises(ParameterError, match="is a file"):
         main(argv + ["--out", str(tmp_path / "afile")])
-
-
-def test_a_closed_pipe_ends_silently(tmp_path):
-    import subprocess
-
-    r, w = os.pipe()
-    os.close(r)  # the reader (`head -1`) is gone before wlps prints
-    try:
-        p = subprocess.run([sys.executable, "-m", "wlps.cli"] + LEARN_SMALL + ["--out", str(tmp_path / "o")],
-                           stdout=w, stderr=subprocess.PIPE, text=True, timeout=120)
-    finally:
-        os.close(w)
-    assert (p.returncode, p.stderr) == (141, "")
 
 
 def test_sensitivity_table_has_eight_cells_in_every_row():

@@ -289,8 +289,10 @@ def cmd_verify(args) -> int:
     paths = [write_json(out / "verify.json", data)]
     saved = read_json(paths[0])  # the report is drawn from the file, as any later one would be
     paths.append(write_text(out / "verify.md", verify_markdown(saved)))
+    from .plotting import write_png
+
     for name, fig in verify_figures(saved).items():
-        fig.savefig(out / name)
+        write_png(fig, out / name)  # atomic, like the other result files
         paths.append(out / name)
     write_json(out / "manifest.json",
                manifest(command="verify", config=cfg.to_dict(), seed=args.seed,

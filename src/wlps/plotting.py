@@ -18,7 +18,7 @@ import weakref
 import numpy as np
 
 __all__ = ["plot_learn", "plot_figure1", "plot_selection", "new_figure", "save_figure",
-           "PlotHelper", "PLOTS"]
+           "write_png", "PlotHelper", "PLOTS"]
 
 #: Resolution of every PNG written here.
 DPI = 110
@@ -42,7 +42,20 @@ def save_figure(fig, path, margins: dict | None = None) -> None:
         fig.tight_layout()
     else:
         fig.subplots_adjust(**margins)
-    fig.savefig(path, dpi=DPI, pil_kwargs={"compress_level": 1})
+    write_png(fig, path, dpi=DPI, pil_kwargs={"compress_level": 1})
+
+
+def write_png(fig, path, **savefig_kw) -> None:
+    """Write ``fig`` as a PNG atomically, like every result file (:func:`wlps.store.write_bytes`:
+    a temp file in the same folder, fsync, rename, the same file mode): a full disk or a crash
+    leaves the old file or none, never a partial PNG."""
+    import io
+
+    from .store import write_bytes
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", **savefig_kw)
+    write_bytes(path, buf.getvalue())
 
 
 def plot_learn(data: dict, path) -> None:
