@@ -6,7 +6,7 @@ import pytest
 from gymnasium.vector import AutoresetMode
 
 from wlps import Identity, LinearGaussianPolicy
-from wlps._validation import ParameterError, ParameterTypeError
+from wlps._validation import ParameterError, ParameterTypeError, ShapeError
 from wlps.rollout import VectorEnvSampler, make_vector_env, rollout
 from wlps.search.wlps import WLPS
 
@@ -351,3 +351,36 @@ def test_bench_gym_prints_both_rates_and_their_ratio(capsys):
     assert data["ratio"] == pytest.approx(data["training_steps_per_s"] / data["raw_steps_per_s"])
     assert "raw envs.step" in lines[2] and "training: WLPS, LinearGaussianPolicy" in lines[3]
     assert lines[4].startswith(f"ratio training / raw: {data['ratio']:.2f}")
+
+
+def test_a_parameter_table_acts_with_one_row_per_sub_env():
+    """(n_envs, n_params): sub-env i's segment acts with row i, with or without action noise;
+    with noise the actions are model.sample's of each row (the same normals, in order)."""
+    P = np.array([[0.1, -1.0, 0.5, -0.2], [-0.3, 0.4, 0.0, 0.7], [0.0, 0.0, -1.5, 0.2]])
+    envs, s = _pendulum_sampler(4, n_envs=3, n=3 * 20, action_noise=False)
+    b = s(P)
+    for i in range(3):
+        rows = slice(20 * i, 20 * (i + 1))
+        np.testing.assert_allclose(b.U[rows, 0], P[i, 0] + b.X[rows] @ P[i, 1:], rtol=1e-13, atol=1e-15)
+    envs.close()
+    envs, s = _pendulum_sampler(4, n_envs=3, n=3 * 20)
+    b = s(P)
+    rng = np.random.default_rng(4)
+    rng.integers(2**31)
+    X, U, model = b.X.reshape(3, 20, 3), b.U.reshape(3, 20, 1), _model(3)
+    for t in range(20):
+        want = np.concatenate([model.sample(P[i], X[i, t:t + 1], rng) for i in range(3)])
+        np.testing.assert_allclose(U[:, t], want, rtol=1e-13, atol=1e-15)
+    with pytest.raises(ShapeError, match=r"params must be \(4,\) or \(3, 4\)"):
+        s(P[:2])
+    envs.close()
+
+
+def test_pgpe_runs_on_a_vector_env_one_episode_per_sub_env():
+    from wlps.search.baselines import PGPE
+
+    envs, s = _pendulum_sampler(6, n_envs=4, n=4 * 25, action_noise=False)
+    model = _model(3)
+    res = PGPE(model, model.initial_params(), rng=np.random.default_rng(1), pairs=2, max_iter=2).run(s)
+    assert res.stop_reason == "max_iter" and np.all(np.isfinite(res.params))
+    envs.close()

@@ -519,7 +519,9 @@ def _diverged(info, n_envs: int, done, same_step: bool) -> bool:
 class VectorEnvSampler:
     """Sample sequences from a ``gymnasium.vector`` env, in the contract of :class:`GymEpisodeSampler`.
 
-    ``sampler(params)`` acts with ``params`` (a vector of ``model`` or a BoundPolicy) in all
+    ``sampler(params)`` acts with ``params`` (a vector of ``model``, a BoundPolicy, or a table
+    ``(n_envs, n_params)`` of one vector per sub-environment, as the parameter-exploring
+    methods ask with: sub-environment ``i``'s segment is then episode ``i``) in all
     ``n_envs = envs.num_envs`` sub-environments at once, ``H = n / n_envs`` transitions each,
     and returns one :class:`Batch` of ``n`` rows: sub-environment 0's ``H`` steps, then
     sub-environment 1's, ... Each sub-environment's segment is marked ``truncated`` at its
@@ -610,7 +612,11 @@ class VectorEnvSampler:
     def __call__(self, params):
         from gymnasium.vector import AutoresetMode
 
-        actor = _BatchActor(_bound(self.model, params), self.action_noise)
+        model = getattr(params, "model", self.model)
+        p = np.asarray(getattr(params, "params", params), dtype=float)
+        if p.ndim == 2:
+            p = _episode_params(p, self.n_envs, model.n_params)
+        actor = _BatchActor(model, p, self.action_noise)
         envs, N, H, rng = self.envs, self.n_envs, self.H, self.rng
         if self._obs is None:
             self._obs, _ = envs.reset(seed=int(rng.integers(2**31)))
@@ -729,28 +735,37 @@ class _BatchActor:
       checks the frequencies against ``model.mean``);
     - any other model: its own ``sample`` once per step.
 
-    With ``action_noise=False``: the mean action, or for a policy of discrete actions the
+    With a table of parameters (one row per sub-environment) the means are one ``einsum``
+    per step; another model's ``sample`` is then called per row. With ``action_noise=False``: the mean action, or for a policy of discrete actions the
     most probable one (``greedy``).
     """
 
-    def __init__(self, bound, action_noise: bool):
+    def __init__(self, model, params, action_noise: bool):
         from .policies.linear_gaussian import LinearGaussianPolicy
         from .policies.softmax import SoftmaxPolicy
 
-        model, p = bound.model, bound.params
+        bound = [model.bind(p) for p in params] if params.ndim == 2 else model.bind(params)  # validated
+        table = params.ndim == 2  # one parameter vector per sub-environment
         self.d_u = model.d_u
         self.transform = model.features.transform
         self.kind = ("gaussian" if type(model) is LinearGaussianPolicy else
                      "softmax" if type(model) is SoftmaxPolicy else "other")
-        if not action_noise:
-            self.kind, self._act = "mean", getattr(bound, "greedy", None) or bound.mean
-        elif self.kind == "gaussian":
-            self.Theta, var = model.split(p)
-            self.sd = np.sqrt(var)
+        if self.kind == "gaussian":
+            parts = [model.split(p) for p in (params if table else [params])]
+            self.Theta = np.stack([T for T, _ in parts]) if table else parts[0][0]
+            self.sd = np.sqrt(np.stack([v for _, v in parts]) if table else parts[0][1])
         elif self.kind == "softmax":
-            self.Theta = model.split(p)
-        else:
-            self._act = lambda X, rng: model.sample(p, X, rng)
+            self.Theta = np.stack([model.split(p) for p in params]) if table else model.split(params)
+        self._lin = (lambda Phi: np.einsum("nf,nfk->nk", Phi, self.Theta)) if table else (lambda Phi: Phi @ self.Theta)
+        if not action_noise:
+            if self.kind == "other":
+                rows = bound if table else None
+                self._act = ((lambda X: np.concatenate([getattr(b, "greedy", b.mean)(X[i:i + 1]) for i, b in enumerate(rows)]))
+                             if table else (getattr(bound, "greedy", None) or bound.mean))
+            self.kind += "-mean"
+        elif self.kind == "other":
+            self._act = ((lambda X, rng: np.concatenate([model.sample(p, X[i:i + 1], rng) for i, p in enumerate(params)]))
+                         if table else (lambda X, rng: model.sample(params, X, rng)))
 
     def noise(self, rng, T: int, N: int):
         """The random numbers of ``T`` vector steps, or None when the model draws its own."""
@@ -762,10 +777,15 @@ class _BatchActor:
         return None
 
     def __call__(self, X, z, rng) -> np.ndarray:
-        if self.kind == "gaussian":  # LinearGaussianPolicy.sample: mean + sd * N(0, 1)
-            return self.transform(X) @ self.Theta + self.sd * z
-        if self.kind == "softmax":  # Gumbel-max: the softmax law
-            return np.argmax(self.transform(X) @ self.Theta + z, axis=1)
-        if self.kind == "mean":
+        kind = self.kind
+        if kind == "gaussian":  # LinearGaussianPolicy.sample: mean + sd * N(0, 1)
+            return self._lin(self.transform(X)) + self.sd * z
+        if kind == "softmax":  # Gumbel-max: the softmax law
+            return np.argmax(self._lin(self.transform(X)) + z, axis=1)
+        if kind == "gaussian-mean":
+            return self._lin(self.transform(X))
+        if kind == "softmax-mean":  # the most probable action
+            return np.argmax(self._lin(self.transform(X)), axis=1)
+        if kind == "other-mean":
             return np.asarray(self._act(X), dtype=float)
         return np.asarray(self._act(X, rng), dtype=float)
