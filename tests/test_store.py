@@ -262,3 +262,23 @@ def test_more_trials_on_resume_reuse_the_chunks_with_the_same_range(tmp_path):
     assert seen[0] == 8  # chunks 0 and 1 reused, untouched
     assert {n: (p.read_bytes(), p.stat().st_mtime_ns) for n, p in
             ((n, tmp_path / "chunks" / n) for n in kept)} == kept
+
+
+def test_the_manifest_describes_the_installed_distribution_only_if_it_is_the_code_that_runs(tmp_path):
+    from importlib.metadata import version
+    from pathlib import Path
+
+    import wlps.store as st
+
+    installed = version("wlps")
+    assert st._install_record()[0] == installed
+    assert st._install_record(source=tmp_path / "wlps" / "store.py") == (None, None)  # a copy elsewhere
+    m = st.manifest(command="x", config={}, seed=0, wall_time_s=0.0, extra={"backend": "loky"})
+    assert m["wlps_distribution_version"] == installed and m["backend"] == "loky"
+    assert m["install"] in ("editable", "vcs", "archive", "directory", "index")
+    for dep in ("numpy", "scipy", "numba"):
+        assert m[dep] == version(dep)
+    if m["install"] == "editable" and m["git_commit"]:  # this checkout: HEAD, and whether it differs
+        repo = Path(st.__file__).resolve().parents[2]
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True, text=True)
+        assert m["git_commit"] == head.stdout.strip() and isinstance(m["git_dirty"], bool)

@@ -106,38 +106,81 @@ def read_json(path):
         return json.loads(f.read())
 
 
-def _git_commit(direct_url: dict | None = None, source: Path | None = None) -> str | None:
-    """The commit wlps was installed from, per its PEP 610 ``direct_url.json``: the recorded
-    ``vcs_info.commit_id`` of a VCS install, or the HEAD of the local checkout of an editable
-    install that this very file lies in. Never the commit of whatever repository an installed
-    copy happens to sit in."""
-    if direct_url is None:
-        try:
-            from importlib.metadata import PackageNotFoundError, distribution
-
-            direct_url = json.loads(distribution("wlps").read_text("direct_url.json") or "null")
-        except (PackageNotFoundError, ValueError, OSError):
-            return None
-    if not isinstance(direct_url, dict):
-        return None
-    vcs = direct_url.get("vcs_info")
-    if isinstance(vcs, dict) and vcs.get("commit_id"):
-        return str(vcs["commit_id"])
+def _checkout(direct_url: dict, source: Path | None = None) -> Path | None:
+    """The local checkout of an editable install (PEP 610) if this very file lies in it."""
     url = str(direct_url.get("url", ""))
     if not (direct_url.get("dir_info") or {}).get("editable") or not url.startswith("file://"):
         return None  # a wheel or sdist: no checkout to ask
     from urllib.parse import unquote, urlparse
 
     checkout = Path(unquote(urlparse(url).path)).resolve()
-    source = (source or Path(__file__)).resolve()
-    if checkout not in source.parents:
-        return None
+    return checkout if checkout in (source or Path(__file__)).resolve().parents else None
+
+
+def _git(checkout: Path, *args) -> str | None:
     try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=checkout, capture_output=True,
-                             text=True, timeout=5)
-        return out.stdout.strip() or None if out.returncode == 0 else None
+        out = subprocess.run(["git", *args], cwd=checkout, capture_output=True, text=True, timeout=5)
     except (OSError, subprocess.SubprocessError):
         return None
+    return out.stdout if out.returncode == 0 else None
+
+
+def _git_commit(direct_url: dict | None = None, source: Path | None = None) -> str | None:
+    """The commit wlps was installed from, per its PEP 610 ``direct_url.json``: the recorded
+    ``vcs_info.commit_id`` of a VCS install, or the HEAD of the local checkout of an editable
+    install that this very file lies in. Never the commit of whatever repository an installed
+    copy happens to sit in."""
+    if direct_url is None:
+        direct_url = _install_record()[1]
+    if not isinstance(direct_url, dict):
+        return None
+    vcs = direct_url.get("vcs_info")
+    if isinstance(vcs, dict) and vcs.get("commit_id"):
+        return str(vcs["commit_id"])
+    checkout = _checkout(direct_url, source)
+    head = _git(checkout, "rev-parse", "HEAD") if checkout is not None else None
+    return head.strip() or None if head else None
+
+
+def _install_record(source: Path | None = None) -> tuple[str | None, dict | None]:
+    """(version, direct_url) of the installed distribution ``wlps`` if the code running is that
+    distribution's (not, say, a source tree put first on sys.path), else (None, None)."""
+    from importlib.metadata import PackageNotFoundError, distribution
+
+    source = (source or Path(__file__)).resolve()
+    try:
+        dist = distribution("wlps")
+        direct = json.loads(dist.read_text("direct_url.json") or "null")
+    except (PackageNotFoundError, ValueError, OSError):
+        return None, None
+    direct = direct if isinstance(direct, dict) else None
+    if direct is not None and _checkout(direct, source) is not None:
+        return dist.version, direct  # editable: the checkout holds this file
+    mine = [f for f in dist.files or () if str(f).replace("\\", "/") == "wlps/" + source.name]
+    if not mine or Path(dist.locate_file(mine[0])).resolve() != source:
+        return None, None
+    return dist.version, direct
+
+
+def _provenance() -> dict:
+    """The installed distribution's version, how it was installed, and its commit (PEP 610);
+    for an editable checkout also whether its tracked files differ from that commit."""
+    version, direct = _install_record()
+    kind = None
+    if direct is not None:
+        kind = ("vcs" if "vcs_info" in direct else "archive" if "archive_info" in direct else
+                "editable" if (direct.get("dir_info") or {}).get("editable") else "directory")
+    elif version is not None:
+        kind = "index"  # from a package index: no direct_url.json
+    url = str(direct.get("url", "")) if direct else ""
+    rec = {"wlps_distribution_version": version, "install": kind,
+           "install_url": url if url and not url.startswith("file:") else None,  # no local paths
+           "git_commit": _git_commit(direct) if direct else None}
+    checkout = _checkout(direct) if direct else None
+    if checkout is not None and rec["git_commit"]:
+        status = _git(checkout, "status", "--porcelain", "--untracked-files=no")
+        rec["git_dirty"] = None if status is None else bool(status.strip())
+    return rec
 
 
 def _dist_version(name: str) -> str | None:
@@ -155,13 +198,14 @@ def _dist_version(name: str) -> str | None:
 
 
 def manifest(*, command: str, config: dict, seed: int, wall_time_s: float, extra=None) -> dict:
-    """Provenance of a run: version, git commit (if any), seed, wall time, platform."""
+    """Provenance of a run: the version of the code that ran and of the installed distribution,
+    its commit (PEP 610, see :func:`_git_commit`), seed, wall time, platform, dependency versions."""
     from . import __version__
 
     m = {
         "command": command,
         "wlps_version": __version__,
-        "git_commit": _git_commit(),
+        **_provenance(),
         "seed": seed,
         "wall_time_s": wall_time_s,
         "config": config,
