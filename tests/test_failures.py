@@ -44,12 +44,16 @@ def X(previous, tmp_path):
     return dst
 
 
-def _record(case, argv, code, err, untouched):
+def _record(case, argv, code, err, untouched, names=()):
+    """Append the outcome to $WLPS_FAILURE_TABLE, with each (path, name) of ``names`` shortened."""
     path = os.environ.get("WLPS_FAILURE_TABLE")
     if path:
+        command, err = "wlps " + " ".join(argv), err.strip()
+        for long, short in sorted(names, key=lambda n: -len(str(n[0]))):
+            command, err = command.replace(str(long), short), err.replace(str(long), short)
         with open(path, "a") as f:
-            f.write(json.dumps({"case": case, "command": "wlps " + " ".join(argv), "code": code,
-                                "stderr": err.strip(), "untouched": untouched}) + "\n")
+            f.write(json.dumps({"case": case, "command": command, "code": code, "stderr": err,
+                                "untouched": untouched}) + "\n")
 
 
 def _run_case(case, argv, X, capsys, code, needle):
@@ -57,7 +61,7 @@ def _run_case(case, argv, X, capsys, code, needle):
     got, _, err = run(argv, capsys)
     lines = err.strip().splitlines()
     untouched = _snapshot(X) == before
-    _record(case, [a.replace(str(X), "X") for a in argv], got, err, untouched)
+    _record(case, argv, got, err, untouched, [(X, "X"), (X.parent, "TMP")])
     assert (got, len(lines)) == (code, 1), err
     assert needle in lines[0] and "Traceback" not in err
     assert untouched
@@ -150,7 +154,7 @@ FAILS = [  # case, extra argv (X = the previous results folder), setup, exit cod
     ("--n-jobs 0", ["--out", "X", "--n-jobs", "0", "--overwrite"], None, 2, "n_jobs"),
     ("--address without a cluster backend", ["--out", "X", "--address", "tcp://x:1", "--overwrite"],
      None, 2, "address is only for"),
-    ("an interrupt (KeyboardInterrupt raised in the trials)", ["--out", "X/../new"], _interrupt, 130,
+    ("an interrupt (KeyboardInterrupt raised in the trials)", ["--out", "NEW"], _interrupt, 130,
      "--resume"),
 ]
 
@@ -159,7 +163,9 @@ FAILS = [  # case, extra argv (X = the previous results folder), setup, exit cod
 def test_figure1_failure_is_one_line_and_leaves_the_previous_results_untouched(
         case, extra, setup, code, needle, X, monkeypatch, capsys):
     monkeypatch.delenv("WLPS_DEBUG", raising=False)
-    argv = FIG_SMALL + [a.replace("X", str(X), 1) if a.startswith("X") else a for a in extra]
+    paths = {"X": str(X), "NEW": str(X.parent / "new")}
+    argv = FIG_SMALL + [paths.get(a) or (a.replace("X", str(X), 1) if a.startswith("X/") else a)
+                        for a in extra]
     with contextlib.ExitStack() as stack:
         if setup in (_immutable, _read_only):
             stack.enter_context(setup(X))
@@ -200,7 +206,8 @@ def test_a_closed_pipe_ends_silently(tmp_path):
                            text=True, timeout=120)
     finally:
         os.close(w)
-    _record("wlps learn | head -1 (closed pipe)", argv + ["| head -1"], p.returncode, p.stderr, None)
+    _record("wlps learn | head -1 (closed pipe)", argv + ["| head -1"], p.returncode, p.stderr, None,
+            [(tmp_path, "TMP")])
     assert (p.returncode, p.stderr) == (141, "")
 
 
@@ -252,8 +259,8 @@ def test_a_full_disk_while_writing_the_png_is_one_line_and_leaves_no_partial_fil
     argv = FIG_SMALL + ["--out", str(new)]
     code, _, err = run(argv, capsys)
     lines = err.strip().splitlines()
-    _record("a full disk while writing the PNG (real ENOSPC on a tmpfs)",
-            [a.replace(str(new), "new") for a in argv], code, err, _snapshot(X) == before)
+    _record("a full disk while writing the PNG (real ENOSPC on a tmpfs)", argv, code, err,
+            _snapshot(X) == before, [(tmpfs, "TMPFS")])
     assert (code, len(lines)) == (1, 1), err
     assert "No space left on device" in lines[0] and "Traceback" not in err
     assert _snapshot(X) == before
@@ -314,7 +321,7 @@ def _tamper_cases():
 
     return [("edited values (SHA-256 not updated)", ts._edit_values, False, "SHA-256"),
             ("an impossible order 9 (SHA-256 updated)", ts._impossible_order, True, "order 9"),
-            ("a missing array (SHA-256 updated)", ts._drop_array, True, "its arrays are"),
+            ("a missing array (SHA-256 updated)", ts._drop_array, True, "lacks the array 'sel_ic'"),
             ("a wrong shape (SHA-256 updated)", ts._wrong_shape, True, "'sel_ic' is"),
             ("an oversized member (SHA-256 updated)", ts._oversized, True, "more than its shape allows")]
 
@@ -332,7 +339,8 @@ def test_a_tampered_chunk_is_redone_and_reported_by_the_cli(case, change, fix_sh
     _tamper(X / "chunks" / "chunk-00001.npz", change, fix_sha=fix_sha)
     argv = FIG_SMALL + ["--out", str(X), "--resume"]
     code, _, err = run(argv, capsys)
-    _record(f"tampered chunk: {case}", [a.replace(str(X), "X") for a in argv], code, err, None)
+    _record(f"tampered chunk: {case}", argv, code, err, "redone; figure1.json as before",
+            [(X, "X")])
     assert (code, len(err.strip().splitlines())) == (0, 1), err
     assert err.strip().startswith("wlps figure1: resumed 3 chunks, redid 1: chunk 1: ") and why in err
     assert result(X) == expected
@@ -343,7 +351,7 @@ def _table(path) -> str:
     out = ["| case | command | exit code | stderr line | folder untouched |", "|---|---|---|---|---|"]
     for r in rows:
         cell = lambda s: str(s).replace("|", "\\|")  # noqa: E731
-        untouched = {True: "yes", False: "NO", None: "n/a"}[r["untouched"]]
+        untouched = {True: "yes", False: "NO", None: "n/a"}.get(r["untouched"], r["untouched"])
         out.append(f"| {cell(r['case'])} | `{cell(r['command'])}` | {r['code']} | "
                    f"{cell(r['stderr']) or '(none)'} | {untouched} |")
     return "\n".join(out)

@@ -186,8 +186,8 @@ CHUNK_CFG = Figure1Config(trials=8, iterations=3, samples=40)
 @pytest.mark.parametrize("change, fix_sha, why", [
     (_edit_values, False, "SHA-256"),
     (_drop_array, False, "SHA-256"),
-    (_drop_array, True, "its arrays are"),
-    (_drop_array_and_its_schema, True, "its arrays are"),
+    (_drop_array, True, "it lacks the array 'sel_ic'"),
+    (_drop_array_and_its_schema, True, "it lacks the array 'sel_ic'"),
     (_wrong_shape, True, "'sel_ic' is"),
     (_oversized, True, "more than its shape allows"),
     (_impossible_order, True, "sel_ic holds the order 9, not one of the candidates"),

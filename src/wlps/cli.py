@@ -399,6 +399,119 @@ def _bench_gym(args) -> None:
         close()
 
 
+def _gym_options(pairs) -> dict:
+    """--option KEY=VALUE pairs as learner options, each value typed by its constraint."""
+    from .experiments.gym_run import OPTIONS
+
+    out = {}
+    for text in pairs or ():
+        key, sep, value = text.partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep or key not in OPTIONS:
+            raise ParameterError(f"option must be KEY=VALUE with KEY one of {', '.join(OPTIONS)}; got {text!r}.")
+        default = OPTIONS[key][1]
+        try:
+            if isinstance(default, bool):
+                if value.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError
+                out[key] = value.lower() in ("true", "1")
+            elif isinstance(default, int):
+                out[key] = int(value)
+            elif isinstance(default, float):
+                out[key] = float(value)
+            else:
+                out[key] = value
+        except ValueError:
+            raise ParameterError(f"option {key} must be a {type(default).__name__}; got {value!r}.") from None
+    return out
+
+
+def cmd_run(args) -> int:
+    """``wlps run``: WLPS with model selection on a Gymnasium task (wlps.experiments.gym_run)."""
+    from .experiments import gym_run as gr
+    from .store import manifest, write_json
+
+    cfg = gr.GymRunConfig.for_task(
+        args.env, policy=args.policy, features=args.features, criterion=args.criterion,
+        learner=args.learner, iterations=args.iterations, samples=args.samples, seed=args.seed,
+        beta=args.beta, n_envs=args.n_envs, eval_episodes=args.episodes, options=_gym_options(args.option))
+    sweep = gr.SweepConfig(cfg, gr.parse_seeds(args.seeds)) if args.seeds is not None else None
+    if sweep is None and args.resume:
+        raise ParameterError("resume needs --seeds (a single run is not chunked); rerun it with --overwrite.")
+    gr.check_task(cfg)
+    out = args.out or Path(f"results/run-{cfg.env.replace('/', '-')}")
+    _check_out(out)
+    t0 = time.perf_counter()
+    if sweep is not None:
+        step, close = _progress(len(sweep.seeds), "wlps run")
+        try:
+            data, md = gr.run_sweep(sweep, out, resume=args.resume, overwrite=args.overwrite,
+                                    n_jobs=args.n_jobs, backend=args.backend, address=args.address,
+                                    progress=step, report=lambda line: print(f"wlps run: {line}", file=sys.stderr))
+        finally:
+            close()
+        print(md, end="")
+        write_json(out / "manifest.json", manifest(command="run", config=sweep.to_dict(), seed=sweep.seeds[0],
+                                                   wall_time_s=time.perf_counter() - t0,
+                                                   extra={"backend": args.backend, "n_jobs": args.n_jobs}))
+        print(f"wlps run: {len(sweep.seeds)} seeds in {time.perf_counter() - t0:.1f} s; wrote "
+              f"seed-*/run.json, policy.json, run.png and summary.json, summary.md to {out}")
+        return 0
+    if out.exists() and any(out.iterdir()) and not args.overwrite:
+        raise ParameterError(f"out {out} is not empty; pass --overwrite to replace its run, or another --out.")
+    step, close = _progress(cfg.iterations, "wlps run")
+    try:
+        res = gr.train(cfg, progress=step)
+    finally:
+        close()
+    gr.write_run(res, out)
+    write_json(out / "manifest.json", manifest(command="run", config=cfg.to_dict(), seed=cfg.seed,
+                                               wall_time_s=time.perf_counter() - t0))
+    ev = res.evaluation
+    print(f"wlps run: {cfg.env} seed {cfg.seed}: {ev.mean:.2f} ± {ev.std:.2f} over {ev.returns.size} "
+          f"evaluation episodes ({ev.steps} evaluation steps, not counted); trained on {res.samples} "
+          f"env steps in {res.wall_s:.1f} s; final model {res.model_name} ({res.stop_reason}); wrote "
+          f"run.json, policy.json, run.png to {out}")
+    return 0
+
+
+def cmd_eval(args) -> int:
+    """``wlps eval``: a saved policy on seeded episodes; prints mean ± sd."""
+    from .experiments import gym_run as gr
+
+    check("episodes", args.episodes, Interval(1, None, integer=True))
+    check("seed", args.seed, Interval(0, None, integer=True))
+    if not args.policy.is_file():
+        raise ParameterError(f"policy: no file {args.policy}; pass the policy.json that wlps run wrote.")
+    policy = gr.load_policy(args.policy)
+    kind, _, _ = gr.check_task(gr.GymRunConfig(env=args.env, policy="softmax" if hasattr(policy.model, "n_actions")
+                                                 else "gaussian"))
+    from .rollout import check_spaces
+    import gymnasium as gym
+
+    env = gym.make(args.env)
+    try:
+        check_spaces(env, policy.model, "wlps eval")
+    finally:
+        env.close()
+    ev = gr.evaluate(policy, args.env, args.episodes, args.seed, stochastic=args.stochastic)
+    print(f"{ev.mean:.2f} ± {ev.std:.2f}  ({args.env}, {ev.returns.size} episodes, seed {args.seed}, "
+          f"{'stochastic' if args.stochastic else 'deterministic'} actions, {ev.steps} steps)")
+    return 0
+
+
+def _bench_gym(args) -> None:
+    """``wlps bench gym``: training env steps/s beside raw env.step of the same vector env."""
+    from .experiments.bench_gym import run_gym_benchmark
+
+    step, close = _progress(2 * args.repeats, "wlps bench gym")
+    try:
+        run_gym_benchmark(args.env, n_envs=args.n_envs, steps=args.steps, samples=args.samples,
+                          mode=args.mode, repeats=args.repeats, out=print, progress=step)
+    finally:
+        close()
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="wlps", description="Weighted Likelihood Policy Search (Ueno et al., NIPS 2012)")
     p.add_argument("--debug", action="store_true", default=False,
@@ -471,6 +584,40 @@ def build_parser() -> argparse.ArgumentParser:
                     help="trials of the plain-numpy baseline run in the same process, for 'core' "
                          "and 'figure1' (default 100)")
     pb.set_defaults(func=cmd_bench)
+    pr = sub.add_parser("run", help="WLPS with model selection on a Gymnasium task (docs/gymnasium.md)")
+    pr.add_argument("--env", required=True, help="a Gymnasium id, e.g. CartPole-v1")
+    pr.add_argument("--policy", choices=("auto", "gaussian", "softmax"), default=None,
+                    help="policy model (default: the task's, else auto from the action space)")
+    pr.add_argument("--features", default=None, metavar="SPEC",
+                    help="candidate feature families, e.g. poly:1-3,rbf:10-50,fourier:8-64 (default: the task's)")
+    pr.add_argument("--criterion", choices=("ic", "wll"), default=None, help="model selection (default ic)")
+    pr.add_argument("--learner", choices=("paper", "recommended"), default=None,
+                    help="update of the selected model: weighted MLE (paper) or ProximalWLPS (recommended)")
+    pr.add_argument("--iterations", type=int, default=None, help="iterations (default: the task's)")
+    pr.add_argument("--samples", type=int, default=None, help="env steps per iteration (default: the task's)")
+    pr.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    pr.add_argument("--seeds", default=None, metavar="A-B",
+                    help="several seeds as trials, e.g. 0-4: one sub-folder each and summary.json/.md")
+    pr.add_argument("--beta", type=float, default=None, help="discount of Q^beta (default: the task's)")
+    pr.add_argument("--n-envs", type=int, default=1, help="sub-environments of the vector env (default 1)")
+    pr.add_argument("--episodes", type=int, default=100, help="evaluation episodes (default 100)")
+    pr.add_argument("--option", action="append", metavar="KEY=VALUE",
+                    help="a learner option (repeatable), e.g. weighting=exp, kappa=2 (docs/gymnasium.md)")
+    pr.add_argument("--out", type=Path, default=None, help="output folder (default results/run-ENV)")
+    pr.add_argument("--resume", action="store_true", help="with --seeds: reuse the seeds already done in --out")
+    pr.add_argument("--overwrite", action="store_true", help="replace the results in a non-empty --out")
+    pr.add_argument("--n-jobs", type=int, default=1, help="with --seeds: parallel jobs (default 1)")
+    pr.add_argument("--backend", default="sequential", help="with --seeds: sequential, loky, dask or ray")
+    pr.add_argument("--address", default=None, help="with --backend dask|ray: an existing cluster")
+    pr.set_defaults(func=cmd_run)
+
+    pe = sub.add_parser("eval", help="evaluate a saved policy.json on seeded episodes")
+    pe.add_argument("--policy", type=Path, required=True, help="the policy.json of a wlps run")
+    pe.add_argument("--env", required=True, help="the Gymnasium id to evaluate on")
+    pe.add_argument("--episodes", type=int, default=100, help="episodes (default 100)")
+    pe.add_argument("--seed", type=int, default=0, help="evaluation seed (default 0, as wlps run's)")
+    pe.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean / greedy one")
+    pe.set_defaults(func=cmd_eval)
     for sp in sub.choices.values():  # also after the command; SUPPRESS keeps `wlps --debug cmd`
         sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                         help="show the traceback of an error (also WLPS_DEBUG=1)")

@@ -451,8 +451,10 @@ def _valid_schema(schema) -> dict | None:
 
 def _schema_mismatch(data: dict, schema: dict, n: int) -> str | None:
     """Why the arrays of a chunk differ from the recorded names, dtypes and shapes, or None."""
-    if set(data) != set(schema):
-        return f"its arrays are {sorted(data)}, not {sorted(schema)}"
+    if missing := sorted(set(schema) - set(data)):
+        return f"it lacks the array{'s' if len(missing) > 1 else ''} {', '.join(map(repr, missing))}"
+    if extra := sorted(set(data) - set(schema)):
+        return f"it holds the unexpected array{'s' if len(extra) > 1 else ''} {', '.join(map(repr, extra))}"
     for k, (dtype, shape) in schema.items():
         v = data[k]
         if v.dtype.str != dtype or list(v.shape) != [n, *shape]:

@@ -52,6 +52,8 @@ import numpy as np
 
 from .._validation import (
     Interval,
+    InvalidWeightsError,
+    NonFiniteError,
     OneOf,
     ParameterError,
     RankDeficientError,
@@ -66,7 +68,8 @@ from .baselines.protocol import IterateState
 from .weightings import Advantages, ess_fraction
 
 __all__ = ["ProximalWLPS", "proximal_weight", "proximal_direction", "proximal_update",
-           "weight_scale", "averaging_start", "BatchedProximalWLPS", "RECOMMENDED"]
+           "weight_scale", "averaging_start", "BatchedProximalWLPS", "RECOMMENDED",
+           "softmax_proximal_update"]
 
 #: The recommended settings (chosen on tuning trials 10000-10099, never on the bench's 0-99).
 RECOMMENDED = {"lam": 0.9, "kappa": 3.5, "average_from": 0.1, "reference": "previous"}
@@ -133,6 +136,56 @@ def proximal_update(Phi, U, A, Pref, mean_ref, scale, kappa):
     return theta, ok, cond, C
 
 
+#: How many times :func:`softmax_proximal_update` raises C (x4 each) when Newton leaves the
+#: region where the signed-weight objective is concave.
+_RAISES = 4
+
+
+def softmax_proximal_update(model, params, X, U, A, Xref, scale, kappa):
+    r"""The proximal WLPS step for a softmax policy: the weighted MLE of the augmented sample.
+
+    The Gaussian pseudo-sample ``(x'_j, mu_theta(x'_j))`` becomes, for discrete actions, one
+    pseudo-row per action ``a`` at each reference state with weight ``w_ref pi_theta(a|x'_j)``:
+    :math:`\sum_a \pi_	heta(a|x') \ln \pi_{	heta'}(a|x') = -\mathrm{KL}(\pi_	heta(\cdot|x') \|
+    \pi_{	heta'}(\cdot|x')) - H(\pi_	heta(\cdot|x'))`, so the maximised function is the module
+    docstring's :math:`L(	heta')`, solved by the model's weighted Newton/IRLS
+    (:meth:`~wlps.policies.softmax.SoftmaxPolicy.fit_weighted`). The Hessian of ``ln pi`` does
+    not depend on the action, so ``C = proximal_weight(GA, Gref, kappa * scale)`` on the
+    information matrices at ``theta`` (``GA = sum_i A_i I(x_i)``, ``Gref = (n / n_ref) sum_j
+    I(x'_j)``) makes :math:`L` strictly concave at ``theta``; ``w_ref = C n / n_ref``.
+
+    If Newton leaves the region where :math:`L` is concave (signed weights), ``C`` is raised
+    4-fold and the step redone, at most ``_RAISES`` times (a shorter step, closer to ``theta``).
+    Returns ``(theta' (n_params,), cond, C)`` with the ``C`` used; raises a wlps error (the
+    search stops with its reason) when even the largest ``C`` has no maximum.
+    """
+    Xa, Xr = as_states(X), as_states(Xref)
+    n, nref, K = Xa.shape[0], Xr.shape[0], model.n_actions
+    GA = model.fisher(params, Xa, weights=A)
+    Gref = (n / nref) * model.fisher(params, Xr)
+    try:
+        C = float(proximal_weight(GA, Gref, kappa * float(scale)))
+    except np.linalg.LinAlgError:
+        raise RankDeficientError(
+            "the reference states do not determine the softmax policy (their information is "
+            "singular: saturated probabilities or collinear features); use fewer features.") from None
+    P = model.mean(params, Xr)                                        # (n_ref, K)
+    Xaug = np.concatenate([Xa, np.tile(Xr, (K, 1))])
+    Uaug = np.concatenate([np.asarray(U, dtype=float).ravel(), np.repeat(np.arange(K), nref)])
+    for attempt in range(_RAISES + 1):
+        try:  # Newton from theta, where L is strictly concave by the choice of C
+            new, cond = model.fit_weighted(
+                Xaug, Uaug, np.concatenate([np.asarray(A, dtype=float), (C * n / nref) * P.T.ravel()]),
+                negative="allow", start=params)
+            return new, cond, C
+        except (InvalidWeightsError, NonFiniteError):
+            # L is concave at theta but not on the whole Newton path: a larger C keeps the
+            # step closer to theta, where it is (at most _RAISES times, then the error stands)
+            if attempt == _RAISES:
+                raise
+            C *= 4.0
+
+
 def weight_scale(A) -> np.ndarray:
     """The scale of the weights along the last axis: their sd, or 1 where they are constant."""
     sd = np.std(A, axis=-1)
@@ -154,8 +207,9 @@ class ProximalWLPS(PolicySearch):
 
     Parameters
     ----------
-    model : LinearGaussianPolicy
-        A fixed-variance model (the pseudo-samples assume the variance does not move).
+    model : LinearGaussianPolicy or SoftmaxPolicy
+        A fixed-variance Gaussian model (the pseudo-samples assume the variance does not move),
+        or a softmax model of discrete actions (:func:`softmax_proximal_update`).
     start : array_like
         Initial parameters.
     weighting : callable(batch) -> weights, optional
@@ -212,6 +266,11 @@ class ProximalWLPS(PolicySearch):
         check_finite("weights", A)
         use_prev = self.reference == "previous" and self._ref_X is not None
         Xref = self._ref_X if use_prev else X
+        if hasattr(self.model, "n_actions"):  # a softmax policy: soft-label pseudo-samples
+            new, cond, C = softmax_proximal_update(
+                self.model, params, X, batch.U, A, Xref,
+                self._ref_scale if use_prev else weight_scale(A), self.kappa)
+            return self._accepted(X, A, new, cond, C)
         Theta, ok, cond, C = proximal_update(
             self.model.features.transform(X), np.asarray(batch.U, dtype=float).reshape(batch.n, -1), A,
             self.model.features.transform(Xref), self.model.mean(params, Xref),
@@ -220,9 +279,12 @@ class ProximalWLPS(PolicySearch):
             raise RankDeficientError(
                 f"the proximal fit has no solution (condition number {float(cond):.3g}); use fewer "
                 "features or more samples.")
+        return self._accepted(X, A, Theta.T.ravel(), cond, C)
+
+    def _accepted(self, X, A, new, cond, C):
+        """Book-keeping of an update: the next reference states, the average, the stats."""
         self._ref_X = X.copy()
         self._ref_scale = weight_scale(A)
-        new = Theta.T.ravel()
         # a non-finite step stops the search in tell(); it must not poison the reported average
         if len(self._history) + 1 >= self._avg_start and np.all(np.isfinite(new)):
             self._avg_sum = self._avg_sum + new
