@@ -13,7 +13,6 @@ it: ``import wlps`` registers the Gymnasium ids this way (see :mod:`wlps.envs.re
 from __future__ import annotations
 
 import importlib
-import importlib.util
 import sys
 
 __all__ = ["attach", "on_import"]
@@ -81,6 +80,8 @@ class _AfterImport:
     def find_spec(self, fullname, path=None, target=None):
         if fullname != self.name or self._finding:
             return None
+        import importlib.util  # here, not at `import wlps`: it costs ~1 ms there
+
         self._finding = True
         try:
             spec = importlib.util.find_spec(fullname)  # the other finders: this one answers None
