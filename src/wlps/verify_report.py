@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-__all__ = ["claims_of", "summary_line", "verdict_lines", "verify_figures", "verify_markdown"]
+__all__ = ["check_headline", "claims_of", "summary_line", "verdict_lines", "verify_figures", "verify_markdown"]
 
 #: Resolution of the figures (``savefig`` uses the figure's own).
 DPI = 110
@@ -72,12 +72,20 @@ def verdict_lines(data: dict) -> list[str]:
     return lines
 
 
-def _headline(name: str, chk: dict) -> str:
+def check_headline(name: str, chk: dict) -> str:
+    """The figures that decide a check's ``passed``, in one line (the library table's "figures")."""
     if name == "lemma2_rate":
         return f"slope {_f(chk['slope'])} +- {_f(chk['slope_se'], 2)} (target -0.5, pass band [-0.6, -0.4])"
     if name == "lemma3_coverage":
-        return (f"n={chk['n']}: coverage {_f(chk['coverage'], 3)} (tolerance +-{_f(chk['coverage_tolerance'], 2)}); "
+        text = (f"n={chk['n']}: coverage {_f(chk['coverage'], 3)} (tolerance +-{_f(chk['coverage_tolerance'], 2)}); "
                 f"sandwich sd / MC sd {_f(chk['sd_ratio'], 4)}")
+        lag = chk.get("lag")
+        if lag:
+            sw, hc0 = lag["by_cov_type"]["sandwich"], lag["by_cov_type"]["hc0"]
+            text += (f"; lag task (n={lag['n']}): sandwich coverage {_f(sw['coverage'], 3)}, sd ratio "
+                     f"{_f(sw['sd_ratio'], 4)} +- {_f(sw['sd_ratio_se'], 2)}; HC0 {_f(hc0['coverage'], 3)}, "
+                     f"{_f(hc0['sd_ratio'], 4)}")
+        return text
     if name == "theorem1_emps":
         d = ", ".join(f"{r['beta']:g}: {_f(r['distance'], 3)}" for r in chk["by_beta"])
         return (f"distance(theta_W, theta_E) {d}; n(theta_E - theta') {_f(chk['emps_normalized_step'], 3)} vs "
@@ -142,7 +150,7 @@ def verify_markdown(data: dict) -> str:
     for name, chk in checks.items():
         t = data["timings"]["by_check_s"].get(name, float("nan"))
         lines.append(f"| {name} | {'yes' if chk['passed'] else '**no**'} | {_cell(chk['criterion'])} | "
-                     f"{_cell(_headline(name, chk))} | {t:.1f} |")
+                     f"{_cell(check_headline(name, chk))} | {t:.1f} |")
     lines.append("")
 
     c = checks.get("lemma2_rate")
@@ -173,10 +181,15 @@ def verify_markdown(data: dict) -> str:
         ct = c.get("contrast")
         if ct:
             lines += _coverage_rows(f"{ct['n']} (beta={ct['beta']:g}, c={ct['reward_offset']:g})", ct)
+        lag = c.get("lag")
+        if lag:
+            lines += _coverage_rows(f"{lag['n']} (lag task: a={lag['a']:g}, beta={lag['beta']:g}, "
+                                    f"c={lag['reward_offset']:g}, order 0)", lag)
         lines.append("")
-        for b in c["by_n"]:
+        for b in list(c["by_n"]) + ([lag] if lag else []):
             if b.get("by_maxlags"):
-                lines += [f"Sandwich bandwidth against its alternatives at n = {b['n']} (rule: {b['maxlags']}):", "",
+                where = " in the lag task" if "a" in b else ""
+                lines += [f"Sandwich bandwidth against its alternatives at n = {b['n']}{where} (rule: {b['maxlags']}):", "",
                           "| maxlags | coverage | sd / MC sd | SE |", "|---|---|---|---|"]
                 for L, v in b["by_maxlags"].items():
                     lines.append(f"| {L}{' (rule)' if int(L) == b['maxlags'] else ''} | {_f(v['coverage'], 3)} | "
@@ -185,8 +198,18 @@ def verify_markdown(data: dict) -> str:
         for b in c["by_n"]:
             lines.append(f"- n = {b['n']}: bias of theta_hat over its MC sd {_f(b['bias_over_sd'], 2)}.")
         if ct:
-            lines.append(f"- The last rows (beta = {ct['beta']:g}, c = {ct['reward_offset']:g}) are reported only: the "
+            lines.append(f"- The rows at beta = {ct['beta']:g}, c = {ct['reward_offset']:g} are reported only: the "
                          "weights depend strongly on the action there, and the model-based fisher covariance fails.")
+        if lag:
+            lines.append(f"- The lag task (x' = {lag['a']:g} x + u, r = {lag['reward_offset']:g} - x^2, "
+                         f"u ~ N(0, 0.5), target 0 by symmetry; {_f(lag['negative_weight_share'], 2)} of the weights "
+                         "are negative): the scores are serially correlated, so the sandwich must cover there and "
+                         "HC0, without the lag terms, does not.")
+        for b in list(c["by_n"]) + [x for x in (ct, lag) if x]:
+            for ct_, v in b["by_cov_type"].items():
+                if v.get("failed"):
+                    lines.append(f"- n = {b['n']}, {ct_}: {v['failed']} fits without standard errors "
+                                 f"(counted as not covering); the first: {v['failure']}")
         lines.append("")
     c = checks.get("theorem1_emps")
     if c:
@@ -294,15 +317,16 @@ def verify_figures(data: dict) -> dict:
     c = checks.get("lemma3_coverage")
     if c:
         labels, cov0, cov1, r0, r1 = [], [], [], [], []
-        blocks = list(c["by_n"]) + ([c["contrast"]] if c.get("contrast") else [])
+        blocks = list(c["by_n"]) + [c[k] for k in ("contrast", "lag") if c.get(k)]
         for blk in blocks:
             tag = f"n={blk['n']}" + (f" b={blk['beta']:g} c={blk['reward_offset']:g}" if "beta" in blk else "")
+            tag += f" lag a={blk['a']:g}" if "a" in blk else ""
             for ct, v in blk["by_cov_type"].items():
                 labels.append(f"{ct} {tag}")
                 cov0.append(v["coverage"][0])
-                cov1.append(v["coverage"][1])
+                cov1.append(v["coverage"][-1])  # the order-0 fit of the lag task has one parameter
                 r0.append(v["sd_ratio"][0])
-                r1.append(v["sd_ratio"][1])
+                r1.append(v["sd_ratio"][-1])
         fig = Figure(figsize=(max(9.0, 1.25 * len(labels)), 4.5), dpi=DPI)
         a, b = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
         x = np.arange(len(labels))
@@ -319,7 +343,8 @@ def verify_figures(data: dict) -> dict:
         sd_tol = float(data["config"].get("sd_tolerance", 0.1))
         b.axhspan(1.0 - sd_tol, 1.0 + sd_tol, color="grey", alpha=0.3)
         b.axhline(1.0, color="k", lw=0.8)
-        b.set_ylim(min(0.8, min(r0 + r1) - 0.02), max(1.2, max(r0 + r1) + 0.02))
+        finite = [r for r in r0 + r1 if math.isfinite(r)] or [1.0]  # a fit without standard errors has none
+        b.set_ylim(min(0.8, min(finite) - 0.02), max(1.2, max(finite) + 0.02))
         b.set_xticks(x, labels, fontsize=6, rotation=90)
         b.set_title("estimated sd / Monte Carlo sd")
         add(fig, "verify_coverage.png")

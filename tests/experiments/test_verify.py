@@ -90,14 +90,14 @@ def test_all_checks_pass_at_the_quick_defaults(checks):
 #: The verdicts on the paper's claims at the quick defaults. The full defaults agree except lemma3_normality,
 #: "holds in part" there: they add the paper's n = 200, where the sandwich intervals undercover.
 VERDICTS = {"lemma2_consistency": "holds", "lemma3_rate": "holds", "lemma3_normality": "holds",
-            "theorem1_emps_limit": "holds in part", "theorem2_laplace": "holds in part",
+            "lemma3_lag_terms": "holds", "theorem1_emps_limit": "holds in part", "theorem2_laplace": "holds in part",
             "theorem2_ic_learned_variance": "holds in part", "monotone_expected": "holds in part", "monotone_sampled": "refuted"}
 
 
 def test_verdicts_on_the_papers_claims(run, checks):
     _, _, saved, printed = run
     assert saved["verdicts"] == VERDICTS
-    assert saved["verdict_counts"] == {"holds": 3, "holds in part": 4, "refuted": 1}
+    assert saved["verdict_counts"] == {"holds": 4, "holds in part": 4, "refuted": 1}
     docs = (Path(__file__).resolve().parents[2] / "docs" / "inference.md").read_text()
     table = docs.split("### The verdicts", 1)[1].split("### Does the library", 1)[0]
     for name, chk in checks.items():
@@ -109,7 +109,7 @@ def test_verdicts_on_the_papers_claims(run, checks):
             # printed: one verdict per claim, with its figure and condition
             assert f"{c['verdict'].upper():<14s} {c['claim']}" in printed
             assert c["condition"] in printed
-    assert "library correct in 5/5 checks; paper's claims (8): holds 3, holds in part 4, refuted 1" in printed
+    assert "library correct in 5/5 checks; paper's claims (9): holds 4, holds in part 4, refuted 1" in printed
     # docs/inference.md carries the verdict table of a full run: one row per claim, its verdict
     # (the full defaults add n = 200 to lemma3_normality, which makes it "holds in part")
     full = {**VERDICTS, "lemma3_normality": "holds in part"}
@@ -244,6 +244,75 @@ def test_lemma3_fisher_fails_where_the_weights_depend_on_the_action(checks):
     assert np.all(np.abs(np.asarray(sw["sd_ratio"]) - 1.0) <= 4 * np.asarray(sw["sd_ratio_se"]) + 0.02)
     assert np.all(np.abs(np.asarray(sw["coverage"]) - 0.95) <= ct["coverage_tolerance"])
     assert np.max((np.asarray(fi["sd_ratio"]) - 1.0) / np.asarray(fi["sd_ratio_se"])) > 4
+
+
+def test_lemma3_lag_terms_hc0_fails_where_the_sandwich_holds(run, checks):
+    """In the lag task (x' = -0.5 x + u, r = 2 - x^2, beta = 0.8, order-0 policy, n = 2000) the
+    scores are positively autocorrelated: the sandwich (Bartlett, rule L = 7) covers 0 within the
+    binomial tolerance with its sd within 3 SE of the MC sd; HC0 (Gamma alone) is too narrow by
+    more than 3 SE. The target 0 is exact (symmetry): the mean estimate is within 3 SE of it."""
+    lag = checks["lemma3_coverage"]["lag"]
+    R = run[2]["config"]["lag_replications"]
+    assert (lag["a"], lag["beta"], lag["reward_offset"], lag["n"]) == (-0.5, 0.8, 2.0, 2000)
+    assert lag["maxlags"] == math.floor(4 * (2000 / 100) ** (2 / 9)) == 7
+    assert lag["target"] == [0.0] and abs(lag["bias"][0]) <= 3 * lag["mc_sd"][0] / math.sqrt(R)
+    assert lag["coverage_tolerance"] == pytest.approx(2.576 * math.sqrt(0.95 * 0.05 / R))
+    sw, hc0 = lag["by_cov_type"]["sandwich"], lag["by_cov_type"]["hc0"]
+    assert sw["failed"] == hc0["failed"] == 0 and 0 < lag["negative_weight_share"] < 0.03
+    assert abs(sw["coverage"][0] - 0.95) <= lag["coverage_tolerance"] and sw["coverage_ok"]
+    assert abs(sw["sd_ratio"][0] - 1.0) <= 3 * sw["sd_ratio_se"][0] and lag["sd_ok"]
+    assert (1.0 - hc0["sd_ratio"][0]) > 3 * hc0["sd_ratio_se"][0] and hc0["coverage"][0] < 0.95
+    assert lag["by_maxlags"]["0"] == hc0 and lag["by_maxlags"]["7"] == sw and set(lag["by_maxlags"]) == {"0", "7", "14"}
+    claim = {c["claim"]: c for c in checks["lemma3_coverage"]["claims"]}["lemma3_lag_terms"]
+    assert claim["verdict"] == "holds" and claim["value"] == sw["coverage"][0]
+    assert "Gamma_i" in claim["statement"]
+
+
+def test_lemma3_lag_sequences_follow_the_lqr_task():
+    """The lag task's sequences are x' = a x + u with u = sigma_u z from their streams, r = c - x^2,
+    started from the stationary N(0, sigma_u^2 / (1 - a^2)); other block sizes give the same numbers."""
+    from wlps.search.batched import trial_rng
+    from wlps.experiments.verify.shared import stream_index
+
+    cfg = V.Lemma3Config(lag_n=50, lag_replications=7)
+    a, _, c = cfg.lag_setting
+    task = L3.lag_task(a, c)
+    assert task.initial_cov[0, 0] == pytest.approx(0.5 / (1 - a * a)) and task.initial_mean[0] == 0.0
+    X, U, R = (np.concatenate(z) for z in zip(*L3.lag_sequences(V.Setting(chunk_elements=1000), cfg)))
+    X2, U2, R2 = next(L3.lag_sequences(V.Setting(), cfg))
+    np.testing.assert_array_equal(X, X2)
+    z = trial_rng(0, stream_index("lemma3_coverage", L3.LAG_STREAM) + 3).standard_normal(51)
+    np.testing.assert_allclose(U[3], math.sqrt(0.5) * z[1:], rtol=1e-15)
+    assert X[3, 0] == pytest.approx(math.sqrt(0.5 / (1 - a * a)) * z[0], rel=1e-14)
+    np.testing.assert_allclose(X[:, 1:], a * X[:, :-1] + U[:, :-1], rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(R, c - X**2, rtol=1e-15)
+
+
+def test_lemma3_catches_sqrt_weights_by_its_coverage(monkeypatch):
+    """A meat with sqrt(w) instead of w shrinks the sandwich sd by about sqrt(mean Q) (~ 29 here):
+    the check fails on its coverage figure, far outside the binomial tolerance; a fit the library
+    cannot give a standard error for (a negative weight under the square root) is counted as
+    not covering, not raised."""
+    from wlps import discounted_returns
+    from wlps.estimation import covariance
+
+    def sqrt_scores(fit, params=None):
+        p = fit.params if params is None else np.asarray(params, dtype=float)
+        with np.errstate(invalid="ignore"):
+            return np.sqrt(fit.weights)[:, None] * fit.model.score(p, fit.X, fit.U)
+
+    cfg = V.Lemma3Config(coverage_n=1000, coverage_extra_ns=(), coverage_replications=200, coverage_contrast=None,
+                         lag_n=200, lag_replications=50)
+    monkeypatch.setattr(covariance, "weighted_scores", sqrt_scores)
+    res = L3.run(V.Setting(), cfg)
+    assert not res.passed
+    sw = res.by_n[0].by_cov_type["sandwich"]
+    assert max(sw.coverage) < 0.2 and max(sw.sd_ratio) < 0.1 and not sw.coverage_ok
+    lag = res.lag.by_cov_type["sandwich"]  # c = 2: most sequences have a negative weight
+    with_negative = sum(int(np.any(discounted_returns(R, 0.8) < 0, axis=-1).sum())
+                        for _, _, R in L3.lag_sequences(V.Setting(), cfg))
+    assert lag.failed == with_negative > 10 and "NonFiniteError" in lag.failure
+    assert lag.coverage[0] <= 1 - with_negative / 50 and not lag.coverage_ok
 
 
 # --------------------------------------------------------------------- theorem1_emps
@@ -407,7 +476,7 @@ def test_monotone_kernel_against_the_library(checks):
 
 
 # ------------------------------------------------------------------- driver and config
-TINY = {"rate_ns": (100, 200), "rate_replications": 20, "rate_far_replications": 20, "rate_far_n": 200, "coverage_n": 200, "coverage_replications": 20, "coverage_contrast": None,
+TINY = {"rate_ns": (100, 200), "rate_replications": 20, "rate_far_replications": 20, "rate_far_n": 200, "coverage_n": 200, "coverage_replications": 20, "coverage_contrast": None, "lag_n": 200, "lag_replications": 20,
             "emps_n": 200, "emps_sequences": 10, "emps_truth_n": 1000, "laplace_ns": (100, 200),
             "laplace_replications": 3, "laplace_grid": 21, "laplace_variance_grid": 41, "monotone_ns": (200, 400), "monotone_trials": 3,
             "monotone_iterations": 2, "monotone_population_iterations": 5, "monotone_kernel_trials": 3,
@@ -486,7 +555,8 @@ def test_result_to_dict_is_the_json_of_verify_json(tiny):
     assert plain(data["checks"])
     c = data["checks"]
     assert {"slope", "slope_se", "slope_n_ge_1000", "by_n"} <= set(c["lemma2_rate"])
-    assert {"n", "coverage", "coverage_tolerance", "sd_ratio", "level", "by_n", "contrast"} <= set(c["lemma3_coverage"])
+    assert {"n", "coverage", "coverage_tolerance", "sd_ratio", "level", "by_n", "contrast", "lag"} <= set(c["lemma3_coverage"])
+    assert {"a", "beta", "reward_offset", "negative_weight_share", "sd_ok"} <= set(c["lemma3_coverage"]["lag"])
     assert c["lemma3_coverage"]["contrast"] is None  # TINY has no contrast
     assert set(c["lemma3_coverage"]["by_n"][0]["by_cov_type"]) == {"sandwich", "hc0", "fisher"}
     assert "beta" not in c["lemma3_coverage"]["by_n"][0]  # the report tells the contrast by it
@@ -547,6 +617,10 @@ def test_config_rejects_unknown_keys_and_wrong_parts():
     (V.Lemma3Config, {"coverage_contrast": (0.5,)}, "coverage_contrast must be"),
     (V.Lemma3Config, {"coverage_contrast": (1.0, 6.0)}, "coverage_contrast beta must be"),
     (V.Lemma3Config, {"sd_tolerance": 0.0}, "sd_tolerance must be"),
+    (V.Lemma3Config, {"lag_setting": (-0.5, 0.8)}, "lag_setting must be"),
+    (V.Lemma3Config, {"lag_setting": (1.0, 0.8, 2.0)}, "lag_setting a must be"),
+    (V.Lemma3Config, {"lag_setting": (-0.5, 0.8, 0.0)}, "lag_setting c must be"),
+    (V.Lemma3Config, {"lag_n": 5}, "lag_n must be"),
     (V.Theorem1Config, {"emps_betas": (0.9,)}, "emps_betas must be"),
     (V.Theorem1Config, {"emps_sequences": 1}, "emps_sequences must be"),
     (V.Theorem2Config, {"laplace_grid": 5}, "laplace_grid must be"),
