@@ -17,7 +17,7 @@ import weakref
 
 import numpy as np
 
-__all__ = ["plot_learn", "plot_figure1", "plot_selection", "new_figure", "save_figure",
+__all__ = ["plot_learn", "plot_figure1", "plot_selection", "plot_gym_run", "new_figure", "save_figure",
            "write_png", "PlotHelper", "PLOTS"]
 
 #: Resolution of every PNG written here.
@@ -148,6 +148,31 @@ def plot_selection(data: dict, path) -> None:
 
 #: The plots a :class:`PlotHelper` can draw: name -> function(data, path).
 PLOTS = {"learn": plot_learn, "figure1": plot_figure1, "selection": plot_selection}
+
+
+def plot_gym_run(data: dict, path) -> None:
+    """run.png of ``wlps run``: mean episode return per iteration against env steps, each point
+    coloured by the model selected on that iteration, and the final evaluation (mean +- sd)."""
+    its = data["iterations"]
+    x = np.array([r["env_steps"] for r in its], dtype=float)
+    y = np.array([np.nan if r["mean_episode_return"] is None else r["mean_episode_return"] for r in its])
+    sel = [r["selected"] for r in its]
+    fig = new_figure((8, 4.2))
+    ax = fig.subplots()
+    ax.plot(x, y, color="0.6", lw=1, zorder=1)
+    for k, name in enumerate(dict.fromkeys(s for s in sel if s is not None)):
+        m = np.array([s == name for s in sel])
+        ax.scatter(x[m], y[m], s=22, color=f"C{k}", label=f"selected {name}", zorder=2)
+    ev = data["evaluation"]
+    ax.axhline(ev["mean_return"], color="k", ls="--", lw=1,
+               label=f"final policy: {ev['mean_return']:.1f} +- {ev['std_return']:.1f} "
+                     f"({ev['episodes']} episodes)")
+    ax.set_xlabel("env steps (training)")
+    ax.set_ylabel("mean episode return")
+    c = data["config"]
+    ax.set_title(f"{data['env']}: {c['learner']} learner, {c['criterion']}, seed {c['seed']}", fontsize=10)
+    ax.legend(fontsize=8, loc="best")
+    save_figure(fig, path)
 
 
 class PlotHelper:

@@ -277,14 +277,14 @@ class SoftmaxPolicy:
             )
         return cond
 
-    def fit_weighted(self, X, U, weights, negative: str = "allow") -> tuple[np.ndarray, float]:
+    def fit_weighted(self, X, U, weights, negative: str = "allow", start=None) -> tuple[np.ndarray, float]:
         r"""Weighted M-step: the root of ``sum_i w_i psi_theta(x_i, u_i) = 0`` (eq. 7) by Newton/IRLS.
 
         Each step solves :math:`I(\theta)\, d = g(\theta)` with the weighted information
         :math:`I = \sum_i w_i (\operatorname{diag} p_i - p_i p_i^\top) \otimes \phi_i \phi_i^\top`
         (Cholesky of its unit-diagonal scaling) and backtracks until the Armijo condition
-        :math:`L(\theta + s d) \ge L(\theta) + 10^{-4} s\, g^\top d` holds; it starts at the uniform
-        policy :math:`\theta = 0` and stops when :math:`g^\top d / 2 \le` ``tol``, after that last
+        :math:`L(\theta + s d) \ge L(\theta) + 10^{-4} s\, g^\top d` holds; it starts at ``start``
+        (default the uniform policy :math:`\theta = 0`) and stops when :math:`g^\top d / 2 \le` ``tol``, after that last
         full step (Newton's quadratic convergence then leaves the estimating equation at rounding
         level).
 
@@ -296,6 +296,11 @@ class SoftmaxPolicy:
         likelihood is not concave everywhere: ``negative="allow"`` accepts the Newton limit only if the information
         stays positive definite along the way (a strict local maximum), ``negative="solve"``
         takes any root of eq. 7 that Newton reaches on ``|g|^2``, even a saddle.
+
+        A ``start`` inside the region where the weighted likelihood is concave (e.g. the current
+        policy of a proximal step, :func:`~wlps.search.proximal.softmax_proximal_update`) keeps
+        Newton there with signed weights; with non-negative weights the maximum is unique and
+        the start only changes the path.
 
         Returns
         -------
@@ -341,7 +346,8 @@ class SoftmaxPolicy:
         mode = "solve" if (negative == "solve" and has_neg) else "allow"
         q = np.full((n, self.n_actions - 1), 1.0 / self.n_actions)
         I0 = softmax_information(q, Phi, np.abs(v))      # curvature at uniform probabilities
-        theta = np.zeros(self.n_params)
+        theta = np.zeros(self.n_params) if start is None else self.initial_params(start)
+        check_finite("start", theta)
         L, g, info = self._terms(theta, Phi, a, v)
         for _ in range(self.max_iter):
             d, dec = self._direction(g, info, mode, has_neg)

@@ -69,10 +69,23 @@ def transfer_params(from_model, params, to_model, X) -> np.ndarray:
     states ``X`` (unweighted): exact whenever the current mean lies in the new model's span
     (nested polynomial models: the coefficients are padded with zeros or, going down, the
     projection keeps the best lower-order fit). The variance of ``to_model`` is its own.
+
+    For softmax policies (:class:`~wlps.policies.softmax.SoftmaxPolicy`) the projected "mean"
+    is the logits relative to ``to_model``'s reference action, ``eta_a(x) - eta_ref(x)`` for its
+    free actions: the policy itself wherever the logits lie in the new model's span.
     """
     design = lambda m: m.features.transform(as_states(X, getattr(m.features, "d_x", None)))  # noqa: E731
-    Theta, _ = from_model.split(params)
-    coef, ok = project_mean(design(from_model), Theta, design(to_model))  # (f, d_u)
+    if hasattr(from_model, "n_actions") != hasattr(to_model, "n_actions") or (
+            getattr(from_model, "n_actions", None) != getattr(to_model, "n_actions", None)):
+        raise ParameterError(
+            f"cannot carry a policy of {from_model!r} into {to_model!r}: the candidates must share "
+            "one action space (all Gaussian with one d_u, or all softmax with one n_actions).")
+    if hasattr(from_model, "n_actions"):  # softmax: logits relative to the new reference
+        T = from_model.split(params)
+        Theta = (T - T[:, [to_model.reference]])[:, list(to_model.free_actions)]
+    else:
+        Theta, _ = from_model.split(params)
+    coef, ok = project_mean(design(from_model), Theta, design(to_model))  # (f, d_u or K - 1)
     if not ok:
         raise RankDeficientError(
             f"the states of the batch do not determine {to_model!r}; collect more varied states.")

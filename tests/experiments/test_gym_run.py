@@ -1,0 +1,241 @@
+"""The Gymnasium driver (wlps run / wlps eval): reproducibility, saved policies, sweeps, bad input,
+and the softmax pieces it needs (the proximal step, carrying a policy between models).
+
+References: scipy.optimize on the proximal objective written out from the features; exact
+equality for seeded runs and saved policies; evaluation-SE margins with fixed seeds.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+from scipy.special import logsumexp
+
+from wlps.cli import main
+from wlps.experiments import gym_run as gr
+from wlps.features import Fourier, Identity, RBF, Standardized, TotalDegreePolynomial
+from wlps.policies import SoftmaxPolicy
+from wlps.policies.linear_gaussian import LinearGaussianPolicy
+from wlps.search.proximal import proximal_weight, softmax_proximal_update
+from wlps.search.selecting import transfer_params
+from wlps._validation import ParameterError
+from wlps.store import to_jsonable
+
+SMALL = dict(features="poly:1,rbf:8", iterations=3, samples=400, eval_episodes=3)
+
+
+def _cli(argv, capsys):
+    try:
+        code = main(argv)
+    except SystemExit as e:
+        code = e.code
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def _strip(record):
+    return {k: v for k, v in record.items() if k != "wall_s"}
+
+
+# ------------------------------------------------------------------ the softmax pieces
+def _states(n, seed):
+    return np.random.default_rng(seed).normal(size=(n, 3))
+
+
+def test_softmax_proximal_step_maximises_the_kl_penalised_objective():
+    """The step is the maximiser of sum_i A_i ln pi'(u_i|x_i) - w_ref sum_j KL(pi(.|x'_j) || pi'(.|x'_j)),
+    written here from the features and maximised by BFGS."""
+    model = SoftmaxPolicy(Identity(d_x=3), 3)
+    rng = np.random.default_rng(1)
+    theta = rng.normal(0, 0.5, model.n_params)
+    X, Xref = _states(300, 2), _states(200, 3)
+    U = model.sample(theta, X, rng)
+    A = rng.normal(size=300)
+    new, _, C = softmax_proximal_update(model, theta, X, U, A, Xref, A.std(), 3.5)
+    Phi, Pr = Identity(d_x=3).transform(X), Identity(d_x=3).transform(Xref)
+    P = model.mean(theta, Xref)
+    w_ref = C * 300 / 200
+
+    def logits(t):
+        T = np.zeros((4, 3))
+        T[:, 1:] = t.reshape(2, 4).T
+        return T
+
+    def neg(t):
+        e, er = Phi @ logits(t), Pr @ logits(t)
+        lp, lpr = e - logsumexp(e, axis=1, keepdims=True), er - logsumexp(er, axis=1, keepdims=True)
+        return -(A @ lp[np.arange(300), U] + w_ref * np.sum(P * lpr))
+
+    ref = minimize(neg, theta, method="BFGS", options={"gtol": 1e-9}).x
+    np.testing.assert_allclose(new, ref, atol=1e-5)
+    # C is the rule of the Gaussian step on the information matrices at theta
+    GA, Gref = model.fisher(theta, X, A), (300 / 200) * model.fisher(theta, Xref)
+    assert C == pytest.approx(float(proximal_weight(GA, Gref, 3.5 * A.std())))
+
+
+def test_softmax_proximal_step_shrinks_as_kappa_grows():
+    model = SoftmaxPolicy(Identity(d_x=3), 2)
+    rng = np.random.default_rng(4)
+    theta = rng.normal(0, 0.3, model.n_params)
+    X = _states(400, 5)
+    U = model.sample(theta, X, rng)
+    A = rng.normal(size=400) + (U == 1)
+    steps = [np.linalg.norm(softmax_proximal_update(model, theta, X, U, A, X, A.std(), k)[0] - theta)
+             for k in (2.0, 8.0, 32.0)]
+    assert steps[0] > steps[1] > steps[2] > 0
+
+
+def test_fit_from_a_start_reaches_the_same_unique_maximum():
+    model = SoftmaxPolicy(Identity(d_x=3), 3)
+    rng = np.random.default_rng(6)
+    X = _states(200, 7)
+    U = model.sample(rng.normal(size=model.n_params), X, rng)
+    w = rng.uniform(0.1, 2, 200)
+    a, _ = model.fit_weighted(X, U, w)
+    b, _ = model.fit_weighted(X, U, w, start=rng.normal(size=model.n_params))
+    np.testing.assert_allclose(a, b, atol=1e-8)
+
+
+def test_transfer_params_carries_a_softmax_policy_into_a_larger_model():
+    X = _states(100, 8)
+    small = SoftmaxPolicy(Standardized.fit(TotalDegreePolynomial(1, d_x=3), X), 3)
+    big = SoftmaxPolicy(Standardized.fit(TotalDegreePolynomial(2, d_x=3), X), 3, reference=2)
+    p = np.random.default_rng(9).normal(size=small.n_params)
+    q = transfer_params(small, p, big, X)
+    Xnew = _states(50, 10)  # the degree-1 logits lie in the degree-2 span: the same policy anywhere
+    np.testing.assert_allclose(big.mean(q, Xnew), small.mean(p, Xnew), atol=1e-10)
+    with pytest.raises(ParameterError, match="one action space"):
+        transfer_params(small, p, LinearGaussianPolicy(Identity(d_x=3)), X)
+
+
+def test_episode_sampler_without_action_noise_acts_greedily_for_softmax():
+    from wlps.rollout import GymEpisodeSampler
+
+    env = gym.make("CartPole-v1")
+    model = SoftmaxPolicy(Identity(d_x=4), 2)
+    p = np.array([0.0, 0.3, 1.0, 2.0, 0.5])
+    b = GymEpisodeSampler(env, model, 60, 30, np.random.default_rng(0), action_noise=False)(p)
+    np.testing.assert_array_equal(b.U[:, 0], model.bind(p).greedy(b.X))
+    env.close()
+
+
+# ------------------------------------------------------------------ the driver
+def test_two_seeded_runs_are_identical_and_another_seed_differs():
+    cfg = gr.GymRunConfig.for_task("CartPole-v1", seed=3, **SMALL)
+    a, b = gr.train(cfg), gr.train(cfg)
+    np.testing.assert_array_equal(a.params, b.params)
+    assert _strip(gr.run_record(a)) == _strip(gr.run_record(b))
+    c = gr.train(cfg.with_seed(4))
+    assert not np.array_equal(c.first_states, a.first_states)
+    # every training step counted, evaluation apart; one selection per iteration
+    assert a.samples == a.env_steps[-1] >= cfg.iterations * cfg.samples
+    assert a.winners.shape == (cfg.iterations,) and set(a.winners) <= {0, 1}
+    assert a.evaluation.steps == a.evaluation.returns.sum()  # CartPole: reward 1 per step
+
+
+@pytest.mark.parametrize("make", [
+    lambda X: SoftmaxPolicy(Standardized.fit(RBF.random(4, 6, np.random.default_rng(0)), X), 2),
+    lambda X: LinearGaussianPolicy(Standardized.fit(Fourier.random(4, 5, np.random.default_rng(1)), X),
+                                   variance=0.3, learn_variance=True, d_u=2),
+])
+def test_policy_json_round_trips_to_the_same_actions(make, tmp_path):
+    X = np.random.default_rng(2).normal(size=(40, 4))
+    model = make(X)
+    p = np.random.default_rng(3).normal(size=model.n_params)
+    if isinstance(model, LinearGaussianPolicy):
+        p[-2:] = [0.4, 0.7]
+    gr.save_policy(tmp_path / "policy.json", model, p, env="x")
+    loaded = gr.load_policy(tmp_path / "policy.json")
+    assert loaded.model == model
+    np.testing.assert_array_equal(loaded.params, p)
+    Xn = np.random.default_rng(4).normal(size=(30, 4))
+    np.testing.assert_array_equal(loaded.mean(Xn), model.bind(p).mean(Xn))
+    np.testing.assert_array_equal(loaded.model.sample(p, Xn, np.random.default_rng(5)),
+                                  model.sample(p, Xn, np.random.default_rng(5)))
+
+
+def test_a_policy_file_of_another_format_is_refused(tmp_path):
+    (tmp_path / "p.json").write_text(json.dumps({"format": "x"}))
+    with pytest.raises(ParameterError, match="not a wlps policy file"):
+        gr.load_policy(tmp_path / "p.json")
+
+
+def test_a_short_cartpole_run_beats_its_start_by_many_standard_errors():
+    """Start: the zero policy (uniform actions; evaluated stochastically, since its greedy action
+    is a constant). After 6 x 1000 steps the greedy policy's mean return must exceed the start's
+    by 5 standard errors of the difference (both means over 20 seeded episodes)."""
+    cfg = gr.GymRunConfig.for_task("CartPole-v1", seed=11, features="poly:1", iterations=6, samples=1000,
+                                   eval_episodes=20)
+    res = gr.train(cfg)
+    zero = SoftmaxPolicy(Identity(d_x=4), 2)
+    start = gr.evaluate(zero.bind(zero.initial_params()), "CartPole-v1", 20, 0, stochastic=True)
+    se = math.hypot(start.std / math.sqrt(20), res.evaluation.std / math.sqrt(20))
+    assert res.evaluation.mean - start.mean > 5 * se, (res.evaluation.mean, start.mean, se)
+
+
+# ------------------------------------------------------------------ the command line
+def test_run_writes_its_files_and_eval_reproduces_the_evaluation(tmp_path, capsys):
+    out = tmp_path / "r"
+    code, text, err = _cli(["run", "--env", "CartPole-v1", "--features", "poly:1", "--iterations", "3",
+                            "--samples", "400", "--episodes", "5", "--seed", "2", "--out", str(out)], capsys)
+    assert code == 0, err
+    run = json.loads((out / "run.json").read_text())
+    assert {"mean_return", "std_return", "episodes"} <= set(run["evaluation"])
+    assert len(run["iterations"]) == 3 and run["samples"] >= 1200
+    assert run["config"]["seed"] == 2 and (out / "run.png").stat().st_size > 0
+    code, text, err = _cli(["eval", "--policy", str(out / "policy.json"), "--env", "CartPole-v1",
+                            "--episodes", "5"], capsys)
+    assert code == 0, err
+    e = run["evaluation"]
+    assert text.startswith(f"{e['mean_return']:.2f} ± {e['std_return']:.2f}")
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["run", "--env", "NoSuchEnv-v0"], "unknown Gymnasium id"),
+    (["run", "--env", "Blackjack-v1"], "FlattenObservation"),
+    (["run", "--env", "CartPole-v1", "--policy", "gaussian"], "softmax"),
+    (["run", "--env", "CartPole-v1", "--features", "rbf:x"], "features"),
+    (["run", "--env", "CartPole-v1", "--features", "spline:3"], "family"),
+    (["run", "--env", "CartPole-v1", "--iterations", "0"], "iterations"),
+    (["run", "--env", "CartPole-v1", "--samples", "-5"], "samples"),
+    (["run", "--env", "CartPole-v1", "--beta", "1"], "beta"),
+    (["run", "--env", "CartPole-v1", "--seed", "-1"], "seed"),
+    (["run", "--env", "CartPole-v1", "--seeds", "3-1"], "empty"),
+    (["run", "--env", "CartPole-v1", "--option", "kappa=-1"], "kappa"),
+    (["run", "--env", "CartPole-v1", "--option", "nope=1"], "KEY=VALUE"),
+    (["run", "--env", "CartPole-v1", "--samples", "7", "--n-envs", "2"], "multiple"),
+    (["eval", "--policy", "missing.json", "--env", "CartPole-v1"], "no file"),
+    (["eval", "--policy", "missing.json", "--env", "CartPole-v1", "--episodes", "0"], "episodes"),
+])
+def test_bad_input_is_one_line_and_exit_2_before_any_work(argv, needle, tmp_path, capsys):
+    out = tmp_path / "out"
+    code, text, err = _cli(argv + (["--out", str(out)] if argv[0] == "run" else []), capsys)
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"wlps {argv[0]}: error:") and needle in lines[0], err
+    assert not out.exists()
+
+
+def test_seeds_run_as_trials_with_one_folder_each_and_a_summary(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    argv = ["run", "--env", "CartPole-v1", "--features", "poly:1", "--iterations", "2", "--samples", "300",
+            "--episodes", "3", "--seeds", "5-6", "--out", str(out)]
+    code, text, err = _cli(argv, capsys)
+    assert code == 0, err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["seeds"] == [5, 6] and "| 5 |" in (out / "summary.md").read_text()
+    for s in (5, 6):
+        for f in ("run.json", "policy.json", "run.png"):
+            assert (out / f"seed-{s}" / f).stat().st_size > 0
+    # a seed of the sweep is the single run of that seed
+    cfg = gr.GymRunConfig.for_task("CartPole-v1", features="poly:1", iterations=2, samples=300,
+                                   eval_episodes=3, seed=6)
+    single = gr.run_record(gr.train(cfg))
+    assert _strip(json.loads((out / "seed-6" / "run.json").read_text())) == _strip(to_jsonable(single))
+    code, text, err = _cli(argv + ["--resume"], capsys)
+    assert code == 0 and "resumed 2 chunks" in err, err
