@@ -391,7 +391,13 @@ class ModelBasedWLPS(ProximalWLPS):
 
     - ``"model_free"``: rows ``(x_i, u_i)`` with weights ``A_i``: exactly :class:`ProximalWLPS`;
     - ``"model_based"``: rows ``(x_i, node)`` with weights ``A_hat(x_i, node) / m``;
-    - ``"hybrid"``: both, the real rows with weights ``A_i - A_hat(x_i, u_i)``.
+    - ``"hybrid"``: both, the real rows with weights ``A_i - A_hat(x_i, u_i)``, with ``Q_hat``
+      from a model fitted on the *earlier* batches only (cross-fitting: ``Q_hat`` does not
+      depend on the current actions, so the estimating function is exactly unbiased); at the
+      first iteration there is no model and the step is the model-free one.
+
+    The model-based learner fits its model on the last ``critic.memory`` batches including the
+    current one.
 
     The proximal strength follows the rule of :class:`ProximalWLPS`, ``C = kappa sd(A)``, spread
     over the augmented rows; ``A`` is the model-free weights for ``"model_free"`` and
@@ -448,15 +454,22 @@ class ModelBasedWLPS(ProximalWLPS):
         if self.estimator == "model_free":
             A = self._weights(batch)
             return X, U, A, A
+        earlier = list(self._batches)
         self._batches.append(transitions(batch))
         if self.critic.memory is not None:
             del self._batches[:-self.critic.memory]
-        self.model_fit_ = fit = self.critic.fit(self._batches)
-        q = self.critic.q(fit, self.model, params, self.rng)
-        if self.estimator == "model_based":  # its step size from the model's own advantages
+        if self.estimator == "model_based":  # the current batch too; its step size from A_hat
+            self.model_fit_ = fit = self.critic.fit(self._batches)
+            q = self.critic.q(fit, self.model, params, self.rng)
             _, _, a_hat = _pseudo_sample(self.model, params, X, U, q)
             return (*augmented_sample(self.model, params, X, U, None, q, "model_based"), a_hat)
         A = self._weights(batch)
+        if not earlier:  # no model yet: Q_hat = 0 and the hybrid is the model-free step
+            return X, U, A, A
+        # cross-fitting: Q_hat from the earlier batches only, so that it does not depend on this
+        # batch's actions and the doubly robust estimating function is exactly unbiased
+        self.model_fit_ = fit = self.critic.fit(earlier)
+        q = self.critic.q(fit, self.model, params, self.rng)
         return (*augmented_sample(self.model, params, X, U, A, q, "hybrid"), A)
 
     def update(self, params, batch):
