@@ -278,6 +278,8 @@ def cmd_verify(args) -> int:
     from .verify_report import summary_line, verdict_lines, verify_figures, verify_markdown
 
     check("seed", args.seed, Interval(0, None, integer=True))
+    if args.mutations:
+        return _verify_mutations(args)
     cfg = VerifyConfig.quick(seed=args.seed) if args.quick else VerifyConfig.default(seed=args.seed)
     step, close = _progress(len(CHECKS), "wlps verify")
     t0 = time.perf_counter()
@@ -303,6 +305,29 @@ def cmd_verify(args) -> int:
     print(f"wlps verify: {summary_line(saved)}; {time.perf_counter() - t0:.1f} s; "
           f"wrote verify.json, verify.md and plots to {args.out}")
     return 0 if saved["passed"] else 1  # a refuted claim is a finding, a wrong library part a failure
+
+
+def _verify_mutations(args) -> int:
+    """``wlps verify --mutations``: plant each bug of the list in a copy of the package, run the
+    quick checks and the owning tests on it, print mutation | caught by | how (opt-in: ~10 min)."""
+    from .experiments.verify import mutations as MU
+    from .store import write_json, write_text
+
+    step, close = _progress(len(MU.MUTATIONS), "wlps verify --mutations")
+    t0 = time.perf_counter()
+    try:
+        results = MU.run_all(seed=args.seed, progress=step)
+    finally:
+        close()
+    write_json(args.out / "mutations.json", [r.to_dict() for r in results])
+    write_text(args.out / "mutations.md", MU.mutations_markdown(results))
+    print("| mutation | caught by | how |")
+    for row in MU.mutation_rows(results):
+        print("| " + " | ".join(row) + " |")
+    n_caught = sum(r.caught for r in results)
+    print(f"wlps verify --mutations: {n_caught}/{len(results)} caught; {time.perf_counter() - t0:.0f} s; "
+          f"wrote mutations.json and mutations.md to {args.out}")
+    return 0 if n_caught == len(results) else 1
 
 
 #: The flags each ``wlps bench`` target takes, with their defaults; another target's flag is refused
@@ -553,6 +578,9 @@ def build_parser() -> argparse.ArgumentParser:
     pv.add_argument("--out", type=Path, default=Path("results/verify"), help="output folder")
     pv.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
     pv.add_argument("--quick", action="store_true", help="small, fast versions of the checks")
+    pv.add_argument("--mutations", action="store_true",
+                    help="instead: plant each listed bug in a copy of the library and report which check or "
+                         "test catches it (about 10 minutes)")
     pv.set_defaults(func=cmd_verify)
 
     pb = sub.add_parser("bench", help="throughput benchmarks: wall time, env steps/s, peak RSS, ratios")

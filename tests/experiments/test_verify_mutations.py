@@ -39,13 +39,13 @@ def test_a_mutation_that_no_longer_matches_fails_loudly(tmp_path):
 
 
 def test_the_list_covers_the_issue():
-    """Issue 12's list: lag sign, zero bandwidth, uniform kernel, sqrt(w) scores, w in the fisher
+    """Issue 12's list (and the dropped lag terms): lag sign, zero bandwidth, uniform kernel, sqrt(w) scores, w in the fisher
     meat, Q over the past, no noise in the truth, doubled kernel IC penalty, unit kernel weights,
     theta' for theta_bar; every target is a check."""
     from wlps.experiments.verify import CHECKS
 
     assert {m.name for m in MU.MUTATIONS} == {
-        "lag_sign", "zero_bandwidth", "uniform_kernel", "sqrt_w_scores", "fisher_meat_w", "q_past",
+        "lag_sign", "no_lag_terms", "zero_bandwidth", "uniform_kernel", "sqrt_w_scores", "fisher_meat_w", "q_past",
         "truth_no_noise", "kernel_ic_penalty", "kernel_unit_weights", "theta_prime_for_bar"}
     for m in MU.MUTATIONS:
         assert set(m.targets) <= set(CHECKS) and m.tests
@@ -57,3 +57,55 @@ def test_every_planted_bug_is_caught(mutation, tmp_path_factory):
     res = MU.run_mutation(mutation, tmp_path_factory.mktemp(mutation.name))
     assert res.caught, res
     assert res.caught_by_targets, res  # a check that claims the mutated code catches it
+
+
+def _result(name, failed=(), figures=(), tests_failed=True, summary="1 failed, 9 passed in 2.0s"):
+    return MU.MutationResult(
+        name=name, what="a bug", targets=(), failed_checks=tuple(failed), failed_figures=tuple(figures),
+        moved_verdicts=(), caught_by_verify=bool(failed), caught_by_targets=True,
+        tests=("tests/estimation/test_covariance.py",), tests_failed=tests_failed, tests_summary=summary,
+        caught=bool(failed) or bool(tests_failed), seconds=1.0)
+
+
+def test_mutation_rows_say_what_caught_each_and_how():
+    rows = MU.mutation_rows([
+        _result("a", ("lemma3_coverage",), ("lemma3_coverage: n=1000: coverage (0.07, 0.06)",)),
+        _result("b", ("error: NonFiniteError: scores must be finite",), ()),
+        _result("c", tests_failed=False, summary="10 passed"),
+    ])
+    assert rows[0] == ("a", "verify: lemma3_coverage; tests: test_covariance.py",
+                       "lemma3_coverage: n=1000: coverage (0.07, 0.06); pytest: 1 failed, 9 passed in 2.0s")
+    assert rows[1][1].startswith("verify (it stopped)") and rows[1][2].startswith("NonFiniteError")
+    assert rows[2] == ("c", "NOTHING", "-")
+
+
+def test_verify_mutations_flag_prints_one_row_per_mutation(tmp_path, monkeypatch, capsys):
+    """``wlps verify --mutations`` runs the list (here a stand-in for MU.run_all, which takes
+    ~10 minutes), prints mutation | caught by | how, writes both reports, and exits 1 if one is missed."""
+    from wlps import cli
+    from wlps.store import read_json
+
+    calls = []
+
+    def fake(names=(), *, seed=0, progress=None, run_tests=True):
+        calls.append(seed)
+        for _ in range(2):
+            progress(1)
+        return (_result("a", ("lemma3_coverage",), ("lemma3_coverage: coverage (0.07, 0.06)",)),
+                _result("c", tests_failed=False, summary="10 passed"))
+
+    monkeypatch.setattr(MU, "run_all", fake)
+    code = cli.main(["verify", "--mutations", "--seed", "3", "--out", str(tmp_path)])
+    out = capsys.readouterr().out.splitlines()
+    assert code == 1 and calls == [3]
+    assert out[0] == "| mutation | caught by | how |"
+    assert out[1].startswith("| a | verify: lemma3_coverage; tests: test_covariance.py | lemma3_coverage: coverage")
+    assert out[2] == "| c | NOTHING | - |"
+    assert out[3].startswith("wlps verify --mutations: 1/2 caught")
+    assert [r["name"] for r in read_json(tmp_path / "mutations.json")] == ["a", "c"]
+    assert "| a |" in (tmp_path / "mutations.md").read_text() and not (tmp_path / "verify.json").exists()
+
+
+def test_run_all_refuses_unknown_names():
+    with pytest.raises(ValueError, match="unknown mutation"):
+        MU.run_all(["no_such_bug"])

@@ -281,8 +281,9 @@ def _completed(todo, make_task, n_jobs):
 
     try:
         with warnings.catch_warnings():  # an interrupt is one line (cli), not joblib's advice too
-            warnings.filterwarnings("ignore", r"\d+ tasks which were still being processed",
-                                    UserWarning)
+            warnings.filterwarnings(  # joblib's note on the tasks it dropped (_warn_exit_early)
+                "ignore", r".*(tasks have been successfully executed|tasks which were still being)",
+                UserWarning)
             yield from Parallel(return_as="generator_unordered")(make_task(i) for i in todo)
         return
     except ValueError as e:

@@ -26,7 +26,9 @@ The checks:
 :mod:`~wlps.experiments.verify.lemma3_coverage`
     Wald intervals from the default sandwich of :func:`wlps.estimation.weighted_mle` results
     (Lemma 3) cover :math:`\bar\theta_n` at the nominal rate, within a binomial tolerance, and
-    the sandwich sd matches the Monte Carlo sd.
+    the sandwich sd matches the Monte Carlo sd; in a second task, where the scores are serially
+    correlated (the lag task, an LQR with an oscillating state), the sandwich covers and HC0,
+    without the lag terms of Sigma, does not.
 :mod:`~wlps.experiments.verify.theorem1_emps`
     WLPS and EMPS (eq. 4) on the same samples, as beta -> 1 at large n (Theorem 1), including
     the normalised steps that make the comparison non-trivial.

@@ -8,12 +8,14 @@ result says which checks stopped passing (their library part), which verdicts mo
 whether the tests failed.
 
 ``targets`` names the checks whose library part claims to test what the mutation touches: the
-report says whether each such check caught it. A mutation outside every check (the bandwidth
-rule, a lag-term sign that this LQG cannot see) must be caught by the tests.
+report says whether each such check caught it. A mutation outside every check (the kernel shape,
+which the lag task's short memory cannot tell; the fisher covariance, which is only reported)
+must be caught by the tests.
 
-This is slow (a fresh interpreter, and a numba compile when the kernel is mutated: about half a
-minute per mutation on 2 cores), so it runs from ``tests/experiments/test_verify_mutations.py``
-only when ``WLPS_MUTATIONS=1`` is set, or by hand::
+This is slow (a fresh interpreter, and a numba compile when the kernel is mutated: about a
+minute per mutation on 2 cores), so it is never part of the default ``wlps verify``. Run it with
+``wlps verify --mutations`` (a table: mutation | caught by | how), from
+``tests/experiments/test_verify_mutations.py`` when ``WLPS_MUTATIONS=1`` is set, or by hand::
 
     python -m wlps.experiments.verify.mutations [NAME ...]
 """
@@ -31,7 +33,8 @@ from pathlib import Path
 
 from .shared import Record
 
-__all__ = ["MUTATIONS", "Mutation", "MutationResult", "apply_mutation", "mutations_markdown", "run_mutation"]
+__all__ = ["MUTATIONS", "Mutation", "MutationResult", "apply_mutation", "mutation_rows", "mutations_markdown",
+           "run_all", "run_mutation"]
 
 #: The package folder (src/wlps) and the repository root (for the tests).
 PACKAGE = Path(__file__).resolve().parents[2]
@@ -74,12 +77,16 @@ MUTATIONS = (
              "estimation/covariance.py",
              "omega = omega + k[lag] * (gam + np.swapaxes(gam, -1, -2))",
              "omega = omega - k[lag] * (gam + np.swapaxes(gam, -1, -2))",
-             targets=(), tests=("tests/estimation/test_covariance.py",)),
+             targets=("lemma3_coverage",), tests=("tests/estimation/test_covariance.py",)),
+    Mutation("no_lag_terms", "the HAC meat drops its lag terms (HC0 at every bandwidth)",
+             "estimation/covariance.py",
+             "for lag in range(1, L + 1):", "for lag in range(1, 1):",
+             targets=("lemma3_coverage",), tests=("tests/estimation/test_covariance.py",)),
     Mutation("zero_bandwidth", "the bandwidth rule returns 0 (HC0 under the sandwich's name)",
              "estimation/covariance.py",
              "return int(min(math.floor(4.0 * (nobs / 100.0) ** (2.0 / 9.0)), nobs - 1))",
              "return 0",
-             targets=(), tests=("tests/estimation/test_covariance.py",)),
+             targets=("lemma3_coverage",), tests=("tests/estimation/test_covariance.py",)),
     Mutation("uniform_kernel", "the Bartlett weights are replaced by a flat kernel",
              "estimation/covariance.py",
              "return 1.0 - lags / (maxlags + 1.0)", "return np.ones(maxlags + 1)",
@@ -127,6 +134,7 @@ class MutationResult(Record):
     what: str
     targets: tuple
     failed_checks: tuple  #: checks whose library part stopped passing (or "error: ..." if verify crashed)
+    failed_figures: tuple  #: "check: the figures that decide it" for each failed check
     moved_verdicts: tuple  #: "claim: before -> after"
     caught_by_verify: bool
     caught_by_targets: bool  #: every target check failed (True if there are none)
@@ -151,27 +159,32 @@ def apply_mutation(root: Path, mutation: Mutation) -> None:
 _VERIFY = """
 import json, sys
 from wlps.experiments.verify import VerifyConfig, run_verify
+from wlps.store import to_jsonable
 import wlps
 assert wlps.__file__.startswith(sys.argv[1]), wlps.__file__
 try:
-    r = run_verify(VerifyConfig.quick())
-    print(json.dumps({"passed": {k: v.passed for k, v in r.checks.items()}, "verdicts": dict(r.verdicts)}))
+    r = run_verify(VerifyConfig.quick(seed=int(sys.argv[2])))
+    d = r.to_dict()["checks"]
+    print(json.dumps({"passed": {k: v.passed for k, v in r.checks.items()}, "verdicts": dict(r.verdicts),
+                      "failed": to_jsonable({k: v for k, v in d.items() if not v["passed"]})}))
 except Exception as e:  # a crash is a catch too
     print(json.dumps({"error": f"{type(e).__name__}: {e}"[:300]}))
 """
 
 
-def _baseline_verdicts(env) -> dict:
-    out = subprocess.run([sys.executable, "-c", _VERIFY, str(PACKAGE.parent)], capture_output=True, text=True,
-                         env=env, check=True)
+def _baseline_verdicts(env, seed: int = 0) -> dict:
+    out = subprocess.run([sys.executable, "-c", _VERIFY, str(PACKAGE.parent), str(seed)], capture_output=True,
+                         text=True, env=env, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])["verdicts"]
 
 
 def run_mutation(mutation: Mutation, workdir: Path, *, baseline: dict | None = None, run_tests: bool = True,
-                 timeout: float = 900.0) -> MutationResult:
-    """Copy the package to ``workdir``, plant ``mutation``, and run the quick verify and the
-    mutation's test files against the copy. ``baseline`` is the verdict map of the unmutated
-    library (for ``moved_verdicts``)."""
+                 seed: int = 0, timeout: float = 900.0) -> MutationResult:
+    """Copy the package to ``workdir``, plant ``mutation``, and run the quick verify (at ``seed``)
+    and the mutation's test files against the copy. ``baseline`` is the verdict map of the
+    unmutated library (for ``moved_verdicts``)."""
+    from ...verify_report import check_headline  # the unmutated report reads the mutated figures
+
     import time
 
     t0 = time.perf_counter()
@@ -184,10 +197,11 @@ def run_mutation(mutation: Mutation, workdir: Path, *, baseline: dict | None = N
     apply_mutation(src, mutation)
     env = {**os.environ, "PYTHONPATH": str(src), "NUMBA_CACHE_DIR": str(workdir / "numba-cache"),
            "OPENBLAS_NUM_THREADS": "1"}
-    out = subprocess.run([sys.executable, "-c", _VERIFY, str(src)], capture_output=True, text=True, env=env,
-                         timeout=timeout)
+    out = subprocess.run([sys.executable, "-c", _VERIFY, str(src), str(seed)], capture_output=True, text=True,
+                         env=env, timeout=timeout)
     lines = out.stdout.strip().splitlines()
     data = json.loads(lines[-1]) if lines else {"error": (out.stderr.strip().splitlines() or ["no output"])[-1]}
+    figures = ()
     if "error" in data:
         failed = (f"error: {data['error']}",)
         moved = ()
@@ -195,6 +209,7 @@ def run_mutation(mutation: Mutation, workdir: Path, *, baseline: dict | None = N
     else:
         by_check = data["passed"]
         failed = tuple(k for k, ok in by_check.items() if not ok)
+        figures = tuple(f"{k}: {check_headline(k, v)}" for k, v in data["failed"].items())
         base = baseline or {}
         moved = tuple(f"{k}: {base[k]} -> {v}" for k, v in data["verdicts"].items() if k in base and base[k] != v)
     caught_verify = bool(failed)
@@ -209,7 +224,7 @@ def run_mutation(mutation: Mutation, workdir: Path, *, baseline: dict | None = N
         summary = tail[-1] if tail else res.stderr.strip()[-200:]
     return MutationResult(
         name=mutation.name, what=mutation.what, targets=mutation.targets, failed_checks=failed,
-        moved_verdicts=moved, caught_by_verify=caught_verify, caught_by_targets=caught_targets,
+        failed_figures=figures, moved_verdicts=moved, caught_by_verify=caught_verify, caught_by_targets=caught_targets,
         tests=mutation.tests, tests_failed=tests_failed, tests_summary=summary,
         caught=bool(caught_verify or tests_failed), seconds=time.perf_counter() - t0,
     )
@@ -229,18 +244,49 @@ def mutations_markdown(results) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(argv=None) -> int:
-    names = list(argv if argv is not None else sys.argv[1:])
+def mutation_rows(results) -> list[tuple[str, str, str]]:
+    """``(mutation, caught by, how)`` per result: the checks that failed and the figures that
+    moved out of their tolerance (or the error that stopped verify), then the failing tests."""
+    rows = []
+    for r in results:
+        by, how = [], []
+        if r.caught_by_verify:
+            if r.failed_figures:
+                by.append("verify: " + ", ".join(r.failed_checks))
+                how.extend(r.failed_figures)
+            else:
+                by.append("verify (it stopped)")
+                how.append(r.failed_checks[0].removeprefix("error: "))
+        if r.tests_failed:
+            by.append("tests: " + ", ".join(Path(t).name for t in r.tests))
+            how.append(f"pytest: {r.tests_summary}")
+        rows.append((r.name, "; ".join(by) or "NOTHING", "; ".join(how) or "-"))
+    return rows
+
+
+def run_all(names=(), *, seed: int = 0, progress=None, run_tests: bool = True) -> tuple:
+    """Run the mutations named in ``names`` (all if empty), each on its own copy of the package;
+    ``progress``, if given, is called with 1 after each. Returns their :class:`MutationResult`."""
+    unknown = sorted(set(names) - {m.name for m in MUTATIONS})
+    if unknown:
+        raise ValueError(f"unknown mutation(s) {unknown}; the list is {[m.name for m in MUTATIONS]}.")
     chosen = [m for m in MUTATIONS if not names or m.name in names]
+    results = []
     with tempfile.TemporaryDirectory(prefix="wlps-mutations-") as tmp:
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
-        base = _baseline_verdicts(env)
-        results = []
+        base = _baseline_verdicts(env, seed)
         for m in chosen:
-            r = run_mutation(m, Path(tmp), baseline=base)
-            print(f"{m.name}: verify {'caught' if r.caught_by_verify else 'missed'} {list(r.failed_checks)}, "
-                  f"tests {'failed' if r.tests_failed else 'passed'} ({r.seconds:.0f} s)", flush=True)
-            results.append(r)
+            results.append(run_mutation(m, Path(tmp), baseline=base, run_tests=run_tests, seed=seed))
+            if progress is not None:
+                progress(1)
+    return tuple(results)
+
+
+def main(argv=None) -> int:
+    results = run_all(list(argv if argv is not None else sys.argv[1:]))
+    for r in results:
+        print(f"{r.name}: verify {'caught' if r.caught_by_verify else 'missed'} {list(r.failed_checks)}, "
+              f"tests {'failed' if r.tests_failed else 'passed'} ({r.seconds:.0f} s)")
     print(mutations_markdown(results))
     return 0 if all(r.caught for r in results) else 1
 

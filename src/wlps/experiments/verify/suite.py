@@ -33,7 +33,10 @@ _PARTS = {
 #: Flat key (as in verify.json) -> the part that owns it; the keys of two parts never collide.
 _OWNER = {f.name: part for part, cls in _PARTS.items() for f in fields(cls)}
 
-#: Overrides of :meth:`VerifyConfig.quick`: a few seconds; the checks keep their meaning.
+#: Overrides of :meth:`VerifyConfig.quick`: a few seconds; the checks keep their meaning. The lag
+#: task of ``lemma3_coverage`` keeps its full size: with fewer sequences HC0 and the sandwich are
+#: within each other's tolerance, and the mutations of the lag terms (run on the quick checks)
+#: would pass.
 QUICK = {
     "rate_ns": (100, 300, 1000, 3000), "rate_replications": 400, "rate_far_replications": 400,
     "coverage_n": 1000, "coverage_extra_ns": (), "coverage_replications": 1000,
