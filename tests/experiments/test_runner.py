@@ -115,8 +115,8 @@ def test_no_loky_worker_is_left_5_s_after_the_parent_is_interrupted_or_killed(si
 
     out = tmp_path / "run"
     with open(tmp_path / "err", "w") as err:  # not a pipe: an orphaned worker would hold it open
-        p = subprocess.Popen([sys.executable, "-m", "wlps.cli", "figure1", "--trials", "2000",
-                              "--iterations", "10", "--samples", "40", "--chunk-size", "4",
+        p = subprocess.Popen([sys.executable, "-m", "wlps.cli", "learn", "--trials", "4000",
+                              "--iterations", "10", "--samples", "40", "--chunk-size", "8",
                               "--backend", "loky", "--n-jobs", "2", "--out", str(out)],
                              stdout=subprocess.DEVNULL, stderr=err)
     try:
