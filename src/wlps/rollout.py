@@ -731,8 +731,8 @@ class _BatchActor:
     - :class:`~wlps.policies.softmax.SoftmaxPolicy`: the Gumbel-max draw
       ``argmax_a (theta_a' phi(x) + g_a)``, ``g_a`` i.i.d. standard Gumbel, which has exactly
       the softmax law (one ``argmax`` per step instead of the normalisation and the inverse
-      cdf of ``model.sample``, 3-6x cheaper on CartPole-v1; ``tests/test_gymnasium.py``
-      checks the frequencies against ``model.mean``);
+      cdf of ``model.sample``: 3x or more cheaper, docs/benchmarks.md;
+      ``tests/test_gymnasium.py`` checks the frequencies against ``model.mean``);
     - any other model: its own ``sample`` once per step.
 
     With a table of parameters (one row per sub-environment) the means are one ``einsum``
