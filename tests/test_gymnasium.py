@@ -309,6 +309,10 @@ def test_mean_action_sampler_acts_with_the_mean():
     envs.close()
 
 
+def _needs_a_package(**kwargs):
+    raise gym.error.DependencyNotInstalled("foo is not installed, run `pip install foo`")
+
+
 def test_vector_sampler_refuses_bad_input_before_sampling():
     with pytest.raises(ParameterTypeError, match="^envs must be a gymnasium.vector.VectorEnv.*make_vec"):
         VectorEnvSampler(gym.make("Pendulum-v1"), _model(3), 10, np.random.default_rng(0))
@@ -321,6 +325,10 @@ def test_vector_sampler_refuses_bad_input_before_sampling():
         make_vector_env("Pendulum-v1", 2, mode="vector_entry_point")
     with pytest.raises(ParameterError, match=r"^env_id 'Nope-v0' is not a registered Gymnasium id .*CartPole-v1"):
         make_vector_env("Nope-v0", 2)
+    if "wlps-test/NeedsPackage-v0" not in gym.registry:
+        gym.register("wlps-test/NeedsPackage-v0", entry_point=_needs_a_package)
+    with pytest.raises(ParameterError, match=r"^env_id 'wlps-test/NeedsPackage-v0' needs a package .*pip install foo"):
+        make_vector_env("wlps-test/NeedsPackage-v0", 2)
     envs.close()
 
 

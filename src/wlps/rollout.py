@@ -486,9 +486,14 @@ def make_vector_env(env_id: str, n_envs: int, *, mode: str = "auto", **kwargs):
         if spec.vector_entry_point is None:
             raise ParameterError(f"mode='vector_entry_point': {env_id} has no native vector implementation; "
                                  "use mode='sync' or 'auto'.")
-        return gym.make_vec(env_id, num_envs=n_envs, vectorization_mode=mode, **kwargs)
-    return gym.make_vec(env_id, num_envs=n_envs, vectorization_mode=mode,
-                        vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP, "copy": False}, **kwargs)
+        vector_kwargs = None
+    else:
+        vector_kwargs = {"autoreset_mode": AutoresetMode.SAME_STEP, "copy": False}
+    try:
+        return gym.make_vec(env_id, num_envs=n_envs, vectorization_mode=mode, vector_kwargs=vector_kwargs, **kwargs)
+    except gym.error.DependencyNotInstalled as e:
+        raise ParameterError(f"env_id {env_id!r} needs a package that is not installed: "
+                             f"{' '.join(str(e).split())}") from None
 
 
 def _autoreset_mode(envs):
