@@ -218,6 +218,8 @@ def variance_reduction_comparison(replicates: int = 300, n: int = 200, *, theta=
       (:func:`~wlps.estimation.variance_reduction.optimal_baseline`, degree-2 features);
     - ``advantages_ls``: the member ``Lambda = I (x) beta_LS`` of the least-squares baseline of
       ``Advantages(beta, lam=1)`` (its default value features, degree 2);
+    - ``advantages_ls_crossfit``: the same baseline fitted on another sequence (``r + 1``), so
+      that it does not depend on this sequence's actions;
     - ``advantages_gae``: only the direction ``sum_i A_i psi_theta(x_i, u_i) / n`` of the
       recommended weights (``lam = 0.9``), which are not a baseline (no root of this class).
 
@@ -244,7 +246,8 @@ def variance_reduction_comparison(replicates: int = 300, n: int = 200, *, theta=
     model = LinearGaussianPolicy(Polynomial(1), variance=0.5)
     bh = beta ** segment_time_to_go(n)[:, None]
     gae = Advantages(beta, 0.9)
-    roots = {k: [] for k in ("plain", "optimal_h0", "optimal_h2", "optimal_baseline", "advantages_ls")}
+    roots = {k: [] for k in ("plain", "optimal_h0", "optimal_h2", "optimal_baseline", "advantages_ls",
+                             "advantages_ls_crossfit")}
     dirs = {k: [] for k in (*roots, "advantages_gae")}
     for r in range(replicates):
         Q = discounted_returns(R[r], beta)
@@ -253,11 +256,17 @@ def variance_reduction_comparison(replicates: int = 300, n: int = 200, *, theta=
         g_plain = Q @ psi / n
         roots["plain"].append(fit.params)
         dirs["plain"].append(g_plain)
-        for name, order in (("optimal_h0", 0), ("optimal_h2", 2), ("optimal_baseline", 2), ("advantages_ls", 2)):
+        o = (r + 1) % replicates  # another, independent sequence
+        vo = poly_features(X[o], 2)
+        F_other, Q_other = np.concatenate([vo, bh * vo], axis=1), discounted_returns(R[o], beta)
+        for name, order in (("optimal_h0", 0), ("optimal_h2", 2), ("optimal_baseline", 2), ("advantages_ls", 2),
+                            ("advantages_ls_crossfit", 2)):
             vx = poly_features(X[r], order)
             F = np.concatenate([vx, bh * vx], axis=1)
             C = score_controls(model, theta, X[r], U[r], F)
             coef = {"advantages_ls": lambda: baseline_coef(np.linalg.lstsq(F, Q, rcond=None)[0], 2),
+                    "advantages_ls_crossfit": lambda: baseline_coef(
+                        np.linalg.lstsq(F_other, Q_other, rcond=None)[0], 2),
                     "optimal_baseline": lambda: baseline_coef(optimal_baseline(fit, F, theta), 2)}.get(
                 name, lambda: None)()
             cv = control_variate_fit(fit, C, coef)
@@ -267,7 +276,10 @@ def variance_reduction_comparison(replicates: int = 300, n: int = 200, *, theta=
                       truncated=np.zeros(n, bool), next_state=np.zeros(1))
         dirs["advantages_gae"].append(gae(batch) @ psi / n)
     out = {"replicates": replicates, "n": n, "theta": theta.tolist(), "beta": beta, "c": c, "seed": seed,
-           "population_root_theta1": float(lqg_truth.wlps_root(theta, beta, c, horizon=n)[1]), "members": {}}
+           "population_root_theta1": float(lqg_truth.wlps_root(theta, beta, c, horizon=n)[1]),
+           # E[Q psi] per sample at theta (the expected direction of every member of the class)
+           "population_direction_theta1": float(lqg_truth.expected_estimating_function(
+               theta, theta, beta, c, horizon=n)[1]), "members": {}}
     for name in dirs:
         d = np.array(dirs[name])
         row = {"direction_theta1_mean": float(d[:, 1].mean()),
@@ -429,7 +441,7 @@ def markdown(data: dict) -> str:
                   f"{vr['replicates']} independent sequences of n = {vr['n']} at theta' = {tuple(vr['theta'])}, "
                   f"c = {vr['c']:g}, Q^beta weights (seed {vr['seed']}); population root theta1 = "
                   f"{vr['population_root_theta1']:.5f}. Direction: sum_i w_i psi_theta'(x_i, u_i) / n "
-                  "(theta1 component).", "",
+                  f"(theta1 component; population value {vr['population_direction_theta1']:.4f}).", "",
                   "| member | theta1 mean | theta1 sd (SE) | direction mean (SE) | direction sd |",
                   "|---|---|---|---|---|"]
         for name, r in vr["members"].items():

@@ -36,8 +36,7 @@ weighted likelihood on pseudo-samples ``(x_i, node)`` with weights
 :math:`\hat A(x_i, \mathrm{node}) / (2 d_u)`, and every estimator here is a weighted MLE on an
 augmented sample: the step of :class:`~wlps.search.proximal.ProximalWLPS`
 (:func:`~wlps.search.proximal.proximal_update`), with the same proximal metric and step-size
-rule ``C = kappa sd(A)``. The three learners differ only in their estimating function (and the
-model-based one takes ``A`` from the model, see :class:`ModelBasedWLPS`).
+rule ``C = kappa sd(A)``. The three learners differ only in their estimating function.
 
 The literal eq. (14), with the states also drawn from the model, is :func:`eq14_root`
 (vectorised simulated sequences).
@@ -399,10 +398,12 @@ class ModelBasedWLPS(ProximalWLPS):
     The model-based learner fits its model on the last ``critic.memory`` batches including the
     current one.
 
-    The proximal strength follows the rule of :class:`ProximalWLPS`, ``C = kappa sd(A)``, spread
-    over the augmented rows; ``A`` is the model-free weights for ``"model_free"`` and
-    ``"hybrid"`` (so these two differ only in their estimating function) and the model's own
-    advantages ``A_hat(x_i, u_i)`` for ``"model_based"`` (which then uses no returns at all).
+    The proximal strength is the rule of :class:`ProximalWLPS`, ``C = kappa sd(A)`` with ``A``
+    the model-free weights, spread over the augmented rows, for all three: they differ only in
+    their estimating function (the model-based one uses the returns for nothing else). Scaling
+    the model-based step by the sd of its own ``A_hat`` instead (which carries no return noise,
+    so the steps are larger) was tried: on a 2-D LQR with a marginally stable mode it jumped to
+    an offset of 86 at the third iteration.
 
     Parameters
     ----------
@@ -446,8 +447,7 @@ class ModelBasedWLPS(ProximalWLPS):
     def augmented_sample(self, params, batch):
         """``(X (N, d_x), U (N, d_u), weights (N,), A (n,))`` of this iteration's estimating function.
 
-        ``A`` sets the step size (``C = kappa sd(A)``): the model-free weights, except for
-        ``"model_based"``, which uses no returns: its ``A`` is ``A_hat(x_i, u_i)``.
+        ``A`` (the model-free weights) sets the step size ``C = kappa sd(A)`` of every estimator.
         """
         X = as_states(batch.X)
         U = np.asarray(batch.U, dtype=float).reshape(batch.n, -1)
@@ -458,12 +458,11 @@ class ModelBasedWLPS(ProximalWLPS):
         self._batches.append(transitions(batch))
         if self.critic.memory is not None:
             del self._batches[:-self.critic.memory]
-        if self.estimator == "model_based":  # the current batch too; its step size from A_hat
+        A = self._weights(batch)
+        if self.estimator == "model_based":  # the model of the current batch too
             self.model_fit_ = fit = self.critic.fit(self._batches)
             q = self.critic.q(fit, self.model, params, self.rng)
-            _, _, a_hat = _pseudo_sample(self.model, params, X, U, q)
-            return (*augmented_sample(self.model, params, X, U, None, q, "model_based"), a_hat)
-        A = self._weights(batch)
+            return (*augmented_sample(self.model, params, X, U, None, q, "model_based"), A)
         if not earlier:  # no model yet: Q_hat = 0 and the hybrid is the model-free step
             return X, U, A, A
         # cross-fitting: Q_hat from the earlier batches only, so that it does not depend on this
