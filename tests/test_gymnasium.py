@@ -392,3 +392,33 @@ def test_pgpe_runs_on_a_vector_env_one_episode_per_sub_env():
     res = PGPE(model, model.initial_params(), rng=np.random.default_rng(1), pairs=2, max_iter=2).run(s)
     assert res.stop_reason == "max_iter" and np.all(np.isfinite(res.params))
     envs.close()
+
+
+class _Recorder(gym.Env):
+    """Box(-1, 1) actions; records what it is handed; the observation is constant."""
+
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (1,), dtype=np.float64)
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), dtype=np.float64)
+
+    def __init__(self):
+        self.got = []
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.array([1.0]), {}
+
+    def step(self, action):
+        self.got.append(np.array(action, dtype=float))
+        return np.array([1.0]), 0.0, False, False, {}
+
+
+def test_the_env_gets_the_clipped_action_the_sample_keeps_the_draw():
+    """Box bounds: the sample records the policy's Gaussian draw (whose likelihood the fit uses),
+    the env is handed clip(u, low, high)."""
+    subs = [_Recorder(), _Recorder()]
+    envs = gym.vector.SyncVectorEnv([lambda e=e: e for e in subs], autoreset_mode=AutoresetMode.SAME_STEP)
+    b = VectorEnvSampler(envs, _model(1), 2 * 200, np.random.default_rng(0))(np.array([0.5, 0.5]))
+    assert (np.abs(b.U) > 1).mean() > 0.2  # N(1, 1) draws: many outside [-1, 1]
+    for i, e in enumerate(subs):
+        np.testing.assert_array_equal(np.concatenate(e.got), np.clip(b.U[200 * i:200 * (i + 1), 0], -1, 1))
+    envs.close()

@@ -91,7 +91,7 @@ def action_clip(space):
     low, high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
     if not (np.isfinite(low).any() or np.isfinite(high).any()):
         return None
-    return lambda u: np.clip(u, low, high)
+    return lambda u: np.minimum(np.maximum(u, low), high)  # np.clip's values, 2/3 of its time here
 
 
 def _bound(model, params):
@@ -610,8 +610,8 @@ class VectorEnvSampler:
 
     def _env_action(self, u):
         if self._discrete:
-            return u.reshape(self.n_envs).astype(np.int64)
-        u = u.reshape(self._act_shape)
+            return u if u.dtype == np.int64 and u.shape == (self.n_envs,) else u.reshape(self.n_envs).astype(np.int64)
+        u = u if u.shape == self._act_shape else u.reshape(self._act_shape)
         return self._clip(u) if self._clip else u  # the sample keeps the unclipped draw
 
     def __call__(self, params):
