@@ -158,3 +158,21 @@ def test_model_free_configuration_is_proximal_wlps_and_model_based_learns():
     assert runs["model_based"].stop_reason == "max_iter"
     with pytest.raises(ParameterTypeError, match="critic must be a ModelCritic"):
         ModelBasedWLPS(POLICY, [0, -0.5], estimator="hybrid")
+
+
+def test_hybrid_starts_model_free_and_runs_on_a_simulated_polynomial_critic():
+    from wlps.models import PolynomialDynamics
+
+    task = LQGTask()
+    critic = ModelCritic(QuadraticReward.from_task(task), dynamics=PolynomialDynamics(2), method="simulated",
+                         horizon=30, n_rollouts=4)
+    runs = {}
+    for est in ("model_free", "hybrid"):
+        s = ModelBasedWLPS(POLICY, [0, -0.5], critic=critic, estimator=est, max_iter=3,
+                           rng=np.random.Generator(np.random.SFC64(1)))
+        runs[est] = (s, s.run(LQGSampler(task, POLICY, 200, np.random.Generator(np.random.SFC64(2)))))
+    free, hyb = runs["model_free"][1], runs["hybrid"][1]
+    # no earlier batch at the first iteration: no model, and the hybrid step is the model-free one
+    np.testing.assert_array_equal(free.history[0].new_params, hyb.history[0].new_params)
+    assert hyb.stop_reason == "max_iter" and not np.array_equal(free.params_path(), hyb.params_path())
+    assert runs["hybrid"][0].model_fit_.model == PolynomialDynamics(2)
