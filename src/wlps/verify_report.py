@@ -72,10 +72,33 @@ def verdict_lines(data: dict) -> list[str]:
     return lines
 
 
+def _false_flags(chk: dict, prefix: str = "") -> list[str]:
+    """The sub-criteria (``*_ok``, ``on_*``, ``off_*`` flags, also in nested blocks) that are False."""
+    out = []
+    for k, v in chk.items():
+        if isinstance(v, dict):
+            out += _false_flags(v, f"{prefix}{k}.")
+        elif v is False and (k.endswith("_ok") or k.startswith(("on_", "off_"))) and not k.startswith("unit_weights"):
+            out.append(prefix + k)
+    return out
+
+
 def check_headline(name: str, chk: dict) -> str:
-    """The figures that decide a check's ``passed``, in one line (the library table's "figures")."""
+    """The figures that decide a check's ``passed``, in one line (the library table's "figures");
+    for a failed check, followed by the sub-criteria that failed."""
+    text = _headline(name, chk)
+    failed = [] if chk.get("passed", True) else _false_flags({k: v for k, v in chk.items() if k != "claims"})
+    return text + (f" [failed: {', '.join(failed)}]" if failed else "")
+
+
+def _headline(name: str, chk: dict) -> str:
     if name == "lemma2_rate":
-        return f"slope {_f(chk['slope'])} +- {_f(chk['slope_se'], 2)} (target -0.5, pass band [-0.6, -0.4])"
+        text = f"slope {_f(chk['slope'])} +- {_f(chk['slope_se'], 2)} (target -0.5, pass band [-0.6, -0.4])"
+        fb = chk.get("far")
+        if fb:
+            text += (f"; far from the fixed point mean - theta_bar {_f(fb['bias_vs_theta_bar'], 3)} (allowance "
+                     f"{_f(fb['allowance'], 2)}), mean - theta' {_f(fb['bias_vs_theta_prime'], 3)}")
+        return text
     if name == "lemma3_coverage":
         text = (f"n={chk['n']}: coverage {_f(chk['coverage'], 3)} (tolerance +-{_f(chk['coverage_tolerance'], 2)}); "
                 f"sandwich sd / MC sd {_f(chk['sd_ratio'], 4)}")
@@ -98,8 +121,13 @@ def check_headline(name: str, chk: dict) -> str:
                          f"ln sumQ {_f(v['sum_q']['difference'][-1], 3)}, normalized {_f(v['normalized']['difference'][-1], 3)}")
         return "; ".join(parts)
     if name == "monotone_improvement":
-        return "; ".join(f"n={r['n']}: share improving {_f(r['share_improving'], 3)} +- {_f(r['share_improving_se'], 2)}"
-                         for r in chk["by_n"])
+        parts = [f"n={r['n']}: kernel's first step {_f(r.get('first_step'), 3)} vs closed form "
+                 f"{_f(r.get('first_step_truth'), 3)}" for r in chk["by_n"]]
+        k = chk.get("kernel")
+        if k:
+            parts.append(f"from {tuple(k['start'])}: {_f(k['step'], 3)} +- {_f(k['step_se'], 2)} vs {_f(k['step_truth'], 3)}; "
+                         f"IC choices unlike wlps.selection's: {k['ic_disagreements']} of {k['ic_decisions']}")
+        return "; ".join(parts)
     return ""
 
 

@@ -577,6 +577,21 @@ def test_verify_markdown_and_figures_from_the_data(tiny):
                                          "verify_laplace.png", "verify_monotone.png"}
 
 
+def test_check_headline_names_the_parts_that_failed(tiny):
+    """What ``wlps verify --mutations`` prints as "how": the deciding figures, and for a failed
+    check the sub-criteria that failed (nested ones included)."""
+    from wlps.verify_report import check_headline
+
+    data = json.loads(json.dumps(to_jsonable(tiny[1].to_dict())))["checks"]
+    l2 = data["lemma2_rate"]
+    assert "[failed" not in check_headline("lemma2_rate", {**l2, "passed": True})
+    broken = {**l2, "passed": False, "far": {**l2["far"], "on_theta_bar": False}}
+    assert check_headline("lemma2_rate", broken).endswith("[failed: far.on_theta_bar]")
+    assert "mean - theta_bar" in check_headline("lemma2_rate", broken)
+    lag = data["lemma3_coverage"]["lag"]
+    assert "lag task (n=200)" in check_headline("lemma3_coverage", data["lemma3_coverage"]) and lag["n"] == 200
+
+
 def test_verify_report_imports_matplotlib_only_when_drawing():
     code = "import sys, wlps.verify_report; print('matplotlib' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

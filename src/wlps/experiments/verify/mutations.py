@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -220,8 +221,8 @@ def run_mutation(mutation: Mutation, workdir: Path, *, baseline: dict | None = N
                               *[str(REPO / t) for t in mutation.tests]],
                              capture_output=True, text=True, env=env, cwd=str(workdir), timeout=timeout)
         tests_failed = res.returncode != 0
-        tail = [ln for ln in res.stdout.strip().splitlines() if ln.strip()]
-        summary = tail[-1] if tail else res.stderr.strip()[-200:]
+        counts = [ln.strip(" =") for ln in res.stdout.splitlines() if re.search(r"\b\d+ (failed|passed|errors?)\b", ln)]
+        summary = counts[-1] if counts else (res.stdout.strip() or res.stderr.strip())[-200:]
     return MutationResult(
         name=mutation.name, what=mutation.what, targets=mutation.targets, failed_checks=failed,
         failed_figures=figures, moved_verdicts=moved, caught_by_verify=caught_verify, caught_by_targets=caught_targets,
