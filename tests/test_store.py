@@ -237,17 +237,20 @@ def test_the_chunk_checks_accept_what_each_code_path_produces():
              (figure1_trials, Figure1Config(trials=4, iterations=4, samples=30, learner="recommended")),
              (figure1_trials, Figure1Config(trials=12, iterations=6, samples=40, start=(0.0, -0.1),
                                             negative_weights="stop", task=unstable)),
+             (figure1_trials, Figure1Config(trials=6, iterations=4, samples=30, start=(0.0, -0.1),
+                                            negative_weights="stop", task=unstable, learner="recommended",
+                                            select_every=2)),
              (learn_trials, LearnConfig(trials=6, iterations=4, samples=30)),
              (learn_trials, LearnConfig(trials=12, iterations=6, samples=20, negative_weights="stop",
                                         task=LQGTask(reward_offset=0.0)))]
-    stopped = 0
+    stopped = []
     for fn, cfg in cases:
         arrays = fn(cfg, range(cfg.trials))
         schema, values = chunk_rules(fn, cfg)
         assert _schema_mismatch(arrays, schema, cfg.trials) is None
         assert values(arrays) is None
-        stopped += int(np.sum(arrays["failed_ic"] if "failed_ic" in arrays else arrays["status"] != 0))
-    assert stopped > 0  # the rules for stopped trials ran on some
+        stopped.append(int(np.sum(arrays["failed_ic"] if "failed_ic" in arrays else arrays["status"] != 0)))
+    assert stopped[3] > 0 and stopped[4] > 0 and stopped[6] > 0, stopped  # the stop rules ran on both paths
 
 
 def test_more_trials_on_resume_reuse_the_chunks_with_the_same_range(tmp_path):

@@ -309,20 +309,23 @@ def weighted_mle(model, X, U, weights, *, negative_weights: str = "raise", cov_t
             f"n must be at least the number of parameters per action ({need}); got {n_pos} samples "
             "with non-zero weight. Collect more samples or use a smaller model."
         )
-    # only the ratios of the weights matter for params: fit on w / max|w|, so weights near the
-    # float limit (1e306 and up once squared sums are formed) are not misread as a rank-0 design
-    scale = float(np.max(np.abs(w)))
-    v = w / scale
+    # only the ratios of the weights matter for params: fit on w / 4^e ~ w / max|w|, so weights
+    # near the float limit (1e306 and up once squared sums are formed) are not misread as a rank-0
+    # design. An even power of two changes no rounding (sqrt(w) scales by exactly 2^e): the fit
+    # is bit for bit the one on w whenever that one does not overflow.
+    peak = float(np.max(np.abs(w)))
+    e = int(np.frexp(peak)[1]) // 2 * 2
+    v = np.ldexp(w, -e)
     params, cond = (model.fit_weighted(Xa, Ua, v) if negative_weights == "raise" else
                     model.fit_weighted(Xa, Ua, v, negative=negative_weights))
     check_finite("params", params, "The fit overflowed; bound the states or rescale the features.")
     with np.errstate(over="ignore", invalid="ignore"):
-        llf = float(v @ model.log_prob(params, Xa, Ua)) * scale
-        wsum = float(v.sum()) * scale
+        llf = float(np.ldexp(v @ model.log_prob(params, Xa, Ua), e))
+        wsum = float(np.ldexp(v.sum(), e))
     if not np.isfinite(wsum) or not np.isfinite(llf):
         what = "sum of the weights" if not np.isfinite(wsum) else "weighted log-likelihood"
         raise NonFiniteError(
-            f"the {what} exceeds the float range (weights up to {scale:.3g}, or residuals too "
+            f"the {what} exceeds the float range (weights up to {peak:.3g}, or residuals too "
             "large); only the ratios of the weights matter for the parameters, so divide the "
             "weights by their maximum, or bound the states."
         )
