@@ -285,3 +285,22 @@ def test_the_manifest_describes_the_installed_distribution_only_if_it_is_the_cod
         repo = Path(st.__file__).resolve().parents[2]
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True, text=True)
         assert m["git_commit"] == head.stdout.strip() and isinstance(m["git_dirty"], bool)
+
+
+def test_a_run_recorded_with_its_trial_count_in_the_hash_resumes_and_redoes_its_chunks(tmp_path):
+    """run.json of a wlps that hashed the whole config (trials included): the same run, so
+    --resume is not refused, but none of its chunks carries this hash, so all are redone."""
+    from wlps.store import config_hash
+
+    cfg = Figure1Config(trials=4, iterations=2, samples=40)
+    ref = run_trials(figure1_trials, cfg, 4, chunk_size=2, out_dir=tmp_path)
+    run = json.loads((tmp_path / "run.json").read_text())
+    old = dict(run["config"], trials=4)
+    write_json(tmp_path / "run.json", dict(run, config=old, config_hash=config_hash(old)))
+    m = json.loads((tmp_path / "chunks.json").read_text())
+    write_json(tmp_path / "chunks.json", dict(m, config_hash=config_hash(old)))
+    reports = []
+    _same(ref, run_trials(figure1_trials, cfg, 4, chunk_size=2, out_dir=tmp_path, resume=True,
+                          report=reports.append))
+    assert reports == ["resumed 0 chunks, redid 2: chunk 0: chunks.json records no SHA-256 for it "
+                       "(and 1 more)"]
