@@ -459,7 +459,8 @@ def cmd_run(args) -> int:
     cfg = gr.GymRunConfig.for_task(
         args.env, policy=args.policy, features=args.features, criterion=args.criterion,
         learner=args.learner, iterations=args.iterations, samples=args.samples, seed=args.seed,
-        beta=args.beta, n_envs=args.n_envs, eval_episodes=args.episodes, options=_gym_options(args.option))
+        beta=args.beta, n_envs=args.n_envs, eval_episodes=args.episodes, options=_gym_options(args.option),
+        baseline=args.baseline)
     sweep = gr.SweepConfig(cfg, gr.parse_seeds(args.seeds)) if args.seeds is not None else None
     if sweep is None and args.resume:
         raise ParameterError("resume needs --seeds (a single run is not chunked); rerun it with --overwrite.")
@@ -631,6 +632,9 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--episodes", type=int, default=100, help="evaluation episodes (default 100)")
     pr.add_argument("--option", action="append", metavar="KEY=VALUE",
                     help="a learner option (repeatable), e.g. weighting=exp, kappa=2 (docs/gymnasium.md)")
+    pr.add_argument("--baseline", default=None, metavar="METHOD",
+                    help="train a method of wlps bench learning (e.g. pgpe) instead of WLPS, through the "
+                         "same sampling, budget and evaluation")
     pr.add_argument("--out", type=Path, default=None, help="output folder (default results/run-ENV)")
     pr.add_argument("--resume", action="store_true", help="with --seeds: reuse the seeds already done in --out")
     pr.add_argument("--overwrite", action="store_true", help="replace the results in a non-empty --out")

@@ -239,3 +239,16 @@ def test_seeds_run_as_trials_with_one_folder_each_and_a_summary(tmp_path, capsys
     assert _strip(json.loads((out / "seed-6" / "run.json").read_text())) == _strip(to_jsonable(single))
     code, text, err = _cli(argv + ["--resume"], capsys)
     assert code == 0 and "resumed 2 chunks" in err, err
+
+
+def test_a_baseline_runs_through_the_driver_at_the_same_budget():
+    """PGPE (episodic: one parameter vector per 999-step episode) on MountainCarContinuous: the
+    zero-policy batch is its first iteration, every env step is counted as for WLPS."""
+    kw = dict(features="poly:1", iterations=2, samples=1998, eval_episodes=1)
+    b = gr.train(gr.GymRunConfig.for_task("MountainCarContinuous-v0", seed=1, baseline="pgpe", **kw))
+    w = gr.train(gr.GymRunConfig.for_task("MountainCarContinuous-v0", seed=1, **kw))
+    assert b.samples == w.samples == 2 * 1998
+    assert b.returns[0] == 0.0  # the mean action of the zero policy is 0: no cost, no goal
+    assert b.names == ("poly:1",) and b.params.shape == (3,) and not np.allclose(b.params, 0)
+    with pytest.raises(ParameterError, match="baseline"):
+        gr.GymRunConfig.for_task("MountainCarContinuous-v0", baseline="nope")

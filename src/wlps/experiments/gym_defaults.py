@@ -69,11 +69,12 @@ TASK_DEFAULTS: dict = {
     # ---------------------------------------------------------------- discrete actions
     "CartPole-v1": TaskDefaults(
         policy="softmax", features="poly:1-2,rbf:16-32,fourier:16-32", learner="paper",
-        iterations=24, samples=2000, beta=0.99, options={"weighting": "rank"},
-        tuning_seeds=(100, 101, 102, 103, 104),
-        note="24 x 2000 keeps every counted step (autoreset steps too) under the 50 000 budget; "
-             "rank weights (shift-free) reached 500 on tuning seeds 100-102 at 25 x 2000 with "
-             "poly:1 alone and with the families, the IC choosing poly:1 on every iteration"),
+        iterations=24, samples=2000, beta=0.99, options={"weighting": "exp"},
+        tuning_seeds=tuple(range(100, 113)),
+        note="grid weighting rank|exp x (24x2000, 48x1000, 16x3000) x beta .99|.95 on poly:1 alone, "
+             "30 evaluation episodes: exp at 24 x 2000 was the only cell >= 475 on all 13 tuning "
+             "seeds (min 498.8; rank: 4 of 13 below 320); 24 x 2000 keeps every counted step "
+             "(autoreset steps too) under 50 000; the IC picked poly:1 on every iteration it was run"),
     # ---------------------------------------------------------------- continuous actions
     "MountainCarContinuous-v0": TaskDefaults(
         policy="gaussian", features="poly:1-2,rbf:16-32", learner="recommended",

@@ -49,7 +49,7 @@ from .gym_defaults import defaults_for
 __all__ = ["GymRunConfig", "GymRunResult", "Evaluation", "SweepConfig", "OPTIONS", "train",
            "evaluate", "candidate_models", "check_task", "policy_to_dict", "policy_from_dict",
            "save_policy", "load_policy", "run_record", "gym_trials", "result_from_arrays",
-           "summary_table", "parse_seeds"]
+           "summary_table", "parse_seeds", "train_baseline", "random_evaluation", "episode_length"]
 
 #: Learner options: name -> (constraint, default, what it sets).
 OPTIONS = {
@@ -82,6 +82,8 @@ class GymRunConfig:
     ``samples`` is the number of env steps per iteration (a multiple of ``n_envs``);
     ``eval_episodes`` seeded episodes of ``eval_seed`` score the final policy with its
     deterministic action (``stochastic=False``: the mean, or the most probable action).
+    ``baseline`` (a name of :data:`~wlps.search.baselines.registry.METHODS`) trains that method
+    instead of WLPS, through the same sampling, budget and evaluation (:func:`train_baseline`).
     """
 
     env: str
@@ -98,6 +100,7 @@ class GymRunConfig:
     eval_episodes: int = 100
     eval_seed: int = 0
     stochastic: bool = False
+    baseline: str | None = None
 
     def __post_init__(self):
         if not isinstance(self.env, str) or not self.env:
@@ -121,6 +124,11 @@ class GymRunConfig:
             raise ParameterError("learn_variance must be False with learner 'recommended' (ProximalWLPS "
                                  "keeps the variance fixed); use learner 'paper' to learn it.")
         _check_features(self.features)
+        if self.baseline is not None:
+            from ..search.baselines.registry import METHODS
+
+            check("baseline", self.baseline, OneOf(tuple(METHODS)),
+                  "Use a method of wlps bench learning, e.g. pgpe.")
         object.__setattr__(self, "options", dict(self.options))
 
     @classmethod
@@ -368,6 +376,8 @@ def train(cfg: GymRunConfig, progress=None) -> GymRunResult:
     from ..rollout import VectorEnvSampler, make_vector_env
     from ..search.selecting import SelectingWLPS
 
+    if cfg.baseline is not None:
+        return train_baseline(cfg, progress)
     kind, obs, act = check_task(cfg)
     t0 = time.perf_counter()
     envs = make_vector_env(cfg.env, cfg.n_envs)
@@ -408,6 +418,110 @@ def train(cfg: GymRunConfig, progress=None) -> GymRunResult:
                         np.asarray(res.params, dtype=float), np.array(returns),
                         np.asarray(res.winners[:n], dtype=np.int64), np.array(steps, dtype=np.int64),
                         first, res.stop_reason, ev, wall)
+
+
+def episode_length(env_id: str) -> int:
+    """The time limit of ``env_id`` (its registered ``max_episode_steps``)."""
+    import gymnasium as gym
+
+    H = gym.spec(env_id).max_episode_steps
+    if not H:
+        raise ParameterError(f"env: {env_id} has no time limit (max_episode_steps), which the episodic "
+                             "baselines need; register it with one.")
+    return int(H)
+
+
+def train_baseline(cfg: GymRunConfig, progress=None) -> GymRunResult:
+    """A method of ``wlps bench learning`` (:data:`~wlps.search.baselines.registry.METHODS`) on
+    ``cfg.env`` through the driver: the same zero-policy first batch, the first candidate of
+    ``cfg.features`` fitted on it (a baseline optimises one model, so there is no selection),
+    the method's registered per-trial form and tuned hyper-parameters (``tuned(M, H)``, chosen
+    on the LQG benchmark), the same step accounting and evaluation.
+
+    The zero-policy batch is the first of the ``iterations`` (it fits the features); the method
+    then runs ``iterations - 1`` ask/tell iterations, so the budget is that of :func:`train`.
+    Episodic methods (PGPE, PoWER, CMA-ES, ...) act with one parameter vector per episode: the
+    iteration's ``samples`` become ``M = samples // H`` sub-environments of ``H`` steps each
+    (``H`` the env's time limit), one table row each; the others sample like :func:`train`.
+    """
+    from ..rollout import VectorEnvSampler, make_vector_env
+    from ..search.baselines.registry import METHODS, Settings
+
+    method = METHODS[cfg.baseline]
+    kind, obs, act = check_task(cfg)
+    if kind != "gaussian":
+        raise ParameterError(f"baseline: the methods of wlps bench learning act with Gaussian policies; "
+                             f"{cfg.env} has {act}. Drop --baseline.")
+    H = episode_length(cfg.env) if method.episodic else cfg.samples // cfg.n_envs
+    M = cfg.samples // H if method.episodic else cfg.n_envs
+    if M < 2:
+        raise ParameterError(f"samples must hold at least 2 episodes of {H} steps for the episodic "
+                             f"baseline {cfg.baseline!r}; use samples >= {2 * H}.")
+    t0 = time.perf_counter()
+    envs = make_vector_env(cfg.env, M)
+    rng = np.random.default_rng(cfg.seed)
+    try:
+        zero = _zero_model(kind, obs, act)
+        sampler = VectorEnvSampler(envs, zero, M * H, rng, action_noise=method.action_noise)
+        batch = sampler(zero.bind(zero.initial_params()))
+        first = batch.X.copy()
+        names, models = candidate_models(cfg, first, kind, act)
+        model = models[0]
+        settings = Settings(beta=cfg.beta, episode_length=H, n_iter=max(cfg.iterations - 1, 1),
+                            hyper=method.tuned(M, H))
+        search = method.per_trial(model, model.initial_params(), np.random.default_rng([cfg.seed, 1]), settings)
+        sampler.model = model
+        # the zero-policy batch fitted the features and counts as the first iteration's budget;
+        # the method then samples its own batches (an episodic one needs its own parameter table)
+        returns = [float(np.mean(sampler.episode_returns)) if sampler.episode_returns else math.nan]
+        steps = [sampler.env_steps]
+        if progress is not None:
+            progress(1)
+        while cfg.iterations > 1 and not search.done:
+            batch = sampler(search.ask())
+            if batch is None:
+                search.stop_diverged("sampling diverged")
+                break
+            returns.append(float(np.mean(sampler.episode_returns)) if sampler.episode_returns else math.nan)
+            steps.append(sampler.env_steps)
+            search.tell(batch)
+            if progress is not None:
+                progress(1)
+    finally:
+        envs.close()
+    wall = time.perf_counter() - t0
+    res = search.result()
+    ev = evaluate(model.bind(res.params), cfg.env, cfg.eval_episodes, cfg.eval_seed, stochastic=cfg.stochastic)
+    return GymRunResult(cfg, names[:1], (model.n_params,), 0, model, np.asarray(res.params, dtype=float),
+                        np.array(returns), np.zeros(len(returns), dtype=np.int64),
+                        np.array(steps, dtype=np.int64), first, res.stop_reason, ev, wall)
+
+
+def random_evaluation(env_id: str, episodes: int = 100, seed: int = 0) -> Evaluation:
+    """The uniformly random policy (``action_space.sample()``, seeded) on the evaluation episodes
+    of :func:`evaluate`: the floor a learned policy is compared with."""
+    import gymnasium as gym
+
+    from ..envs import register_envs
+
+    register_envs()
+    env = gym.make(env_id)
+    env.action_space.seed(int(np.random.SeedSequence([_EVAL_STREAM, seed, 2]).generate_state(1)[0]))
+    seeds = np.random.SeedSequence([_EVAL_STREAM, seed]).generate_state(episodes)
+    returns, steps = np.empty(episodes), 0
+    try:
+        for k in range(episodes):
+            env.reset(seed=int(seeds[k]))
+            total, done = 0.0, False
+            while not done:
+                _, r, te, tr, _ = env.step(env.action_space.sample())
+                total += float(r)
+                steps += 1
+                done = te or tr
+            returns[k] = total
+    finally:
+        env.close()
+    return Evaluation(returns, steps, int(seed), True)
 
 
 # ------------------------------------------------------------------------ saved policies
