@@ -103,3 +103,17 @@ def test_criteria_finite_or_typed(llf, m, n, ws, weights, name):
     except WlpsError:
         return
     assert np.isfinite(v) or abs(llf) > 1e300
+
+
+@pytest.mark.parametrize("value, message", [
+    ([1.0, 2j], "X must be real; got complex"),  # a Python complex among floats (object array)
+    (["1.0", "2.0"], "X must be an array of numbers; got dtype <U3"),
+])
+def test_as_real_refuses_what_a_float_cast_would_drop_or_misread(value, message):
+    from wlps._validation import as_real
+
+    with pytest.raises(ParameterTypeError, match=message):
+        as_real("X", value)
+    from fractions import Fraction
+
+    np.testing.assert_array_equal(as_real("X", [Fraction(1, 2), 2]), [0.5, 2.0])

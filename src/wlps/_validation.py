@@ -173,14 +173,17 @@ def as_real(name: str, value, fix: str = "") -> np.ndarray:
     """``value`` as a float array; complex values (whose imaginary part a cast to float drops
     with only a warning) and non-numbers raise :class:`ParameterTypeError`."""
     a = np.asarray(value)
-    if np.iscomplexobj(a):
-        tail = f" {fix}" if fix else ""
+    tail = f" {fix}" if fix else ""
+    if np.iscomplexobj(a) or (a.dtype.kind == "O" and any(isinstance(v, complex) for v in a.flat)):
         raise ParameterTypeError(
             f"{name} must be real; got complex values (a cast to float would drop their imaginary "
             f"part). Pass {name}.real if that is what you mean.{tail}")
-    if a.dtype.kind not in "biuf":
-        raise ParameterTypeError(f"{name} must be an array of numbers; got dtype {a.dtype}.")
-    return a.astype(float, copy=False)
+    try:
+        if a.dtype.kind in "biufO":  # object: Python numbers such as Fraction or Decimal
+            return a.astype(float, copy=False)
+    except (TypeError, ValueError):
+        pass
+    raise ParameterTypeError(f"{name} must be an array of numbers; got dtype {a.dtype}.{tail}")
 
 
 def check_finite(name: str, array: np.ndarray, fix: str = "") -> np.ndarray:
