@@ -412,18 +412,6 @@ def _bench_model_based(args) -> None:
           f"model_based.md, model_based.png to {out}")
 
 
-def _bench_gym(args) -> None:
-    """``wlps bench gym``: training env steps/s beside raw env.step of the same vector env."""
-    from .experiments.bench_gym import run_gym_benchmark
-
-    step, close = _progress(2 * args.repeats, "wlps bench gym")
-    try:
-        run_gym_benchmark(args.env, n_envs=args.n_envs, steps=args.steps, samples=args.samples,
-                          mode=args.mode, repeats=args.repeats, out=print, progress=step)
-    finally:
-        close()
-
-
 def _gym_options(pairs) -> dict:
     """--option KEY=VALUE pairs as learner options, each value typed by its constraint."""
     from .experiments.gym_run import OPTIONS
@@ -530,7 +518,7 @@ def _bench_gym(args) -> None:
     """``wlps bench gym``: training env steps/s beside raw env.step of the same vector env."""
     from .experiments.bench_gym import run_gym_benchmark
 
-    step, close = _progress(2 * args.repeats, "wlps bench gym")
+    step, close = _progress(args.repeats, "wlps bench gym")
     try:
         run_gym_benchmark(args.env, n_envs=args.n_envs, steps=args.steps, samples=args.samples,
                           mode=args.mode, repeats=args.repeats, out=print, progress=step)

@@ -1,10 +1,12 @@
 """``wlps bench gym``: the training loop's env steps/s beside raw ``env.step`` of the same vector env.
 
-Both paths run in this process on one vector env (:func:`wlps.rollout.make_vector_env`: the
-id's native vector implementation when it has one, else a ``SyncVectorEnv``), alternately, so
-that a change of machine load hits both:
+Both paths run in this process on two copies of one vector env
+(:func:`wlps.rollout.make_vector_env`: the id's native vector implementation when it has one,
+else a ``SyncVectorEnv``), interleaved iteration by iteration, so that a change of machine load
+hits both alike:
 
-- raw: ``envs.step`` on actions drawn beforehand from the action space, nothing else;
+- raw: ``envs.step`` on actions drawn beforehand from the action space, nothing else, as many
+  steps before each training iteration as that iteration samples;
 - training: the real ask/tell loop, :class:`~wlps.search.wlps.WLPS` with a linear policy
   (:class:`~wlps.policies.softmax.SoftmaxPolicy` for Discrete actions,
   :class:`~wlps.policies.linear_gaussian.LinearGaussianPolicy` for Box ones, on the raw
@@ -12,7 +14,8 @@ that a change of machine load hits both:
   reward sign), sampling through :class:`~wlps.rollout.VectorEnvSampler`: every env step the
   sampler takes is counted (autoreset steps too), and the time includes each update.
 
-The ratio is training steps/s over raw steps/s, the median over the paired repeats.
+The ratio is training steps/s over raw steps/s, the median over the repeats (each a whole
+interleaved run).
 """
 
 from __future__ import annotations
@@ -43,28 +46,37 @@ def linear_model(envs):
     return LinearGaussianPolicy(Identity(d_x=d_x), variance=1.0, d_u=int(np.prod(act.shape)))
 
 
-def _raw(envs, vector_steps: int, seed: int) -> float:
-    """Wall seconds of ``vector_steps`` calls of ``envs.step`` on pre-drawn actions."""
-    envs.action_space.seed(seed)
-    actions = [envs.action_space.sample() for _ in range(vector_steps)]
-    envs.reset(seed=seed)
-    t0 = time.perf_counter()
-    for a in actions:
-        envs.step(a)
-    return time.perf_counter() - t0
+def _interleaved(envs, twin, model, iterations: int, samples: int, seed: int):
+    """One paired measurement: WLPS through VectorEnvSampler on ``envs``, with, before each of
+    its iterations, as many raw ``twin.step`` calls (pre-drawn actions) as one iteration's
+    sample takes, so that both paths see the same machine load.
 
-
-def _training(envs, model, iterations: int, samples: int, seed: int):
-    """``(env steps, wall seconds, stop reason)`` of WLPS through VectorEnvSampler."""
+    Returns ``(raw steps, raw seconds, training env steps, training seconds, stop reason)``.
+    """
     from ..rollout import VectorEnvSampler
     from ..search.weightings import ShiftedReturns
     from ..search.wlps import WLPS
 
+    N = envs.num_envs
+    twin.action_space.seed(seed)
+    actions = [twin.action_space.sample() for _ in range(samples // N)]
+    twin.reset(seed=seed)
+    raw = {"s": 0.0, "steps": 0}
     sampler = VectorEnvSampler(envs, model, samples, np.random.default_rng(seed))
+
+    def sample_after_raw(params):
+        t = time.perf_counter()
+        for a in actions:
+            twin.step(a)
+        raw["s"] += time.perf_counter() - t
+        raw["steps"] += len(actions) * N
+        return sampler(params)
+
     search = WLPS(model, model.initial_params(), weighting=ShiftedReturns(beta=0.99), max_iter=iterations)
     t0 = time.perf_counter()
-    res = search.run(sampler)
-    return sampler.env_steps, time.perf_counter() - t0, res.stop_reason
+    res = search.run(sample_after_raw)
+    wall = time.perf_counter() - t0
+    return raw["steps"], raw["s"], sampler.env_steps, wall - raw["s"], res.stop_reason
 
 
 def run_gym_benchmark(env_id: str, *, n_envs: int = 16, steps: int = 100_000, samples: int | None = None,
@@ -84,7 +96,7 @@ def run_gym_benchmark(env_id: str, *, n_envs: int = 16, steps: int = 100_000, sa
     mode : {"auto", "vector_entry_point", "sync", "async"}
         See :func:`wlps.rollout.make_vector_env`.
     repeats : int
-        Paired measurements (raw, then training); medians are reported.
+        Interleaved runs; medians are reported.
     seed : int
         Seeds the actions of both paths and the resets.
     """
@@ -103,17 +115,15 @@ def run_gym_benchmark(env_id: str, *, n_envs: int = 16, steps: int = 100_000, sa
     if env_id is None:
         raise ParameterError("env is required: name a Gymnasium id, e.g. --env CartPole-v1.")
     envs = make_vector_env(env_id, n_envs, mode=mode)  # an unknown id: a one-line ParameterError
+    twin = make_vector_env(env_id, n_envs, mode=mode)  # the raw path's copy, stepped in between
     try:
         model = linear_model(envs)
         iterations = steps // samples
         raw, train, stops = [], [], set()
         for r in range(repeats):
-            wall = _raw(envs, iterations * samples // n_envs, seed + r)
-            raw.append((iterations * samples, wall))
-            if progress:
-                progress()
-            n_steps, wall, stop = _training(envs, model, iterations, samples, seed + r)
-            train.append((n_steps, wall))
+            n_raw, s_raw, n_train, s_train, stop = _interleaved(envs, twin, model, iterations, samples, seed + r)
+            raw.append((n_raw, s_raw))
+            train.append((n_train, s_train))
             stops.add(stop)
             if progress:
                 progress()
@@ -121,6 +131,7 @@ def run_gym_benchmark(env_id: str, *, n_envs: int = 16, steps: int = 100_000, sa
         autoreset = getattr(envs, "metadata", {}).get("autoreset_mode")
     finally:
         envs.close()
+        twin.close()
     raw_rate = [n / w for n, w in raw]
     train_rate = [n / w for n, w in train]
     ratios = [t / r for t, r in zip(train_rate, raw_rate)]
@@ -138,7 +149,7 @@ def run_gym_benchmark(env_id: str, *, n_envs: int = 16, steps: int = 100_000, sa
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
     }
     out(f"wlps bench gym: {env_id}, {n_envs} sub-envs ({kind}, autoreset {data['autoreset_mode']}), "
-        f"{iterations} iterations x {samples} samples, median of {repeats} paired repeats")
+        f"{iterations} iterations x {samples} samples, interleaved with raw steps, median of {repeats} runs")
     out(f"{'path':44s} {'env steps/s':>12s} {'wall s':>8s}")
     out(f"{'raw envs.step (pre-drawn actions)':44s} {data['raw_steps_per_s']:12,.0f} {data['raw_wall_s']:8.3f}")
     out(f"{'training: WLPS, ' + data['model'] + ', VectorEnvSampler':44s} "
