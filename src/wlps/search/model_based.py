@@ -65,7 +65,6 @@ from ..features.maps import Identity, Polynomial, as_states
 from ..models.dynamics import DynamicsFitResult, GaussianDynamics, LinearDynamics, transitions
 from ..returns import discounted_returns
 from .proximal import RECOMMENDED, ProximalWLPS, proximal_update, weight_scale
-from .weightings import ess_fraction
 
 __all__ = ["QuadraticReward", "LQActionValue", "model_q", "simulated_q", "action_nodes",
            "ModelCritic", "ModelBasedWLPS", "ESTIMATORS", "eq14_root", "linear_policy", "augmented_sample"]
@@ -388,7 +387,8 @@ class ModelBasedWLPS(ProximalWLPS):
     The update is :func:`~wlps.search.proximal.proximal_update` (the recommended learner's
     step) on an augmented sample (module docstring):
 
-    - ``"model_free"``: rows ``(x_i, u_i)`` with weights ``A_i``: exactly :class:`ProximalWLPS`;
+    - ``"model_free"``: rows ``(x_i, u_i)`` with weights ``A_i``: :class:`ProximalWLPS`'s own
+      update (any policy it takes);
     - ``"model_based"``: rows ``(x_i, node)`` with weights ``A_hat(x_i, node) / m``;
     - ``"hybrid"``: both, the real rows with weights ``A_i - A_hat(x_i, u_i)``, with ``Q_hat``
       from a model fitted on the *earlier* batches only (cross-fitting: ``Q_hat`` does not
@@ -428,6 +428,10 @@ class ModelBasedWLPS(ProximalWLPS):
         super().__init__(model, start, weighting=weighting, beta=beta, lam=lam, kappa=kappa,
                          reference=reference, average_from=average_from, max_iter=max_iter, tol=tol)
         check("estimator", estimator, OneOf(ESTIMATORS))
+        if estimator != "model_free" and hasattr(model, "n_actions"):
+            raise ParameterTypeError(
+                f"estimator {estimator!r} integrates a Gaussian policy's actions; got "
+                f"{type(model).__name__}. Use a LinearGaussianPolicy or estimator='model_free'.")
         if estimator != "model_free" and not isinstance(critic, ModelCritic):
             raise ParameterTypeError(
                 f"critic must be a ModelCritic for estimator {estimator!r}; got "
@@ -451,7 +455,7 @@ class ModelBasedWLPS(ProximalWLPS):
         """
         X = as_states(batch.X)
         U = np.asarray(batch.U, dtype=float).reshape(batch.n, -1)
-        if self.estimator == "model_free":
+        if self.estimator == "model_free":  # ProximalWLPS's sample
             A = self._weights(batch)
             return X, U, A, A
         earlier = list(self._batches)
@@ -472,6 +476,8 @@ class ModelBasedWLPS(ProximalWLPS):
         return (*augmented_sample(self.model, params, X, U, A, q, "hybrid"), A)
 
     def update(self, params, batch):
+        if self.estimator == "model_free":
+            return super().update(params, batch)
         X = as_states(batch.X)
         Xa, Ua, w, A = self.augmented_sample(params, batch)
         use_prev = self.reference == "previous" and self._ref_X is not None
@@ -485,17 +491,7 @@ class ModelBasedWLPS(ProximalWLPS):
             raise RankDeficientError(
                 f"the proximal fit has no solution (condition number {float(cond):.3g}); use fewer "
                 "features or more samples.")
-        self._ref_X = X.copy()
-        self._ref_scale = weight_scale(A)
-        new = Theta.T.ravel()
-        if len(self._history) + 1 >= self._avg_start and np.all(np.isfinite(new)):
-            self._avg_sum = self._avg_sum + new
-            self._avg_count += 1
-        return new, {
-            "q_mean": float(A.mean()), "q_min": float(A.min()), "n_negative": int((A < 0).sum()),
-            "n_eff": float(ess_fraction(A) * A.size) if A.sum() != 0 else float("nan"),
-            "proximal_weight": float(C * batch.n / w.size), "cond": float(cond),
-        }
+        return self._accepted(X, A, Theta.T.ravel(), cond, C * (batch.n / w.size))
 
 
 def eq14_root(fit: DynamicsFitResult, reward, policy, params, beta: float, x1, *, n: int, n_sequences: int,
