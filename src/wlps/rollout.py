@@ -535,9 +535,11 @@ class VectorEnvSampler:
     Each call continues every sub-environment from where the previous call left it. Returns
     None if a sub-environment reported ``info["diverged"]``.
 
-    The policy is evaluated once per vector step on the ``(n_envs, d_x)`` observations
-    (``model.sample``; with ``action_noise=False`` the mean action, or for a policy of
-    discrete actions the most probable one).
+    The policy is evaluated once per vector step on the ``(n_envs, d_x)`` observations (see
+    :class:`_BatchActor` for how each model draws; with ``action_noise=False`` the mean
+    action, or for a policy of discrete actions the most probable one). With a Box action
+    space of finite bounds the env is handed ``clip(u)`` (:func:`action_clip`) and the sample
+    keeps the policy's draw ``u``, whose likelihood the fit uses.
 
     Autoreset (``envs.metadata["autoreset_mode"]``, gymnasium >= 1.0):
 
