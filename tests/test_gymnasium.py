@@ -422,3 +422,13 @@ def test_the_env_gets_the_clipped_action_the_sample_keeps_the_draw():
     for i, e in enumerate(subs):
         np.testing.assert_array_equal(np.concatenate(e.got), np.clip(b.U[200 * i:200 * (i + 1), 0], -1, 1))
     envs.close()
+
+
+def test_bench_gym_through_the_cli(capsys):
+    from wlps.cli import main
+
+    assert main(["bench", "gym", "--env", "CartPole-v1", "--n-envs", "2", "--steps", "400",
+                 "--samples", "400", "--repeats", "1"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("wlps bench gym: CartPole-v1, 2 sub-envs (CartPoleVectorEnv, autoreset NextStep)")
+    assert out[-1].startswith("ratio training / raw: ") and "SoftmaxPolicy" in out[3]
