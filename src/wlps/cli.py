@@ -596,7 +596,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="samples per iteration for 'core' (default 200) and 'gym' (default 200 x --n-envs)")
     pb.add_argument("--repeats", type=int, default=None,
                     help="fresh wlps figure1 processes timed for 'figure1' (median; default 5), "
-                         "paired measurements for 'gym' (median; default 3)")
+                         "interleaved raw and training runs for 'gym' (median; default 3)")
     pb.add_argument("--baseline-trials", type=int, default=None,
                     help="trials of the plain-numpy baseline run in the same process, for 'core' "
                          "and 'figure1' (default 100)")
