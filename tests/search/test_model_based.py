@@ -176,3 +176,11 @@ def test_hybrid_starts_model_free_and_runs_on_a_simulated_polynomial_critic():
     np.testing.assert_array_equal(free.history[0].new_params, hyb.history[0].new_params)
     assert hyb.stop_reason == "max_iter" and not np.array_equal(free.params_path(), hyb.params_path())
     assert runs["hybrid"][0].model_fit_.model == PolynomialDynamics(2)
+
+
+def test_the_closed_form_critic_refuses_a_non_affine_policy_at_construction():
+    critic = ModelCritic(QuadraticReward(c=10.0))
+    quadratic = LinearGaussianPolicy(Polynomial(2), variance=0.5)
+    with pytest.raises(ParameterTypeError, match="affine in x"):
+        ModelBasedWLPS(quadratic, [0, -0.5, 0], critic=critic, estimator="hybrid")
+    ModelBasedWLPS(quadratic, [0, -0.5, 0], critic=critic, estimator="model_free")  # needs no model

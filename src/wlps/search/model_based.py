@@ -436,6 +436,8 @@ class ModelBasedWLPS(ProximalWLPS):
             raise ParameterTypeError(
                 f"critic must be a ModelCritic for estimator {estimator!r}; got "
                 f"{type(critic).__name__}. Pass critic=ModelCritic(QuadraticReward.from_task(task)).")
+        if estimator != "model_free" and critic.method == "closed_form":
+            linear_policy(model, self._params)  # the closed form needs a mean affine in x: say so now
         self.critic = critic
         self.estimator = estimator
         self.rng = rng
