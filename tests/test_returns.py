@@ -328,21 +328,22 @@ def test_non_boolean_mask_values():
         discounted_returns(np.ones(3), 0.9, terminated=np.array([0, 2, 0]))
 
 
-def test_boundaries_equal_the_plain_backward_recursion_bit_for_bit():
-    """The sweep over segments computes Q_t = r_t + beta (cont_t Q_{t+1} + trunc_t V_t) with the
-    recursion's own operations: equal to the last bit to a plain loop over t, on (3, 500)
-    rewards with random boundaries and a bootstrap."""
+@pytest.mark.parametrize("B, n", [(3, 500), (40, 60)])  # the segment sweep; the loop over steps
+def test_boundaries_equal_the_plain_backward_recursion_bit_for_bit(B, n):
+    """Either path computes Q_t = r_t + beta (cont_t Q_{t+1} + trunc_t V_t) with the recursion's
+    own operations: equal to the last bit to a plain loop over t, on (B, n) rewards with random
+    boundaries and a bootstrap, and row by row in 1-D."""
     rng = np.random.default_rng(4)
-    r = rng.standard_normal((3, 500))
-    term = rng.random((3, 500)) < 0.02
-    trunc = (rng.random((3, 500)) < 0.03) & ~term
-    boot = rng.standard_normal((3, 500))
+    r = rng.standard_normal((B, n))
+    term = rng.random((B, n)) < 0.02
+    trunc = (rng.random((B, n)) < 0.03) & ~term
+    boot = rng.standard_normal((B, n))
     beta = 0.97
     want = np.empty_like(r)
-    for b in range(3):
+    for b in range(B):
         nxt = 0.0
-        for t in range(499, -1, -1):
-            last = t == 499
+        for t in range(n - 1, -1, -1):
+            last = t == n - 1
             tail = 0.0 if (term[b, t] or trunc[b, t] or last) else nxt
             if (trunc[b, t] or last) and not term[b, t]:
                 tail = tail + boot[b, t]

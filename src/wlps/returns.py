@@ -90,7 +90,23 @@ def discounted_returns(
         )
     stop_c = stop_c.copy()
     stop_c[..., -1] |= ~stop_t[..., -1]  # the record always ends at n
-    return _segment_sweep(r, beta, stop_t | stop_c, None if boot is None else np.where(stop_c, boot, 0.0))
+    stop, tail = stop_t | stop_c, (None if boot is None else np.where(stop_c, boot, 0.0))
+    rows = r.size // n
+    if rows < _SWEEP_ROWS:
+        return _segment_sweep(r, beta, stop, tail)
+    cont = ~stop
+    q = np.empty_like(r)
+    nxt = np.zeros(r.shape[:-1])
+    for t in range(n - 1, -1, -1):
+        nxt = r[..., t] + beta * (np.where(cont[..., t], nxt, 0.0 if tail is None else tail[..., t]))
+        q[..., t] = nxt
+    return q
+
+
+#: Below this many sequences, sweeping all segments at once by steps-to-end beats the loop
+#: over time steps (measured: 0.75 against 20.5 ms for one sequence of 3200 in segments of 200;
+#: 41 against 5 ms for 1000 sequences of 200).
+_SWEEP_ROWS = 32
 
 
 def _segment_sweep(r, beta, stop, tail):
@@ -99,7 +115,7 @@ def _segment_sweep(r, beta, stop, tail):
 
     All segments are swept at once, by steps-to-their-end k = 0, 1, ..: as many numpy steps as
     the longest segment has rows (not n), with the operations of the plain backward
-    recursion, so the result is the same to the last bit.
+    recursion (the loop above), so the result is the same to the last bit.
     """
     shape, n = r.shape, r.shape[-1]
     r, stop = r.reshape(-1, n), stop.reshape(-1, n)
