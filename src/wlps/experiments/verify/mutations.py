@@ -217,7 +217,8 @@ def run_mutation(mutation: Mutation, workdir: Path, *, baseline: dict | None = N
     caught_targets = all((not by_check.get(t, False)) if by_check else caught_verify for t in mutation.targets)
     tests_failed, summary = None, ""
     if run_tests and mutation.tests:
-        res = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
+        # -o addopts=: the project's own -q would make this -qq, which drops the pass/fail counts
+        res = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-o", "addopts=", "-p", "no:cacheprovider",
                               *[str(REPO / t) for t in mutation.tests]],
                              capture_output=True, text=True, env=env, cwd=str(workdir), timeout=timeout)
         tests_failed = res.returncode != 0
