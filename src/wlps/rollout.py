@@ -532,8 +532,9 @@ class VectorEnvSampler:
     sub-environment 1's, ... Each sub-environment's segment is marked ``truncated`` at its
     last row (unless it terminated there), so Q^beta never runs from one sub-environment into
     the next; the env's own episode ends keep their ``terminated`` / ``truncated`` flags.
-    Each call continues every sub-environment from where the previous call left it. Returns
-    None if a sub-environment reported ``info["diverged"]``.
+    Each call continues every sub-environment from where the previous call left it (so the
+    sampler owns ``envs``: evaluate on another env, since a step or reset between calls would
+    move the chain under it). Returns None if a sub-environment reported ``info["diverged"]``.
 
     The policy is evaluated once per vector step on the ``(n_envs, d_x)`` observations (see
     :class:`_BatchActor` for how each model draws; with ``action_noise=False`` the mean
