@@ -72,22 +72,38 @@ def verdict_lines(data: dict) -> list[str]:
     return lines
 
 
-def _false_flags(chk: dict, prefix: str = "") -> list[str]:
-    """The sub-criteria (``*_ok``, ``on_*``, ``off_*`` flags, also in nested blocks) that are False."""
-    out = []
-    for k, v in chk.items():
-        if isinstance(v, dict):
-            out += _false_flags(v, f"{prefix}{k}.")
-        elif v is False and (k.endswith("_ok") or k.startswith(("on_", "off_"))) and not k.startswith("unit_weights"):
-            out.append(prefix + k)
-    return out
+#: The flags in each check's data that decide its ``passed`` (``*`` for every element of a list);
+#: the figures behind the other parts are in :func:`check_headline`'s text.
+DECIDING = {
+    "lemma2_rate": ("far.on_theta_bar", "far.off_theta_prime"),
+    "lemma3_coverage": ("by_n.0.by_cov_type.sandwich.coverage_ok", "lag.by_cov_type.sandwich.coverage_ok", "lag.sd_ok"),
+    "theorem1_emps": ("by_beta.*.wlps_sample_vs_truth_ok",),
+    "theorem2_laplace": ("quadrature_ok", "predictions_ok", "bounded_ok", "llf_growth_ok", "learned_variance.laplace_ok"),
+    "monotone_improvement": ("by_n.*.first_step_ok", "kernel.step_ok", "kernel.ic_ok"),
+}
+
+
+def _flags(node, path: list[str], prefix: str = ""):
+    """``(name, value)`` of the flags at ``path`` below ``node``; missing parts are skipped."""
+    if not path:
+        yield prefix.rstrip("."), node
+        return
+    head, rest = path[0], path[1:]
+    if isinstance(node, list):
+        idx = range(len(node)) if head == "*" else [int(head)] if head.isdigit() and int(head) < len(node) else []
+        for i in idx:
+            yield from _flags(node[i], rest, f"{prefix}{i}.")
+    elif isinstance(node, dict) and node.get(head) is not None:
+        yield from _flags(node[head], rest, f"{prefix}{head}.")
 
 
 def check_headline(name: str, chk: dict) -> str:
     """The figures that decide a check's ``passed``, in one line (the library table's "figures");
-    for a failed check, followed by the sub-criteria that failed."""
+    for a failed check, followed by the deciding flags (:data:`DECIDING`) that are False."""
     text = _headline(name, chk)
-    failed = [] if chk.get("passed", True) else _false_flags({k: v for k, v in chk.items() if k != "claims"})
+    if chk.get("passed", True):
+        return text
+    failed = [k for p in DECIDING.get(name, ()) for k, v in _flags(chk, p.split(".")) if v is False]
     return text + (f" [failed: {', '.join(failed)}]" if failed else "")
 
 

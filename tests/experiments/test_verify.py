@@ -590,6 +590,18 @@ def test_check_headline_names_the_parts_that_failed(tiny):
     assert "mean - theta_bar" in check_headline("lemma2_rate", broken)
     lag = data["lemma3_coverage"]["lag"]
     assert "lag task (n=200)" in check_headline("lemma3_coverage", data["lemma3_coverage"]) and lag["n"] == 200
+    # every deciding flag it names exists in the data, and a flag reported only (HC0's) is never named
+    from wlps.verify_report import DECIDING, _flags
+
+    assert set(DECIDING) == set(V.CHECKS)
+    for name, paths in DECIDING.items():
+        for path in paths:
+            assert all(isinstance(v, bool) for _, v in _flags(data[name], path.split("."))), path
+            assert list(_flags(data[name], path.split("."))), path
+    l3 = data["lemma3_coverage"]
+    by = {ct: {**v, "coverage_ok": False} for ct, v in l3["lag"]["by_cov_type"].items()}
+    broken = {**l3, "passed": False, "lag": {**l3["lag"], "by_cov_type": by, "sd_ok": True}}
+    assert check_headline("lemma3_coverage", broken).endswith("[failed: lag.by_cov_type.sandwich.coverage_ok]")
 
 
 def test_verify_report_imports_matplotlib_only_when_drawing():
