@@ -286,3 +286,46 @@ def test_shape_errors():
 def test_bind_refuses_non_finite_params():
     with pytest.raises(ParameterError, match="finite"):
         LinearGaussianPolicy(Polynomial(1)).bind([0.0, np.nan])
+
+
+# ----------------------------------------------------------------------------- action bounds
+class _RecordingEnv:
+    """A one-step-per-row env with a bounded Box action that keeps every action it receives."""
+
+    def __new__(cls):
+        import gymnasium as gym
+
+        class Env(gym.Env):
+            observation_space = gym.spaces.Box(-1.0, 1.0, (1,))
+            action_space = gym.spaces.Box(-1.0, 1.0, (1,))
+
+            def __init__(self):
+                self.received = []
+
+            def reset(self, *, seed=None, options=None):
+                super().reset(seed=seed)
+                return np.zeros(1, dtype=np.float32), {}
+
+            def step(self, u):
+                self.received.append(np.array(u, dtype=float))
+                return np.zeros(1, dtype=np.float32), 0.0, False, False, {}
+
+        return Env()
+
+
+def test_bounded_actions_are_clipped_outside_the_likelihood():
+    """The sample keeps the Gaussian draw (its MLE recovers a mean beyond the bound, as the
+    clipped actions could not), and the env receives exactly its clip to the bounds."""
+    from wlps.rollout import rollout
+
+    model = LinearGaussianPolicy(Polynomial(order=0), variance=1.0, learn_variance=True)
+    params = model.initial_params([1.5])  # mean 1.5, above the bound 1
+    env = _RecordingEnv()
+    b, _ = rollout(env, model.bind(params), 4000, np.random.default_rng(0))
+    np.testing.assert_array_equal(np.array(env.received).reshape(-1, 1), np.clip(b.U, -1.0, 1.0))
+    assert (b.U > 1.0).mean() > 0.5
+    np.testing.assert_allclose(model.log_prob(params, b.X, b.U), stats.norm.logpdf(b.U[:, 0], 1.5, 1.0))
+    fit, _ = model.fit_weighted(b.X, b.U, np.ones(b.n))
+    se = 1.0 / np.sqrt(b.n)
+    assert abs(fit[0] - 1.5) < 4 * se and abs(fit[1] - 1.0) < 4 * np.sqrt(2.0) * se
+

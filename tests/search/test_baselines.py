@@ -184,9 +184,13 @@ def test_recommended_wlps_reports_the_average_and_samples_with_the_iterate():
     np.testing.assert_allclose(s.ask(), path[-1])
 
 
-def test_recommended_wlps_rejects_a_learned_variance():
-    with pytest.raises(ParameterError, match="fixed variance"):
-        ProximalWLPS(LinearGaussianPolicy(Polynomial(1), learn_variance=True), [0.0, -0.5, 0.5])
+def test_recommended_wlps_takes_a_learned_variance_and_refuses_a_bad_kl():
+    s = ProximalWLPS(LinearGaussianPolicy(Polynomial(1), learn_variance=True), [0.0, -0.5, 0.5])
+    b = lqg_batch(seed=3)
+    new = s.tell(Batch(b.X, b.U, b.rewards, b.terminated, b.truncated, b.next_state)).new_params
+    assert new.shape == (3,) and new[2] > 0
+    with pytest.raises(ParameterError, match="kl"):
+        ProximalWLPS(LinearGaussianPolicy(Polynomial(1)), [0.0, -0.5], kl=0.0)
 
 
 # ------------------------------------------------------------------------- gradient methods

@@ -54,6 +54,19 @@ class LinearGaussianPolicy:
         Action dimension.
     variance_floor : float > 0
         Lower bound of a learned variance, so exploration never collapses to zero.
+
+    Notes
+    -----
+    Action bounds (a Box action space with finite ``low``/``high``) are handled by *clipping
+    outside the likelihood*: the policy draws the unbounded Gaussian action ``u``, the samplers
+    of :mod:`wlps.rollout` record ``u`` (the sample every likelihood, fit and IC uses) and hand
+    the environment ``clip(u, low, high)`` (:func:`wlps.rollout.action_clip`). The clip is then
+    part of the environment, so ``log_prob`` is the exact density of what was sampled and the
+    weighted MLE stays the closed form; a mean outside the bounds simply acts at the bound,
+    and the deterministic action is the clipped mean. The learned variance is the
+    diagonal of the covariance, one entry per action (weighted MLE: the weighted mean of the
+    squared residuals, :meth:`fit_weighted`; the proximal learner's update:
+    :func:`wlps.search.proximal.proximal_variance`).
     """
 
     features: FeatureMap

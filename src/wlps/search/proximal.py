@@ -48,6 +48,8 @@ update.
 from __future__ import annotations
 
 
+import math
+
 import numpy as np
 
 from .._validation import (
@@ -197,6 +199,110 @@ def averaging_start(max_iter: int, average_from: float) -> int:
     return min(max_iter, max(1, int(round(average_from * max_iter))))
 
 
+def gaussian_kl(mean_old, var_old, mean_new, var_new) -> float:
+    r"""Mean over rows of :math:`\mathrm{KL}(N(\mu, \mathrm{diag}\,s) \,\|\, N(\mu', \mathrm{diag}\,s'))`.
+
+    ``mean_old``, ``mean_new`` (n, d_u); ``var_old``, ``var_new`` (d_u,).
+    """
+    r = np.asarray(var_old, dtype=float) / np.asarray(var_new, dtype=float)
+    D = np.asarray(mean_old, dtype=float) - np.asarray(mean_new, dtype=float)
+    return float(np.mean(np.sum(D**2 / (2.0 * np.asarray(var_new, dtype=float)), axis=1))
+                 + 0.5 * np.sum(r - 1.0 - np.log(r)))
+
+
+def proximal_variance(A, E, var, D, w_ref, floor) -> np.ndarray:
+    r"""The variances that maximise :math:`L(\theta')` given the new means (learned variance).
+
+    The pseudo-samples are taken in expectation, ``u ~ pi_theta(.|x'_j)``, so that their term is
+    exactly ``-w_ref sum_j KL(pi_theta(.|x'_j) || pi_theta'(.|x'_j))`` up to a constant, also in
+    the variances. For action k, with ``E`` (n, d_u) the residuals of the batch under the new
+    means and ``D`` (n_ref, d_u) the moves of the mean at the reference states,
+
+    .. math::
+
+        s'_k = \frac{\sum_i A_i E_{ik}^2 + w_{ref} \sum_j (s_k + D_{jk}^2)}
+                    {\sum_i A_i + w_{ref}\, n_{ref}},
+
+    the weighted-MLE variance of the augmented sample (with non-negative ``A`` and
+    ``w_ref = 0``: the paper's weighted variance). Floored at ``floor``, which is also the
+    supremum when the numerator is not positive (the likelihood then grows as ``s' -> 0``).
+    The denominator is positive whenever the features hold a constant (then
+    ``M = GA + C Gref`` positive definite implies it); otherwise the variance is left as it is.
+    """
+    A = np.asarray(A, dtype=float)
+    num = A @ (np.asarray(E, dtype=float) ** 2) + w_ref * np.sum(var + np.asarray(D, dtype=float) ** 2, axis=0)
+    den = A.sum() + w_ref * np.shape(D)[0]
+    if not den > 0:
+        return np.asarray(var, dtype=float).copy()
+    return np.maximum(np.where(num > 0, num / den, floor), floor)
+
+
+def gaussian_proximal_step(model, params, Phi, U, A, Pref, scale, kappa, kl=None):
+    r"""The proximal WLPS step of a Gaussian policy, with its variance if the model learns it.
+
+    The means by :func:`proximal_update`, the variances by :func:`proximal_variance`. Where
+    the reference states leave the metric singular (features collinear on the states the
+    environment visits), the proximal term gains a ridge toward the current coefficients of
+    1e-6 of its mean diagonal, so that directions the data do not determine stay put. With
+    ``kl`` None the proximal weight is ``C = proximal_weight(GA, Gref, kappa * scale)``. With a
+    target ``kl > 0`` (nats) the strength is instead set per batch so that the step's mean
+    :func:`gaussian_kl` over the reference states equals ``kl``: a root in ``ln C`` by
+    :func:`scipy.optimize.brentq` over ``C / scale`` in [1e-3, 1e6] (the KL falls as ``C``
+    grows; a bound is taken when the target lies outside). This is the normalised step of
+    natural policy gradient / TRPO (Kakade 2002; Schulman et al. 2015) on the weighted
+    likelihood's pseudo-sample metric; ``kappa`` is then unused.
+
+    Returns ``(new_params, cond, C, kl_of_step)``.
+    """
+    from scipy import optimize
+
+    Theta0, var = model.split(params)
+    mean_ref = Pref @ Theta0
+    n, nref = Phi.shape[0], Pref.shape[0]
+    floor = float(getattr(model, "variance_floor", 0.0))
+    # the fallback of a singular metric: f pseudo-rows s e_j with the current "mean" s Theta0_j,
+    # a ridge s^2 |theta' - theta|^2 in the proximal term (s^2 = 1e-6 of the mean diagonal)
+    s = math.sqrt(1e-6 * max(float(np.mean(np.sum(Pref**2, axis=0))), 1e-300))
+    Pr = np.concatenate([Pref, s * np.eye(Pref.shape[1])])
+    Mr = np.concatenate([mean_ref, s * Theta0])
+
+    def step(k):
+        try:
+            Theta, ok, cond, C = proximal_update(Phi, U, A, Pref, mean_ref, scale, k)
+        except np.linalg.LinAlgError:  # a singular reference Gram: Cholesky in proximal_weight
+            ok = False
+        if not ok:  # collinear features on the states (cos^2 + sin^2 = 1 of Pendulum's poly:2)
+            Theta, ok, cond, C = proximal_update(Phi, U, A, Pr, Mr, scale, k)
+        if not ok:
+            return None
+        D = mean_ref - Pref @ Theta
+        v = (proximal_variance(A, U - Phi @ Theta, var, D, float(C) * n / nref, floor)
+             if model.learn_variance else var)
+        return Theta, v, float(cond), float(C), gaussian_kl(mean_ref, var, Pref @ Theta, v)
+
+    if kl is None:
+        out = step(kappa)
+    else:
+        def gap(log_k):
+            o = step(math.exp(log_k))
+            return math.inf if o is None or not np.isfinite(o[4]) else o[4] - kl
+        lo, hi = math.log(1e-3), math.log(1e6)
+        if gap(hi) >= 0:
+            log_k = hi
+        elif gap(lo) <= 0:
+            log_k = lo
+        else:
+            log_k = optimize.brentq(gap, lo, hi, xtol=1e-3)
+        out = step(math.exp(log_k))
+    if out is None:
+        raise RankDeficientError(
+            "the proximal fit has no solution (the weighted design is singular); use fewer "
+            "features or more samples.")
+    Theta, v, cond, C, step_kl = out
+    new = Theta.T.ravel()
+    return (np.concatenate([new, v]) if model.learn_variance else new), cond, C, step_kl
+
+
 class ProximalWLPS(PolicySearch):
     """Recommended WLPS: proximal weighted MLE on baseline-subtracted weights, with averaging.
 
@@ -208,8 +314,10 @@ class ProximalWLPS(PolicySearch):
     Parameters
     ----------
     model : LinearGaussianPolicy or SoftmaxPolicy
-        A fixed-variance Gaussian model (the pseudo-samples assume the variance does not move),
-        or a softmax model of discrete actions (:func:`softmax_proximal_update`).
+        A Gaussian model, with a fixed or a learned diagonal variance (``learn_variance=True``:
+        the pseudo-samples are then taken in expectation under the current policy, so that
+        their term is the KL in the variances too, :func:`proximal_variance`), or a softmax
+        model of discrete actions (:func:`softmax_proximal_update`).
     start : array_like
         Initial parameters.
     weighting : callable(batch) -> weights, optional
@@ -227,6 +335,11 @@ class ProximalWLPS(PolicySearch):
         noise) or the current one.
     average_from : float in [0, 1]
         Average the iterates from iteration ``average_from * max_iter`` on; 1 keeps only the last.
+    kl : float > 0 or None
+        Gaussian models: set the proximal strength per batch so that the step moves the policy
+        by this mean KL (nats) over the reference states (:func:`gaussian_proximal_step`, a
+        trust-region step) instead of by the ``kappa`` rule. Ours, not the paper's; it is what
+        the Gymnasium tasks of ``docs/gymnasium.md`` train with (``kappa`` is then unused).
     max_iter, tol : see :class:`~wlps.search.base.PolicySearch`.
 
     Attributes
@@ -239,13 +352,14 @@ class ProximalWLPS(PolicySearch):
     def __init__(self, model, start, *, weighting=None, beta: float = 0.99,
                  lam: float = RECOMMENDED["lam"], kappa: float = RECOMMENDED["kappa"],
                  reference: str = RECOMMENDED["reference"],
-                 average_from: float = RECOMMENDED["average_from"], max_iter: int = 200,
-                 tol: float = 0.0, **kwargs):
+                 average_from: float = RECOMMENDED["average_from"], kl: float | None = None,
+                 max_iter: int = 200, tol: float = 0.0, **kwargs):
         check_kwargs("ProximalWLPS", kwargs, [])
         super().__init__(model, start, max_iter=max_iter, tol=tol)
-        if getattr(model, "learn_variance", False):
-            raise ParameterError("model must have a fixed variance for ProximalWLPS; use learn_variance=False.")
         check("kappa", kappa, Interval(0.0, None, closed="neither"), "Use e.g. 7.")
+        if kl is not None:
+            check("kl", kl, Interval(0.0, None, closed="neither"), "Use e.g. 0.01 nats, or None for kappa.")
+        self.kl = None if kl is None else float(kl)
         check("reference", reference, OneOf(("previous", "current")))
         check("average_from", average_from, Interval(0.0, 1.0), "Use 1 for no averaging.")
         self.weighting = weighting if weighting is not None else Advantages(beta, lam)
@@ -271,15 +385,12 @@ class ProximalWLPS(PolicySearch):
                 self.model, params, X, batch.U, A, Xref,
                 self._ref_scale if use_prev else weight_scale(A), self.kappa)
             return self._accepted(X, A, new, cond, C)
-        Theta, ok, cond, C = proximal_update(
-            self.model.features.transform(X), np.asarray(batch.U, dtype=float).reshape(batch.n, -1), A,
-            self.model.features.transform(Xref), self.model.mean(params, Xref),
-            self._ref_scale if use_prev else weight_scale(A), self.kappa)
-        if not ok:
-            raise RankDeficientError(
-                f"the proximal fit has no solution (condition number {float(cond):.3g}); use fewer "
-                "features or more samples.")
-        return self._accepted(X, A, Theta.T.ravel(), cond, C)
+        new, cond, C, step_kl = gaussian_proximal_step(
+            self.model, params, self.model.features.transform(X),
+            np.asarray(batch.U, dtype=float).reshape(batch.n, -1), A, self.model.features.transform(Xref),
+            self._ref_scale if use_prev else weight_scale(A), self.kappa, self.kl)
+        new, stats = self._accepted(X, A, new, cond, C)
+        return new, {**stats, "step_kl": step_kl}
 
     def _accepted(self, X, A, new, cond, C):
         """Book-keeping of an update: the next reference states, the average, the stats."""

@@ -32,8 +32,8 @@ import numpy as np
 from scipy import optimize
 from scipy.stats import rankdata
 
-from .._validation import Interval, OneOf, ParameterError, ShapeError, check, check_finite
-from ..features.maps import Polynomial, as_states
+from .._validation import Interval, OneOf, ParameterError, ParameterTypeError, ShapeError, check, check_finite
+from ..features.maps import FeatureMap, Polynomial, as_states
 from ..returns import discounted_returns
 from ..rollout import Batch
 from .wlps import DiscountedReturns
@@ -309,23 +309,34 @@ class Advantages:
         Degree ``k`` of the polynomial ``v(x)`` (2: the value of a linear policy on an LQG).
     horizon_terms : bool
         Include the ``beta^h v(x)`` features for the truncation of ``Q`` at segment ends.
+    value_map : FeatureMap or None
+        ``v(x)`` itself (e.g. the policy's RBF features, which must include a constant) in
+        place of the polynomial of degree ``value_order``: a value that a quadratic cannot
+        fit (Pendulum's swing-up) needs it.
     """
 
     beta: float = 0.99
     lam: float = 1.0
     value_order: int = 2
     horizon_terms: bool = True
+    value_map: object = None
 
     def __post_init__(self):
         check("beta", self.beta, Interval(0.0, 1.0, closed="left"), "Use 0 <= beta < 1 (paper: 0.99).")
         check("lam", self.lam, Interval(0.0, 1.0), "Use 1 for Q - V or e.g. 0.9 for a GAE.")
         check("value_order", self.value_order, Interval(0, 10, integer=True))
+        if self.value_map is not None and not isinstance(self.value_map, FeatureMap):
+            raise ParameterTypeError(
+                f"value_map must be a wlps.features.FeatureMap or None; got "
+                f"{type(self.value_map).__name__}.")
 
     def value_features(self, X, h) -> np.ndarray:
         """``(v(x), beta^h v(x))`` of states ``X`` (..., n, d_x) and time-to-go ``h`` (..., n)."""
         X = np.asarray(X, dtype=float)
         lead = X.shape[:-1]
-        v = Polynomial(self.value_order, d_x=X.shape[-1]).transform(X.reshape(-1, X.shape[-1]))
+        vmap = self.value_map if self.value_map is not None else Polynomial(
+            self.value_order, d_x=X.shape[-1])
+        v = vmap.transform(X.reshape(-1, X.shape[-1]))
         v = v.reshape(*lead, -1)
         if not self.horizon_terms:
             return v
@@ -348,7 +359,14 @@ class Advantages:
         full = lambda m: None if m is None else np.broadcast_to(np.asarray(m, bool), r.shape)  # noqa: E731
         te, tr = full(terminated), full(truncated)
         q = discounted_returns(r, self.beta, terminated=te, truncated=tr)
-        h = segment_time_to_go(n, terminated, truncated)
+        # the horizon feature counts the rows to the next *truncation* (a time limit or the end
+        # of the batch, known when the row is sampled), never to a termination: the time until
+        # the episode terminates depends on the actions, and a value fitted on it absorbs the
+        # return itself (with reward 1 per step, Q = (1 - beta^h)/(1 - beta) exactly) and
+        # leaves advantages of about zero
+        h = segment_time_to_go(n, None, truncated)
+        last = segment_ends(n, terminated, truncated)  # nothing follows these rows in Q
+        last[-1] = True
         F = self.value_features(X, h)
         if F.shape[-1] > n:
             raise ParameterError(
@@ -358,7 +376,6 @@ class Advantages:
         V = np.einsum("...ni,...i->...n", F, _lstsq_rows(F, q))
         if self.lam == 1.0:
             return q - V
-        last = h == 1  # the last row of a segment: nothing follows it in Q
         V_next = np.where(last, 0.0, np.roll(V, -1, axis=-1))
         delta = r + self.beta * V_next - V
         return discounted_returns(delta, self.beta * self.lam,

@@ -1,0 +1,169 @@
+"""The proximal WLPS step of a Gaussian policy with a learned diagonal variance, and its KL target.
+
+References: the closed-form weighted MLE of a diagonal Gaussian (weighted least squares and
+weighted residual variances); a brute-force maximisation (scipy.optimize) of the proximal
+objective ``sum_i A_i ln pi'(u_i|x_i) - w_ref sum_j KL(pi(.|x'_j) || pi'(.|x'_j))``; the KL of
+two diagonal Gaussians by Monte Carlo (tolerance 4 standard errors). A short seeded
+InvertedPendulum run must improve on its start by more than 4 standard errors of the
+evaluation returns.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import optimize, stats
+
+from wlps.features import Identity, Polynomial
+from wlps.policies import LinearGaussianPolicy
+from wlps.search.proximal import (
+    ProximalWLPS,
+    gaussian_kl,
+    gaussian_proximal_step,
+    proximal_variance,
+    proximal_weight,
+)
+from wlps.search.weightings import Advantages
+
+
+def _problem(seed=0, n=60, nref=40, d_u=2, signed=True):
+    rng = np.random.default_rng(seed)
+    model = LinearGaussianPolicy(Identity(d_x=2), variance=0.6, learn_variance=True, d_u=d_u,
+                                 variance_floor=1e-4)
+    params = model.initial_params(rng.normal(0, 0.5, model.n_features * d_u))
+    params[-d_u:] = rng.uniform(0.3, 1.2, d_u)
+    X, Xref = rng.normal(size=(n, 2)), rng.normal(size=(nref, 2))
+    U = model.sample(params, X, rng)
+    A = rng.normal(size=n) if signed else rng.exponential(size=n)
+    return model, params, X, U, A, Xref
+
+
+def _objective(model, params, X, U, A, Xref, w_ref):
+    """``L(theta')`` of the module docstring of wlps.search.proximal, in closed form."""
+    Theta0, var0 = model.split(params)
+    mu0 = model.mean(params, Xref)
+
+    def L(p):
+        _, var = model.split(p)
+        kl = 0.5 * np.sum(np.log(var / var0) + (var0 + (mu0 - model.mean(p, Xref)) ** 2) / var - 1.0)
+        return A @ model.log_prob(p, X, U) - w_ref * kl
+    return L
+
+
+def test_learned_variance_fit_is_the_weighted_mean_and_variance():
+    """Weighted MLE of a diagonal Gaussian: weighted least squares, then weighted variances."""
+    rng = np.random.default_rng(1)
+    model = LinearGaussianPolicy(Polynomial(order=1), learn_variance=True, d_u=2)
+    X = rng.normal(size=50)
+    U = np.column_stack([1.0 + 2.0 * X, -X]) + rng.normal(0, [0.5, 1.5], size=(50, 2))
+    w = rng.exponential(size=50)
+    p, _ = model.fit_weighted(X, U, w)
+    Phi = np.column_stack([np.ones(50), X])
+    W = np.diag(w)
+    coef = np.linalg.solve(Phi.T @ W @ Phi, Phi.T @ W @ U)
+    var = w @ (U - Phi @ coef) ** 2 / w.sum()
+    np.testing.assert_allclose(p, np.concatenate([coef.T.ravel(), var]), rtol=1e-10)
+    # and it is the maximiser of the weighted log-likelihood (brute force over log-variances)
+    f = lambda q: -w @ model.log_prob(np.concatenate([q[:4], np.exp(q[4:])]), X, U)  # noqa: E731
+    q = optimize.minimize(f, np.zeros(6), method="BFGS", options={"gtol": 1e-10}).x
+    np.testing.assert_allclose(np.concatenate([q[:4], np.exp(q[4:])]), p, rtol=1e-5, atol=1e-6)
+
+
+def test_proximal_variance_with_no_pseudo_samples_is_the_weighted_variance():
+    rng = np.random.default_rng(2)
+    A, E = rng.exponential(size=30), rng.normal(size=(30, 2))
+    v = proximal_variance(A, E, np.array([1.0, 2.0]), np.zeros((5, 2)), 0.0, 1e-6)
+    np.testing.assert_allclose(v, A @ E**2 / A.sum(), rtol=1e-12)
+
+
+@pytest.mark.parametrize("signed", [True, False])
+def test_proximal_step_maximises_the_proximal_objective(signed):
+    """Means and learned variances of the step against scipy's maximiser of L(theta')."""
+    model, params, X, U, A, Xref = _problem(seed=3, signed=signed)
+    f = model.features
+    new, _, C, _ = gaussian_proximal_step(model, params, f.transform(X), U, A, f.transform(Xref),
+                                          float(np.std(A)), 2.0)
+    w_ref = C * X.shape[0] / Xref.shape[0]
+    L = _objective(model, params, X, U, A, Xref, w_ref)
+    m = model.n_features * model.d_u
+    g = lambda q: -L(np.concatenate([q[:m], np.exp(q[m:])]))  # noqa: E731
+    q0 = np.concatenate([params[:m], np.log(params[m:])])
+    q = optimize.minimize(g, q0, method="BFGS", options={"gtol": 1e-9}).x
+    np.testing.assert_allclose(new, np.concatenate([q[:m], np.exp(q[m:])]), rtol=1e-5, atol=1e-6)
+    assert L(new) >= L(params)
+
+
+def test_fixed_variance_step_is_unchanged_by_the_variance_code():
+    """A fixed-variance model: only the means move, by the kappa rule of proximal_weight."""
+    model, params, X, U, A, Xref = _problem(seed=4)
+    fixed = LinearGaussianPolicy(Identity(d_x=2), variance=0.6, d_u=2)
+    p = params[:fixed.n_params]
+    f = fixed.features
+    new, _, C, _ = gaussian_proximal_step(fixed, p, f.transform(X), U, A, f.transform(Xref), 1.0, 2.0)
+    Phi, Pref = f.transform(X), f.transform(Xref)
+    n, nref = len(X), len(Xref)
+    GA, Gref = (Phi * A[:, None]).T @ Phi, (n / nref) * Pref.T @ Pref
+    assert C == pytest.approx(float(proximal_weight(GA, Gref, 2.0)))
+    Theta0, _ = fixed.split(p)
+    M = GA + C * Gref
+    step = np.linalg.solve(M, (Phi * A[:, None]).T @ (U - Phi @ Theta0))
+    np.testing.assert_allclose(new, (Theta0 + step).T.ravel(), rtol=1e-9)
+
+
+def test_gaussian_kl_is_the_monte_carlo_kl():
+    rng = np.random.default_rng(5)
+    mu0, mu1 = rng.normal(size=(3, 2)), rng.normal(size=(3, 2))
+    v0, v1 = np.array([0.5, 1.3]), np.array([0.8, 0.9])
+    u = mu0 + np.sqrt(v0) * rng.standard_normal((40000, 3, 2))
+    lr = (stats.norm.logpdf(u, mu0, np.sqrt(v0)) - stats.norm.logpdf(u, mu1, np.sqrt(v1))).sum(-1)
+    per_row = lr.mean(axis=0)
+    se = lr.std(axis=0).mean() / math.sqrt(lr.shape[0])
+    assert abs(gaussian_kl(mu0, v0, mu1, v1) - per_row.mean()) < 4 * se
+
+
+def test_kl_target_sets_the_step_kl():
+    model, params, X, U, A, Xref = _problem(seed=6)
+    f = model.features
+    for target in (0.003, 0.03):
+        new, _, _, kl = gaussian_proximal_step(model, params, f.transform(X), U, A, f.transform(Xref),
+                                               1.0, 1.0, kl=target)
+        Theta, var = model.split(new)
+        assert kl == pytest.approx(target, rel=1e-2)
+        assert gaussian_kl(model.mean(params, Xref), model.split(params)[1],
+                           model.mean(new, Xref), var) == pytest.approx(kl, rel=1e-12)
+
+
+def test_proximal_wlps_learns_the_variance_and_keeps_the_floor():
+    model, params, X, U, A, Xref = _problem(seed=7)
+    from wlps.rollout import Batch
+
+    b = Batch(X, U, A, np.zeros(len(X), bool), np.zeros(len(X), bool), X[-1])
+    s = ProximalWLPS(model, params, weighting=lambda batch: A, kl=0.5, reference="current")
+    rec = s.tell(b)
+    _, var = model.split(rec.new_params)
+    assert np.all(var >= model.variance_floor) and not np.allclose(var, model.split(params)[1])
+    assert rec.info["step_kl"] == pytest.approx(0.5, rel=1e-2)
+
+
+def test_inverted_pendulum_short_run_improves_by_more_than_its_evaluation_se():
+    pytest.importorskip("mujoco", reason="InvertedPendulum-v5 needs the mujoco extra: pip install 'wlps[mujoco]'")
+    from wlps.experiments.gym_run import evaluate
+    from wlps.rollout import VectorEnvSampler, make_vector_env
+
+    model = LinearGaussianPolicy(Identity(d_x=4), variance=0.5, learn_variance=True, variance_floor=1e-3)
+    start = model.initial_params()
+    envs = make_vector_env("InvertedPendulum-v5", 2)
+    try:
+        sampler = VectorEnvSampler(envs, model, 1000, np.random.default_rng(7))
+        search = ProximalWLPS(model, start, weighting=Advantages(0.995, 0.95), kl=0.01,
+                              average_from=1.0, max_iter=12)
+        res = search.run(sampler)
+    finally:
+        envs.close()
+    assert res.stop_reason == "max_iter"
+    before = evaluate(model.bind(start), "InvertedPendulum-v5", 20, seed=3)
+    after = evaluate(model.bind(res.params), "InvertedPendulum-v5", 20, seed=3)
+    se = math.hypot(before.std, after.std) / math.sqrt(20)
+    assert after.mean - before.mean > 4 * se, (before.mean, after.mean, se)
