@@ -184,3 +184,6 @@ def test_the_closed_form_critic_refuses_a_non_affine_policy_at_construction():
     with pytest.raises(ParameterTypeError, match="affine in x"):
         ModelBasedWLPS(quadratic, [0, -0.5, 0], critic=critic, estimator="hybrid")
     ModelBasedWLPS(quadratic, [0, -0.5, 0], critic=critic, estimator="model_free")  # needs no model
+    learned = LinearGaussianPolicy(Polynomial(1), variance=0.5, learn_variance=True)
+    with pytest.raises(ValueError, match="fixed variance"):
+        ModelBasedWLPS(learned, [0, -0.5, 0.5], critic=critic, estimator="model_based")

@@ -35,8 +35,8 @@ exact). So the model term is a
 weighted likelihood on pseudo-samples ``(x_i, node)`` with weights
 :math:`\hat A(x_i, \mathrm{node}) / (2 d_u)`, and every estimator here is a weighted MLE on an
 augmented sample: the step of :class:`~wlps.search.proximal.ProximalWLPS`
-(:func:`~wlps.search.proximal.proximal_update`), with the same proximal metric and step-size
-rule ``C = kappa sd(A)``. The three learners differ only in their estimating function.
+(:func:`~wlps.search.proximal.gaussian_proximal_step`), with the same proximal metric and
+step-size rule ``C = kappa sd(A)`` (or its KL target ``kl``). The three learners differ only in their estimating function.
 
 The literal eq. (14), with the states also drawn from the model, is :func:`eq14_root`
 (vectorised simulated sequences).
@@ -55,7 +55,6 @@ from .._validation import (
     OneOf,
     ParameterError,
     ParameterTypeError,
-    RankDeficientError,
     ShapeError,
     check,
     check_finite,
@@ -64,7 +63,7 @@ from .._validation import (
 from ..features.maps import Identity, Polynomial, as_states
 from ..models.dynamics import DynamicsFitResult, GaussianDynamics, LinearDynamics, transitions
 from ..returns import discounted_returns
-from .proximal import RECOMMENDED, ProximalWLPS, proximal_update, weight_scale
+from .proximal import RECOMMENDED, ProximalWLPS, gaussian_proximal_step, weight_scale
 
 __all__ = ["QuadraticReward", "LQActionValue", "model_q", "simulated_q", "action_nodes",
            "ModelCritic", "ModelBasedWLPS", "ESTIMATORS", "eq14_root", "linear_policy", "augmented_sample"]
@@ -384,7 +383,7 @@ def augmented_sample(policy, params, X, U, weights, q, estimator: str = "hybrid"
 class ModelBasedWLPS(ProximalWLPS):
     """ProximalWLPS with a model-free, model-based or hybrid (doubly robust) estimating function.
 
-    The update is :func:`~wlps.search.proximal.proximal_update` (the recommended learner's
+    The update is :func:`~wlps.search.proximal.gaussian_proximal_step` (the recommended learner's
     step) on an augmented sample (module docstring):
 
     - ``"model_free"``: rows ``(x_i, u_i)`` with weights ``A_i``: :class:`ProximalWLPS`'s own
@@ -415,19 +414,24 @@ class ModelBasedWLPS(ProximalWLPS):
     estimator : {"model_free", "model_based", "hybrid"}
     rng : numpy.random.Generator, optional
         For a critic with ``method="simulated"``.
-    weighting, beta, lam, kappa, reference, average_from, max_iter, tol
+    weighting, beta, lam, kappa, reference, average_from, kl, max_iter, tol
         As in :class:`~wlps.search.proximal.ProximalWLPS`.
     """
 
     def __init__(self, model, start, *, critic: ModelCritic | None = None, estimator: str = "hybrid",
                  rng=None, weighting=None, beta: float = 0.99, lam: float = RECOMMENDED["lam"],
                  kappa: float = RECOMMENDED["kappa"], reference: str = RECOMMENDED["reference"],
-                 average_from: float = RECOMMENDED["average_from"], max_iter: int = 200,
-                 tol: float = 0.0, **kwargs):
+                 average_from: float = RECOMMENDED["average_from"], kl: float | None = None,
+                 max_iter: int = 200, tol: float = 0.0, **kwargs):
         check_kwargs("ModelBasedWLPS", kwargs, [])
         super().__init__(model, start, weighting=weighting, beta=beta, lam=lam, kappa=kappa,
-                         reference=reference, average_from=average_from, max_iter=max_iter, tol=tol)
+                         reference=reference, average_from=average_from, kl=kl, max_iter=max_iter,
+                         tol=tol)
         check("estimator", estimator, OneOf(ESTIMATORS))
+        if estimator != "model_free" and getattr(model, "learn_variance", False):
+            raise ParameterError(
+                f"estimator {estimator!r} needs a policy with a fixed variance (its variance update on "
+                "the pseudo-actions is not derived); use learn_variance=False or estimator='model_free'.")
         if estimator != "model_free" and hasattr(model, "n_actions"):
             raise ParameterTypeError(
                 f"estimator {estimator!r} integrates a Gaussian policy's actions; got "
@@ -485,15 +489,13 @@ class ModelBasedWLPS(ProximalWLPS):
         use_prev = self.reference == "previous" and self._ref_X is not None
         Xref = self._ref_X if use_prev else X
         scale = self._ref_scale if use_prev else weight_scale(A)
-        # the proximal strength C n of the plain sample, spread over the N augmented rows
-        Theta, ok, cond, C = proximal_update(
-            self.model.features.transform(Xa), Ua, w, self.model.features.transform(Xref),
-            self.model.mean(params, Xref), scale * (batch.n / w.size), self.kappa)
-        if not ok:
-            raise RankDeficientError(
-                f"the proximal fit has no solution (condition number {float(cond):.3g}); use fewer "
-                "features or more samples.")
-        return self._accepted(X, A, Theta.T.ravel(), cond, C * (batch.n / w.size))
+        # ProximalWLPS's step on the augmented sample; the proximal strength C n of the plain
+        # sample is spread over its N rows
+        new, cond, C, step_kl = gaussian_proximal_step(
+            self.model, params, self.model.features.transform(Xa), Ua, w,
+            self.model.features.transform(Xref), scale * (batch.n / w.size), self.kappa, self.kl)
+        new, stats = self._accepted(X, A, new, cond, C * (batch.n / w.size))
+        return new, {**stats, "step_kl": step_kl}
 
 
 def eq14_root(fit: DynamicsFitResult, reward, policy, params, beta: float, x1, *, n: int, n_sequences: int,
