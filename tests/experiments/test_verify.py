@@ -155,6 +155,19 @@ def test_verdicts_follow_the_figures(tiny):
     assert MI._claims(setting, pop_up, none, band)[0].verdict == "holds"
     with pytest.raises(ParameterError, match="verdict must be one of"):
         replace(mono.claims[0], verdict="passes")
+    # lemma3_lag_terms: holds only if the sandwich covers in the lag task and HC0 does not
+    l3, cfg3 = result.checks["lemma3_coverage"], result.config.lemma3_coverage
+    good = replace(l3.lag.by_cov_type["sandwich"], coverage=(0.95,), coverage_ok=True, sd_ratio=(1.0,),
+                   sd_ratio_se=(0.01,))
+    bad = replace(good, coverage=(0.90,), coverage_ok=False, sd_ratio=(0.90,))
+
+    def lag_with(sw, hc0):
+        return replace(l3.lag, by_cov_type={"sandwich": sw, "hc0": hc0, "fisher": good})
+
+    assert L3._lag_claim(setting, cfg3, lag_with(good, bad)).verdict == "holds"
+    assert L3._lag_claim(setting, cfg3, lag_with(good, good)).verdict == "holds in part"
+    assert L3._lag_claim(setting, cfg3, lag_with(bad, bad)).verdict == "refuted"
+    assert L3._lag_claim(setting, cfg3, lag_with(replace(good, sd_ratio=(0.95,)), bad)).verdict == "refuted"
 
 
 # ----------------------------------------------------------------------- lemma2_rate

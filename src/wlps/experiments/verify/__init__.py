@@ -2,7 +2,8 @@ r"""The paper's theory as executable checks on its LQG (``wlps verify``).
 
 One module per check, each with a frozen config (``...Config``), a frozen result
 (``...Result``, ``to_dict()`` as written to ``verify.json``) and ``run(setting, config)``. Every
-target is closed-form truth from :mod:`wlps.envs.lqg_truth`, never a stored number.
+target is closed-form truth from :mod:`wlps.envs.lqg_truth` (and, for the lag task of
+``lemma3_coverage``, 0 by symmetry), never a stored number.
 
 Each result carries two kinds of outcome, kept apart:
 
