@@ -54,3 +54,15 @@ def test_a_tiny_bench_writes_its_three_files(tmp_path):
     assert paths["png"].stat().st_size > 0 and "## Verdicts" in paths["md"].read_text()
     with pytest.raises(ValueError, match="seeds"):
         run_model_based_bench(seeds=0)
+
+
+@pytest.mark.parametrize("argv,needle", [(["--seeds", "0"], "seeds must be an integer >= 1"),
+                                         (["--trials", "3"], "does not take --trials")])
+def test_cli_refuses_bad_input_in_one_line_before_any_work(argv, needle, tmp_path, capsys):
+    from wlps.cli import main
+
+    out = tmp_path / "out"
+    assert main(["bench", "model-based", "--out", str(out), *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0] and err[0].startswith("wlps bench: error:")
+    assert not out.exists()
