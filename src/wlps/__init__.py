@@ -40,7 +40,7 @@ _EXPORTS = {
     ".envs.spaces": ("UnsupportedSpaceError",),
     # (the function wlps.rollout.rollout is not re-exported: its name is that of the submodule,
     # which the import system binds on the package and would shadow it)
-    ".rollout": ("Batch", "EnvSampler", "LQGSampler"),
+    ".rollout": ("Batch", "EnvSampler", "LQGSampler", "VectorEnvSampler", "make_vector_env"),
     # errors
     "._validation": ("WlpsError", "ParameterError", "ParameterTypeError", "ShapeError",
                      "NonFiniteError", "InvalidWeightsError", "RankDeficientError"),
@@ -89,7 +89,7 @@ if TYPE_CHECKING:  # what static tools and IDEs see; at run time __getattr__ imp
     from .linalg import weighted_solve
     from .policies.linear_gaussian import BoundPolicy, LinearGaussianPolicy
     from .returns import discounted_returns
-    from .rollout import Batch, EnvSampler, LQGSampler
+    from .rollout import Batch, EnvSampler, LQGSampler, VectorEnvSampler, make_vector_env
     from .search.base import IterationRecord, PolicySearch, SearchResult
     from .search.emps import EMPS
     from .search.proximal import ProximalWLPS
