@@ -125,8 +125,9 @@ def test_episode_sampler_without_action_noise_acts_greedily_for_softmax():
 
 
 # ------------------------------------------------------------------ the driver
-def test_two_seeded_runs_are_identical_and_another_seed_differs():
-    cfg = gr.GymRunConfig.for_task("CartPole-v1", seed=3, **SMALL)
+@pytest.mark.parametrize("learner", ["paper", "recommended"])
+def test_two_seeded_runs_are_identical_and_another_seed_differs(learner):
+    cfg = gr.GymRunConfig.for_task("CartPole-v1", seed=3, learner=learner, **SMALL)
     a, b = gr.train(cfg), gr.train(cfg)
     np.testing.assert_array_equal(a.params, b.params)
     assert _strip(gr.run_record(a)) == _strip(gr.run_record(b))
@@ -136,6 +137,7 @@ def test_two_seeded_runs_are_identical_and_another_seed_differs():
     assert a.samples == a.env_steps[-1] >= cfg.iterations * cfg.samples
     assert a.winners.shape == (cfg.iterations,) and set(a.winners) <= {0, 1}
     assert a.evaluation.steps == a.evaluation.returns.sum()  # CartPole: reward 1 per step
+    assert a.stop_reason == "max_iter"
 
 
 @pytest.mark.parametrize("make", [

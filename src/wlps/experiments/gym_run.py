@@ -56,9 +56,11 @@ OPTIONS = {
     "weighting": (OneOf(("rank", "exp", "shift", "discounted")), "rank",
                   "weights that fit and score the candidates: RankReturns, ExponentialReturns, "
                   "ShiftedReturns or the paper's DiscountedReturns (c = 0, positive rewards only)"),
+    "ess_target": (Interval(0.0, 1.0, closed="right"), 0.5,
+                   "with weighting 'exp': the ESS fraction the temperature is set to"),
     "select_every": (Interval(1, None, integer=True), 1, "choose the model every K iterations"),
     "variance": (Interval(0.0, None, closed="neither"), 1.0, "Gaussian action variance (its start if learned)"),
-    "learn_variance": (OneOf((False, True)), False, "learn the Gaussian variance (paper learner only)"),
+    "learn_variance": (OneOf((False, True)), False, "learn the Gaussian variance"),
     "kappa": (Interval(0.0, None, closed="neither"), 3.5, "recommended: proximal strength"),
     "lam": (Interval(0.0, 1.0), 0.9, "recommended: GAE parameter of the advantages"),
     "average_from": (Interval(0.0, 1.0), 0.1, "recommended: average the iterates from this fraction on"),
@@ -120,9 +122,6 @@ class GymRunConfig:
         check_kwargs("options", dict(self.options), list(OPTIONS))
         for k, v in self.options.items():
             check(k, v, OPTIONS[k][0])
-        if self.learner == "recommended" and self.options.get("learn_variance"):
-            raise ParameterError("learn_variance must be False with learner 'recommended' (ProximalWLPS "
-                                 "keeps the variance fixed); use learner 'paper' to learn it.")
         _check_features(self.features)
         if self.baseline is not None:
             from ..search.baselines.registry import METHODS
@@ -231,8 +230,10 @@ def candidate_models(cfg: GymRunConfig, X, kind: str, act) -> tuple:
 def _weighting(cfg):
     from ..search.weightings import DiscountedReturns, ExponentialReturns, RankReturns, ShiftedReturns
 
-    return {"rank": RankReturns, "exp": ExponentialReturns, "shift": ShiftedReturns,
-            "discounted": DiscountedReturns}[_option(cfg, "weighting")](cfg.beta)
+    kind = _option(cfg, "weighting")
+    if kind == "exp":
+        return ExponentialReturns(cfg.beta, rule="ess", target=_option(cfg, "ess_target"))
+    return {"rank": RankReturns, "shift": ShiftedReturns, "discounted": DiscountedReturns}[kind](cfg.beta)
 
 
 def _learner(cfg):
