@@ -642,7 +642,7 @@ class VectorEnvSampler:
             Z = actor.noise(rng, need, N)
             for j in range(need):
                 x = rec.X[t]
-                x[...] = np.reshape(obs, (N, -1))
+                x[...] = obs.reshape(N, -1) if type(obs) is np.ndarray else np.reshape(obs, (N, -1))
                 u = actor(x, None if Z is None else Z[j], rng)
                 obs, r, te, tr, info = envs.step(to_env(u))
                 rec.U[t], rec.R[t], rec.TE[t], rec.TR[t] = u.reshape(N, -1), r, te, tr
@@ -764,7 +764,7 @@ class _BatchActor:
             self.sd = np.sqrt(np.stack([v for _, v in parts]) if table else parts[0][1])
         elif self.kind == "softmax":
             self.Theta = np.stack([model.split(p) for p in params]) if table else model.split(params)
-        self._lin = (lambda Phi: np.einsum("nf,nfk->nk", Phi, self.Theta)) if table else (lambda Phi: Phi @ self.Theta)
+        self._table = table
         if not action_noise:
             if self.kind == "other":
                 rows = bound if table else None
@@ -784,16 +784,21 @@ class _BatchActor:
             return -np.log(g, out=g)  # standard Gumbel: -log Exp(1)
         return None
 
+    def _lin(self, Phi):
+        """``phi(x)' Theta`` per row: one matmul, or with a table one einsum (row i's Theta)."""
+        return np.einsum("nf,nfk->nk", Phi, self.Theta) if self._table else Phi @ self.Theta
+
     def __call__(self, X, z, rng) -> np.ndarray:
         kind = self.kind
         if kind == "gaussian":  # LinearGaussianPolicy.sample: mean + sd * N(0, 1)
-            return self._lin(self.transform(X)) + self.sd * z
+            return (self.transform(X) @ self.Theta if not self._table else self._lin(self.transform(X))) + self.sd * z
         if kind == "softmax":  # Gumbel-max: the softmax law
-            return np.argmax(self._lin(self.transform(X)) + z, axis=1)
+            eta = self.transform(X) @ self.Theta if not self._table else self._lin(self.transform(X))
+            return (eta + z).argmax(axis=1)
         if kind == "gaussian-mean":
             return self._lin(self.transform(X))
         if kind == "softmax-mean":  # the most probable action
-            return np.argmax(self._lin(self.transform(X)), axis=1)
+            return self._lin(self.transform(X)).argmax(axis=1)
         if kind == "other-mean":
             return np.asarray(self._act(X), dtype=float)
         return np.asarray(self._act(X, rng), dtype=float)
