@@ -64,6 +64,10 @@ class TaskDefaults:
 #: A task without an entry: a linear policy first, the paper's learner on rank weights.
 GENERIC = TaskDefaults(note="no per-task entry: the generic defaults, tuned on nothing")
 
+#: What the Gaussian tasks' recommended learner shares: a learned diagonal variance (floored),
+#: GAE 0.95, the last iterate (no averaging); each entry adds its variance, floor and KL target.
+_KL_GAUSSIAN = {"learn_variance": True, "variance_floor": 1e-3, "lam": 0.95, "average_from": 1.0}
+
 #: Gymnasium id -> :class:`TaskDefaults`.
 TASK_DEFAULTS: dict = {
     # ---------------------------------------------------------------- discrete actions
@@ -86,8 +90,37 @@ TASK_DEFAULTS: dict = {
              "100-102 (20 evaluation episodes) recommended (var 1) 61.8/56.1/-260.9, paper+rank "
              "93.0/-0.0/98.0, paper+exp 95.1/92.9/-0.9; on 100-104 paper+exp with variance 2 "
              "reached the goal in all 5 (min 87.2) against 4 of 5 with variance 1: the largest minimum"),
-    # continuous-action tasks of the "continuous" developer go here (Pendulum-v1,
-    # InvertedPendulum-v5, Swimmer-v5), one entry each, in the pattern of the module docstring
+    # Gaussian policies with a learned diagonal variance, stepped by ProximalWLPS with a KL
+    # target (docs/gymnasium.md, "Continuous actions"); measured with --n-envs 4 (Swimmer 8)
+    "InvertedPendulum-v5": TaskDefaults(
+        policy="gaussian", features="poly:1", learner="recommended",
+        iterations=50, samples=2000, beta=0.995,
+        options={**_KL_GAUSSIAN, "variance": 0.5, "variance_floor": 0.05, "kl": 0.01},
+        tuning_seeds=(100, 101, 102, 103, 104),
+        note="kl 0.01 | 0.05 at beta 0.99 on seed 100 (1000 | 227, 20 evaluation episodes); beta "
+             "0.99 | 0.995 | 0.999 on 103-104 (0.99 drifted off at 430, the others 1000); then "
+             "variance floor 1e-3 | 0.05 x kl 0.01 | 0.02 on 100-104, 30 episodes: 4 of 5 at 1000 "
+             "in each cell, the other 143 | 303 (kl .01) and 86 (kl .02, floor .05): the highest "
+             "lowest, floor 0.05 with kl 0.01"),
+    "Pendulum-v1": TaskDefaults(
+        policy="gaussian", features="poly:3", learner="recommended",
+        iterations=50, samples=4000, beta=0.99,
+        options={**_KL_GAUSSIAN, "variance": 1.0, "kl": 0.02, "value_features": "poly:3"},
+        tuning_seeds=(100, 101, 102, 103, 104),
+        note="on seed 100 (20 episodes) rbf:16-64 / fourier:32-64 with kl .02-.05, beta .9-.99, "
+             "variance fixed or learned: -400 to -880; poly:3 -657 at 100 x 2000 (unstable after "
+             "-150); 50 x 4000 on 101-104 (30 episodes): -146/-135/-192/-279; the IC over "
+             "poly:1-3,rbf:32 kept poly:1 (poly:2-3 are rank deficient on cos^2 + sin^2 = 1 and "
+             "drop out of the selection): -940/-844 on 102-103"),
+    "Swimmer-v5": TaskDefaults(
+        policy="gaussian", features="poly:1", learner="recommended",
+        iterations=125, samples=8000, beta=0.9999,
+        options={**_KL_GAUSSIAN, "variance": 0.3, "kl": 0.03},
+        tuning_seeds=(100,),
+        note="one tuning seed only (a 1M-step run took 10-15 min on the shared machine): beta "
+             "0.999 with variance 0.1 stalled at ~33 by 680k steps; beta 0.9999 variance 0.1 lam "
+             ".98 was 27 at 104k, variance 0.3 kl .03 136 at 104k, chosen there; it ended at 39 "
+             "(peak 198 at 200k): below the 325 target, see docs/gymnasium.md"),
 }
 
 

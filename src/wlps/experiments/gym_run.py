@@ -51,6 +51,24 @@ __all__ = ["GymRunConfig", "GymRunResult", "Evaluation", "SweepConfig", "OPTIONS
            "save_policy", "load_policy", "run_record", "gym_trials", "result_from_arrays",
            "summary_table", "parse_seeds", "train_baseline", "random_evaluation", "episode_length"]
 
+class _FeatureSpec:
+    """The constraint of an option naming one feature family and size, e.g. ``poly:3`` ("": none)."""
+
+    def accepts(self, value) -> bool:
+        if value == "":
+            return True
+        if not isinstance(value, str) or "," in value:
+            return False
+        try:
+            _check_features(value)
+        except ParameterError:
+            return False
+        return True
+
+    def describe(self) -> str:
+        return "one family:size such as 'poly:3' (or '' for the polynomial of value_order)"
+
+
 #: Learner options: name -> (constraint, default, what it sets).
 OPTIONS = {
     "weighting": (OneOf(("rank", "exp", "shift", "discounted")), "rank",
@@ -66,6 +84,11 @@ OPTIONS = {
     "average_from": (Interval(0.0, 1.0), 0.1, "recommended: average the iterates from this fraction on"),
     "value_order": (Interval(0, 4, integer=True), 2, "recommended: degree of the value fit"),
     "horizon_terms": (OneOf((False, True)), True, "recommended: value features of the time to a truncation"),
+    "kl": (Interval(0.0, None), 0.0,
+           "recommended, Gaussian: the mean KL of each step, a trust-region strength (0: the kappa rule)"),
+    "value_features": (_FeatureSpec(), "",
+                       "recommended: fit the value on this feature family (e.g. poly:3), not value_order"),
+    "variance_floor": (Interval(0.0, None, closed="neither"), 1e-6, "lower bound of a learned Gaussian variance"),
 }
 
 #: The stream of the evaluation episodes (apart from any training stream).
@@ -223,6 +246,7 @@ def candidate_models(cfg: GymRunConfig, X, kind: str, act) -> tuple:
     else:
         models = [LinearGaussianPolicy(f, variance=_option(cfg, "variance"),
                                        learn_variance=_option(cfg, "learn_variance"),
+                                       variance_floor=_option(cfg, "variance_floor"),
                                        d_u=int(np.prod(act.shape))) for _, f in fams]
     return tuple(nm for nm, _ in fams), tuple(models)
 
@@ -236,16 +260,19 @@ def _weighting(cfg):
     return {"rank": RankReturns, "shift": ShiftedReturns, "discounted": DiscountedReturns}[kind](cfg.beta)
 
 
-def _learner(cfg):
+def _learner(cfg, X=None):
     if cfg.learner == "paper":
         return None
+    from ..features.maps import feature_families
     from ..search.proximal import ProximalWLPS
     from ..search.weightings import Advantages
 
+    spec = _option(cfg, "value_features")
+    vmap = feature_families(spec, X, cfg.seed)[0][1] if spec else None
     adv = Advantages(cfg.beta, _option(cfg, "lam"), value_order=_option(cfg, "value_order"),
-                     horizon_terms=_option(cfg, "horizon_terms"))
+                     horizon_terms=_option(cfg, "horizon_terms"), value_map=vmap)
     return functools.partial(ProximalWLPS, weighting=adv, kappa=_option(cfg, "kappa"),
-                             average_from=_option(cfg, "average_from"))
+                             average_from=_option(cfg, "average_from"), kl=_option(cfg, "kl") or None)
 
 
 # ------------------------------------------------------------------------ evaluation
@@ -391,7 +418,7 @@ def train(cfg: GymRunConfig, progress=None) -> GymRunResult:
         first = batch.X.copy()
         names, models = candidate_models(cfg, first, kind, act)
         search = SelectingWLPS(models, models[0].initial_params(), weighting=_weighting(cfg),
-                               beta=cfg.beta, criterion=cfg.criterion, learner=_learner(cfg),
+                               beta=cfg.beta, criterion=cfg.criterion, learner=_learner(cfg, first),
                                select_every=_option(cfg, "select_every"), names=names,
                                max_iter=cfg.iterations)
         returns, steps = [], []

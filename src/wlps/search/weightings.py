@@ -375,11 +375,17 @@ class Advantages:
             )
         V = np.einsum("...ni,...i->...n", F, _lstsq_rows(F, q))
         if self.lam == 1.0:
-            return q - V
-        V_next = np.where(last, 0.0, np.roll(V, -1, axis=-1))
-        delta = r + self.beta * V_next - V
-        return discounted_returns(delta, self.beta * self.lam,
-                                  truncated=np.broadcast_to(last, r.shape))
+            A = q - V
+        else:
+            V_next = np.where(last, 0.0, np.roll(V, -1, axis=-1))
+            delta = r + self.beta * V_next - V
+            A = discounted_returns(delta, self.beta * self.lam, truncated=np.broadcast_to(last, r.shape))
+        # where the value fits Q exactly (InvertedPendulum once no episode fails: every reward is
+        # 1 and Q a function of the time to the truncation) the advantages are round-off; a
+        # scale-free step (kappa * sd(A), or a KL target) would blow that noise up into a full
+        # step in a random direction, so advantages within 1e-9 of the returns' scale are 0
+        tiny = 1e-9 * np.max(np.abs(q), axis=-1, keepdims=True)
+        return np.where(np.abs(A) <= tiny, 0.0, A)
 
     def __call__(self, batch: Batch) -> np.ndarray:
         te, tr = _boundaries(batch)
