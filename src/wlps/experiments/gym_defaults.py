@@ -73,14 +73,13 @@ TASK_DEFAULTS: dict = {
     # ---------------------------------------------------------------- discrete actions
     "CartPole-v1": TaskDefaults(
         policy="softmax", features="poly:1-2,rbf:16-32,fourier:16-32", learner="paper",
-        iterations=24, samples=2000, beta=0.99, options={"weighting": "exp", "ess_target": 0.25},
+        iterations=24, samples=2000, beta=0.99, options={"weighting": "exp", "ess_target": 0.5},
         tuning_seeds=tuple(range(100, 133)),
         note="grid weighting rank|exp x (24x2000, 48x1000, 16x3000) x beta .99|.95 on poly:1 alone, "
              "30 evaluation episodes, seeds 100-112: exp at 24 x 2000 the only cell >= 475 on all 13 "
-             "(rank: 4 of 13 below 320); then ESS target 0.5 | 0.25 on seeds 113-132: 1 of 20 below "
-             "475 each, lowest 288.1 | 426.1, so 0.25 (rule: fewest below 475, then the highest "
-             "lowest); 24 x 2000 keeps every counted step under 50 000; the IC picked poly:1 on "
-             "every iteration it was run"),
+             "(rank: 4 of 13 below 320); then ESS target 0.5 | 0.25 with these candidates on seeds "
+             "113-132: 1 | 6 of 20 below 475 (lowest 288.1 | 176.3; at 0.25 the IC picks richer "
+             "models, at 0.5 poly:1 on every iteration); 24 x 2000 keeps every counted step under 50 000"),
     # ---------------------------------------------------------------- continuous actions
     "MountainCarContinuous-v0": TaskDefaults(
         policy="gaussian", features="poly:1-2,rbf:16-32", learner="paper",
@@ -89,7 +88,8 @@ TASK_DEFAULTS: dict = {
         note="25 x 3996 = 99 900 env steps (4 episodes of 999 per iteration); on tuning seeds "
              "100-102 (20 evaluation episodes) recommended (var 1) 61.8/56.1/-260.9, paper+rank "
              "93.0/-0.0/98.0, paper+exp 95.1/92.9/-0.9; on 100-104 paper+exp with variance 2 "
-             "reached the goal in all 5 (min 87.2) against 4 of 5 with variance 1: the largest minimum"),
+             "reached the goal in all 5 (min 87.2) against 4 of 5 with variance 1: the largest minimum "
+             "(tuned with the zero-policy first batch at variance 0.5, before it took the candidates')"),
     # Gaussian policies with a learned diagonal variance, stepped by ProximalWLPS with a KL
     # target (docs/gymnasium.md, "Continuous actions"); measured with --n-envs 4 (Swimmer 8)
     "InvertedPendulum-v5": TaskDefaults(

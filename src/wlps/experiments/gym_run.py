@@ -221,8 +221,9 @@ def check_task(cfg: GymRunConfig):
     return kind, obs, act
 
 
-def _zero_model(kind, obs, act):
-    """The zero policy of the first batch, on raw features (uniform or mean-0 actions)."""
+def _zero_model(kind, obs, act, variance=None):
+    """The zero policy of the first batch, on raw features: uniform actions, or mean-0 actions
+    with the candidates' ``variance`` (the same draws as their ``ask()`` at zero parameters)."""
     from ..features.maps import Identity
     from ..policies.linear_gaussian import LinearGaussianPolicy
     from ..policies.softmax import SoftmaxPolicy
@@ -230,7 +231,7 @@ def _zero_model(kind, obs, act):
     d_x = int(np.prod(obs.shape))
     if kind == "softmax":
         return SoftmaxPolicy(Identity(d_x=d_x), int(act.n))
-    return LinearGaussianPolicy(Identity(d_x=d_x), d_u=int(np.prod(act.shape)))
+    return LinearGaussianPolicy(Identity(d_x=d_x), variance=variance, d_u=int(np.prod(act.shape)))
 
 
 def candidate_models(cfg: GymRunConfig, X, kind: str, act) -> tuple:
@@ -410,7 +411,7 @@ def train(cfg: GymRunConfig, progress=None) -> GymRunResult:
     t0 = time.perf_counter()
     envs = make_vector_env(cfg.env, cfg.n_envs)
     try:
-        zero = _zero_model(kind, obs, act)
+        zero = _zero_model(kind, obs, act, _option(cfg, "variance"))
         sampler = VectorEnvSampler(envs, zero, cfg.samples, np.random.default_rng(cfg.seed))
         batch = sampler(zero.bind(zero.initial_params()))    # = ask() of every candidate at 0
         if batch is None:
@@ -489,7 +490,7 @@ def train_baseline(cfg: GymRunConfig, progress=None) -> GymRunResult:
     envs = make_vector_env(cfg.env, M)
     rng = np.random.default_rng(cfg.seed)
     try:
-        zero = _zero_model(kind, obs, act)
+        zero = _zero_model(kind, obs, act, _option(cfg, "variance"))
         sampler = VectorEnvSampler(envs, zero, M * H, rng, action_noise=method.action_noise)
         batch = sampler(zero.bind(zero.initial_params()))
         first = batch.X.copy()
