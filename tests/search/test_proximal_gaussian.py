@@ -167,3 +167,46 @@ def test_inverted_pendulum_short_run_improves_by_more_than_its_evaluation_se():
     after = evaluate(model.bind(res.params), "InvertedPendulum-v5", 20, seed=3)
     se = math.hypot(before.std, after.std) / math.sqrt(20)
     assert after.mean - before.mean > 4 * se, (before.mean, after.mean, se)
+
+
+def test_value_horizon_is_the_time_to_a_truncation_not_to_a_termination():
+    """Constant states, reward 1, episodes that terminate after 3, 7, 12, ... steps: Q is the
+    time to failure, so a value of the time to the *termination* would fit it exactly (A = 0).
+    The value must be the least-squares fit of Q on (1, beta^h) with h the rows to the next
+    truncation (here the end of the batch), computed independently below."""
+    from wlps.returns import discounted_returns
+    from wlps.search.weightings import segment_time_to_go
+
+    beta, lens = 0.9, [3, 7, 12, 5, 9, 4]
+    n = sum(lens)
+    term = np.zeros(n, bool)
+    term[np.cumsum(lens) - 1] = True
+    term[-1] = False  # the last episode is cut by the end of the batch
+    trunc = np.zeros(n, bool)
+    trunc[-1] = True
+    X, r = np.zeros((n, 1)), np.ones(n)
+    A = Advantages(beta, 1.0, value_order=0).from_arrays(X, r, term, trunc)
+    q = discounted_returns(r, beta, terminated=term, truncated=trunc)
+    F = np.column_stack([np.ones(n), beta ** segment_time_to_go(n, None, trunc).astype(float)])
+    expected = q - F @ np.linalg.lstsq(F, q, rcond=None)[0]
+    np.testing.assert_allclose(A, expected, atol=1e-12)
+    assert np.std(A) > 0.3 * np.std(q)
+
+
+def test_advantages_at_round_off_are_zero_and_the_kl_step_does_not_move():
+    """Reward 1 and no termination (InvertedPendulum once it balances): the value fits Q exactly,
+    so the advantages are 0, not round-off that a KL-normalised step would blow up."""
+    from wlps.rollout import Batch
+
+    rng = np.random.default_rng(8)
+    n = 400
+    trunc = np.zeros(n, bool)
+    trunc[99::100] = True
+    model = LinearGaussianPolicy(Identity(d_x=2), variance=0.3, learn_variance=True)
+    params = model.initial_params([0.1, -0.2, 0.3])
+    X = rng.normal(size=(n, 2))
+    b = Batch(X, model.sample(params, X, rng), np.ones(n), np.zeros(n, bool), trunc, X[-1])
+    adv = Advantages(0.99, 0.95)
+    assert np.all(adv(b) == 0.0)
+    rec = ProximalWLPS(model, params, weighting=adv, kl=0.01, reference="current").tell(b)
+    np.testing.assert_allclose(rec.new_params, params, atol=1e-12)
