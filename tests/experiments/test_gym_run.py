@@ -254,3 +254,25 @@ def test_a_baseline_runs_through_the_driver_at_the_same_budget():
     assert b.names == ("poly:1",) and b.params.shape == (3,) and not np.allclose(b.params, 0)
     with pytest.raises(ParameterError, match="baseline"):
         gr.GymRunConfig.for_task("MountainCarContinuous-v0", baseline="nope")
+
+
+@pytest.mark.parametrize("env_id, options", [("CartPole-v1", {}), ("MountainCarContinuous-v0", {"variance": 2.0})])
+def test_the_zero_policy_batch_is_the_first_ask_of_every_candidate(env_id, options):
+    """The first batch (sampled before the candidates exist) is what each candidate at zero
+    parameters would have sampled from the same stream: the same states and actions."""
+    from wlps.rollout import VectorEnvSampler, make_vector_env
+
+    cfg = gr.GymRunConfig.for_task(env_id, samples=200, options=options)
+    kind, obs, act = gr.check_task(cfg)
+
+    def first(model):
+        envs = make_vector_env(env_id, 1)
+        b = VectorEnvSampler(envs, model, 200, np.random.default_rng(cfg.seed))(model.bind(model.initial_params()))
+        envs.close()
+        return b
+
+    b0 = first(gr._zero_model(kind, obs, act, gr._option(cfg, "variance")))
+    for model in gr.candidate_models(cfg, b0.X, kind, act)[1]:
+        b = first(model)
+        np.testing.assert_array_equal(b.X, b0.X)
+        np.testing.assert_array_equal(b.U, b0.U)
