@@ -210,3 +210,18 @@ def test_advantages_at_round_off_are_zero_and_the_kl_step_does_not_move():
     assert np.all(adv(b) == 0.0)
     rec = ProximalWLPS(model, params, weighting=adv, kl=0.01, reference="current").tell(b)
     np.testing.assert_allclose(rec.new_params, params, atol=1e-12)
+
+
+def test_a_model_switch_carries_the_learned_variance():
+    from wlps.search.selecting import transfer_params
+
+    lin = LinearGaussianPolicy(Polynomial(order=1), variance=1.0, learn_variance=True, d_u=2)
+    quad = LinearGaussianPolicy(Polynomial(order=2), variance=1.0, learn_variance=True, d_u=2)
+    p = lin.initial_params([0.5, -1.0, 0.2, 0.3])
+    p[-2:] = [0.2, 0.05]
+    X = np.linspace(-1.0, 1.0, 9)
+    q = transfer_params(lin, p, quad, X)
+    np.testing.assert_allclose(quad.mean(q, X), lin.mean(p, X), atol=1e-12)
+    np.testing.assert_array_equal(quad.split(q)[1], [0.2, 0.05])
+    fixed = LinearGaussianPolicy(Polynomial(order=2), variance=1.0, d_u=2)
+    np.testing.assert_array_equal(fixed.split(transfer_params(lin, p, fixed, X))[1], [1.0, 1.0])

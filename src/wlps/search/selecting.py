@@ -68,7 +68,9 @@ def transfer_params(from_model, params, to_model, X) -> np.ndarray:
     Least squares of the current mean actions ``mu(x_i)`` on ``to_model``'s features over the
     states ``X`` (unweighted): exact whenever the current mean lies in the new model's span
     (nested polynomial models: the coefficients are padded with zeros or, going down, the
-    projection keeps the best lower-order fit). The variance of ``to_model`` is its own.
+    projection keeps the best lower-order fit). A learned Gaussian variance is carried over when
+    both models learn it (exploration does not restart at a model switch); otherwise the
+    variance of ``to_model`` is its own.
 
     For softmax policies (:class:`~wlps.policies.softmax.SoftmaxPolicy`) the projected "mean"
     is the logits relative to ``to_model``'s reference action, ``eta_a(x) - eta_ref(x)`` for its
@@ -89,7 +91,10 @@ def transfer_params(from_model, params, to_model, X) -> np.ndarray:
     if not ok:
         raise RankDeficientError(
             f"the states of the batch do not determine {to_model!r}; collect more varied states.")
-    return to_model.initial_params(coef.T.ravel())
+    new = to_model.initial_params(coef.T.ravel())
+    if getattr(from_model, "learn_variance", False) and getattr(to_model, "learn_variance", False):
+        new[-to_model.d_u:] = from_model.split(params)[1]
+    return new
 
 
 @dataclass(frozen=True)
