@@ -276,3 +276,13 @@ def test_the_zero_policy_batch_is_the_first_ask_of_every_candidate(env_id, optio
         b = first(model)
         np.testing.assert_array_equal(b.X, b0.X)
         np.testing.assert_array_equal(b.U, b0.U)
+
+
+def test_evaluation_clips_box_actions_as_training_does():
+    """A mean action of 50 on MountainCarContinuous: handed to the env clipped to 1, it costs
+    0.1 per step (the env charges 0.1 u^2 on the action it gets), not 250."""
+    model = LinearGaussianPolicy(Identity(d_x=2))
+    p = np.array([50.0, 0.0, 0.0])
+    ev = gr.evaluate(model.bind(p), "MountainCarContinuous-v0", 1, 0)
+    r = ev.returns[0]
+    assert r >= -0.1 * ev.steps - 1e-9 and (r > 0 or ev.steps == 999)

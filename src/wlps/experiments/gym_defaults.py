@@ -89,7 +89,8 @@ TASK_DEFAULTS: dict = {
              "100-102 (20 evaluation episodes) recommended (var 1) 61.8/56.1/-260.9, paper+rank "
              "93.0/-0.0/98.0, paper+exp 95.1/92.9/-0.9; on 100-104 paper+exp with variance 2 "
              "reached the goal in all 5 (min 87.2) against 4 of 5 with variance 1: the largest minimum "
-             "(tuned with the zero-policy first batch at variance 0.5, before it took the candidates')"),
+             "(tuned with the zero-policy first batch at variance 0.5 and an unclipped evaluation, "
+             "both fixed since; see docs/gymnasium.md)"),
     # Gaussian policies with a learned diagonal variance, stepped by ProximalWLPS with a KL
     # target (docs/gymnasium.md, "Continuous actions"); measured with --n-envs 4 (Swimmer 8)
     "InvertedPendulum-v5": TaskDefaults(

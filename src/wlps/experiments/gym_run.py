@@ -308,12 +308,14 @@ def evaluate(policy, env_id: str, episodes: int = 100, seed: int = 0, *, stochas
     ``SeedSequence([EVAL, seed])``: the same episodes for every policy and every call.
     Deterministic by default (the mean action of a Gaussian policy, the most probable action of
     a softmax one); ``stochastic=True`` samples the policy from ``default_rng([EVAL, seed, 1])``.
-    An episode ends at the env's own termination or truncation (its ``TimeLimit``), or after
-    ``max_steps`` if given.
+    A Box action is clipped to the action space's finite bounds before ``env.step``, as the
+    training samplers do (:func:`~wlps.rollout.action_clip`). An episode ends at the env's own
+    termination or truncation (its ``TimeLimit``), or after ``max_steps`` if given.
     """
     import gymnasium as gym
 
     from ..envs import register_envs
+    from ..rollout import action_clip
 
     check("episodes", episodes, Interval(1, None, integer=True))
     check("seed", seed, Interval(0, None, integer=True))
@@ -328,6 +330,7 @@ def evaluate(policy, env_id: str, episodes: int = 100, seed: int = 0, *, stochas
         act = (lambda x: policy.greedy(x)[0]) if hasattr(policy, "greedy") else (lambda x: policy.mean(x)[0])
     discrete = hasattr(model, "n_actions")
     shape = getattr(env.action_space, "shape", None)
+    clip = None if discrete else action_clip(env.action_space)  # the env of training: env(clip(u))
     returns, steps = np.empty(episodes), 0
     try:
         for k in range(episodes):
@@ -335,7 +338,10 @@ def evaluate(policy, env_id: str, episodes: int = 100, seed: int = 0, *, stochas
             total, t, done = 0.0, 0, False
             while not done:
                 u = act(np.asarray(obs, dtype=float).reshape(1, -1))
-                obs, r, te, tr, _ = env.step(int(u) if discrete else np.asarray(u, dtype=float).reshape(shape))
+                if not discrete:
+                    u = np.asarray(u, dtype=float).reshape(shape)
+                    u = clip(u) if clip else u
+                obs, r, te, tr, _ = env.step(int(u) if discrete else u)
                 total += float(r)
                 t += 1
                 done = te or tr or (max_steps is not None and t >= max_steps)
