@@ -353,3 +353,15 @@ def test_boundaries_equal_the_plain_backward_recursion_bit_for_bit(B, n):
     np.testing.assert_array_equal(got, want)
     np.testing.assert_array_equal(discounted_returns(r[1], beta, terminated=term[1], truncated=trunc[1],
                                                      bootstrap=boot[1]), want[1])
+
+
+@pytest.mark.parametrize("arg", ["rewards", "bootstrap"])
+def test_complex_input_is_refused_not_cut_to_its_real_part(arg):
+    r = np.ones(4)
+    kwargs = {"bootstrap": np.zeros(4)}
+    if arg == "rewards":
+        r = r + 1e-3j
+    else:
+        kwargs["bootstrap"] = kwargs["bootstrap"] + 1j
+    with pytest.raises(ParameterTypeError, match=f"{arg} must be real"):
+        discounted_returns(r, 0.9, truncated=np.array([0, 0, 0, 1], bool), **kwargs)

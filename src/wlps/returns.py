@@ -8,7 +8,7 @@ computed backwards in O(n) with the recursion Q_i = r_i + beta Q_{i+1}.
 from __future__ import annotations
 
 import numpy as np
-from ._validation import Interval, ShapeError, check, check_finite
+from ._validation import Interval, ShapeError, as_real, check, check_finite
 
 __all__ = ["discounted_returns"]
 
@@ -54,7 +54,7 @@ def discounted_returns(
     with boundaries it is one vectorised backward sweep over time, O(n) for the whole batch.
     """
     check("beta", beta, Interval(0.0, 1.0, closed="left"))
-    r = np.asarray(rewards, dtype=float)
+    r = as_real("rewards", rewards)  # complex rewards are refused, not cut to their real part
     if r.ndim == 0:
         raise ShapeError("rewards must have at least one axis (time); got a scalar.")
     check_finite("rewards", r)
@@ -62,7 +62,7 @@ def discounted_returns(
     stop_c = _as_mask("truncated", truncated, r.shape)
     boot = None
     if bootstrap is not None:
-        boot = np.asarray(bootstrap, dtype=float)
+        boot = as_real("bootstrap", bootstrap)
         if boot.shape != r.shape:
             raise ShapeError(f"bootstrap must have the shape of rewards {r.shape}; got {boot.shape}.")
         check_finite("bootstrap", boot)

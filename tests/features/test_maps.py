@@ -237,3 +237,15 @@ def test_feature_families_from_one_spec():
 def test_feature_families_bad_specs(spec, match):
     with pytest.raises(ParameterError, match=match):
         feature_families(spec, STATES)
+
+
+def test_complex_states_are_refused_not_cut_to_their_real_part():
+    from wlps._validation import ParameterTypeError
+    from wlps.features.maps import Polynomial, as_states
+
+    with pytest.raises(ParameterTypeError, match="X must be real"):
+        Polynomial(order=2).transform(np.array([0.5, 1.0 + 2j]))
+    # real input of any numeric dtype still converts; float64 arrays pass through uncopied
+    X = np.arange(3.0)
+    assert as_states(X).base is X
+    np.testing.assert_array_equal(as_states([1, 2, 3]), X[:, None] + 1)

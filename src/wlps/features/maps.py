@@ -20,7 +20,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .._validation import Interval, OneOf, ParameterError, ShapeError, check, check_finite
+from .._validation import Interval, OneOf, ParameterError, ShapeError, as_real, check, check_finite
 
 __all__ = ["FeatureMap", "Polynomial", "Identity", "TotalDegreePolynomial", "RBF", "Fourier",
            "Standardized", "poly_features", "monomial_exponents", "total_degree_features",
@@ -45,7 +45,8 @@ def poly_features(X, order: int) -> np.ndarray:
 
 def as_states(X, d_x: int | None = None) -> np.ndarray:
     """Return states as a float array of shape (n, d_x); a 1-D input is n scalar states."""
-    X = np.asarray(X, dtype=float)
+    if not (isinstance(X, np.ndarray) and X.dtype == np.float64):  # the hot path: no copy, no check
+        X = as_real("X", X)  # complex states are refused, not cut to their real part
     if X.ndim == 1:
         X = X[:, None]
     if X.ndim != 2:
