@@ -116,12 +116,13 @@ TASK_DEFAULTS: dict = {
     "Swimmer-v5": TaskDefaults(
         policy="gaussian", features="poly:1", learner="recommended",
         iterations=125, samples=8000, beta=0.9999,
-        options={**_KL_GAUSSIAN, "variance": 0.3, "kl": 0.03},
-        tuning_seeds=(100,),
-        note="one tuning seed only (a 1M-step run took 10-15 min on the shared machine): beta "
+        options={**_KL_GAUSSIAN, "variance": 0.3, "variance_floor": 0.05, "kl": 0.03},
+        tuning_seeds=(100, 101),
+        note="a 1M-step run took 5-15 min on the shared machine, so few cells: on seed 100 beta "
              "0.999 with variance 0.1 stalled at ~33 by 680k steps; beta 0.9999 variance 0.1 lam "
-             ".98 was 27 at 104k, variance 0.3 kl .03 136 at 104k, chosen there; it ended at 39 "
-             "(peak 198 at 200k): below the 325 target, see docs/gymnasium.md"),
+             ".98 was 27 at 104k, variance 0.3 kl .03 136 at 104k (it ended at 39, floor 1e-3); "
+             "then floor 0.05 x kl .03 | .05 on seeds 100-101 (30 episodes): 346.5 / 31.1 | "
+             "-18.8 / 32.9: kl .03 with floor 0.05"),
 }
 
 
