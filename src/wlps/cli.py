@@ -616,7 +616,8 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--seeds", default=None, metavar="A-B",
                     help="several seeds as trials, e.g. 0-4: one sub-folder each and summary.json/.md")
     pr.add_argument("--beta", type=float, default=None, help="discount of Q^beta (default: the task's)")
-    pr.add_argument("--n-envs", type=int, default=1, help="sub-environments of the vector env (default 1)")
+    pr.add_argument("--n-envs", type=int, default=None,
+                    help="sub-environments of the vector env (default: the task's, else 1)")
     pr.add_argument("--episodes", type=int, default=100, help="evaluation episodes (default 100)")
     pr.add_argument("--option", action="append", metavar="KEY=VALUE",
                     help="a learner option (repeatable), e.g. weighting=exp, kappa=2 (docs/gymnasium.md)")

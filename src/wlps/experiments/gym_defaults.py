@@ -38,6 +38,9 @@ class TaskDefaults:
     learner : {"paper", "recommended"}
     iterations, samples : int
         Iterations and env steps per iteration.
+    n_envs : int
+        Sub-environments of the vector env the samples are drawn from (the tuning runs' value:
+        it changes the sample stream and the segment lengths, so the results depend on it).
     criterion : {"ic", "wll"}
     beta : float
         Discount of Q^beta.
@@ -54,6 +57,7 @@ class TaskDefaults:
     learner: str = "paper"
     iterations: int = 25
     samples: int = 2000
+    n_envs: int = 1
     criterion: str = "ic"
     beta: float = 0.99
     options: dict = field(default_factory=dict)
@@ -95,7 +99,7 @@ TASK_DEFAULTS: dict = {
     # target (docs/gymnasium.md, "Continuous actions"); measured with --n-envs 4 (Swimmer 8)
     "InvertedPendulum-v5": TaskDefaults(
         policy="gaussian", features="poly:1", learner="recommended",
-        iterations=50, samples=2000, beta=0.995,
+        iterations=50, samples=2000, n_envs=4, beta=0.995,
         options={**_KL_GAUSSIAN, "variance": 0.5, "variance_floor": 0.05, "kl": 0.01},
         tuning_seeds=(100, 101, 102, 103, 104),
         note="kl 0.01 | 0.05 at beta 0.99 on seed 100 (1000 | 227, 20 evaluation episodes); beta "
@@ -105,7 +109,7 @@ TASK_DEFAULTS: dict = {
              "lowest, floor 0.05 with kl 0.01"),
     "Pendulum-v1": TaskDefaults(
         policy="gaussian", features="poly:3", learner="recommended",
-        iterations=50, samples=4000, beta=0.99,
+        iterations=50, samples=4000, n_envs=4, beta=0.99,
         options={**_KL_GAUSSIAN, "variance": 1.0, "kl": 0.02, "value_features": "poly:3"},
         tuning_seeds=(100, 101, 102, 103, 104),
         note="on seed 100 (20 episodes) rbf:16-64 / fourier:32-64 with kl .02-.05, beta .9-.99, "
@@ -115,7 +119,7 @@ TASK_DEFAULTS: dict = {
              "drop out of the selection): -940/-844 on 102-103"),
     "Swimmer-v5": TaskDefaults(
         policy="gaussian", features="poly:1", learner="recommended",
-        iterations=125, samples=8000, beta=0.9999,
+        iterations=125, samples=8000, n_envs=8, beta=0.9999,
         options={**_KL_GAUSSIAN, "variance": 0.3, "variance_floor": 0.05, "kl": 0.03},
         tuning_seeds=(100, 101),
         note="a 1M-step run took 5-15 min on the shared machine, so few cells: on seed 100 beta "

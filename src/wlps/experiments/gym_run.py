@@ -160,7 +160,7 @@ class GymRunConfig:
         d = defaults_for(env)
         base = {"policy": d.policy, "features": d.features, "criterion": d.criterion,
                 "learner": d.learner, "iterations": d.iterations, "samples": d.samples,
-                "beta": d.beta, "options": dict(d.options)}
+                "n_envs": d.n_envs, "beta": d.beta, "options": dict(d.options)}
         opts = given.pop("options", None) or {}
         base.update({k: v for k, v in given.items() if v is not None})
         base["options"] = {**base["options"], **opts}
