@@ -329,3 +329,23 @@ def test_bounded_actions_are_clipped_outside_the_likelihood():
     se = 1.0 / np.sqrt(b.n)
     assert abs(fit[0] - 1.5) < 4 * se and abs(fit[1] - 1.0) < 4 * np.sqrt(2.0) * se
 
+
+
+def test_complex_input_is_refused_at_every_entry_point_not_cut_to_its_real_part():
+    from wlps._validation import ParameterTypeError
+    from wlps.policies.softmax import SoftmaxPolicy
+
+    X = np.linspace(-1.0, 1.0, 6)
+    for model, U in ((LinearGaussianPolicy(Polynomial(order=1)), 0.3 * X),
+                     (SoftmaxPolicy(Polynomial(order=1), n_actions=2), (X > 0).astype(int))):
+        p = np.zeros(model.n_params)
+        calls = {
+            "params": lambda: model.bind(p + 1e-3j),
+            "coef": lambda: model.initial_params(p + 1j),
+            "weights": lambda: model.fit_weighted(X, U, np.ones(6) + 1j),
+        }
+        if isinstance(model, LinearGaussianPolicy):
+            calls["U"] = lambda: model.log_prob(p, X, U + 1j)
+        for name, call in calls.items():
+            with pytest.raises(ParameterTypeError, match=f"{name} must be real"):
+                call()

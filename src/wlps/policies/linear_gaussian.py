@@ -16,6 +16,7 @@ import numpy as np
 
 from .._validation import (
     Interval,
+    as_real,
     InvalidWeightsError,
     NonFiniteError,
     ParameterError,
@@ -106,7 +107,7 @@ class LinearGaussianPolicy:
     def initial_params(self, coef=None) -> np.ndarray:
         """A parameter vector from coefficients (zeros by default) and the set variance."""
         m = self.n_features * self.d_u
-        theta = np.zeros(m) if coef is None else np.asarray(coef, dtype=float).ravel().copy()
+        theta = np.zeros(m) if coef is None else as_real("coef", coef).ravel().copy()
         if theta.size != m:
             raise ShapeError(f"coef must have {m} entries (n_features x d_u); got {theta.size}.")
         if self.learn_variance:
@@ -115,7 +116,7 @@ class LinearGaussianPolicy:
 
     def split(self, params) -> tuple[np.ndarray, np.ndarray]:
         """``(Theta (n_features, d_u), variances (d_u,))`` from a parameter vector."""
-        p = np.asarray(params, dtype=float)
+        p = as_real("params", params)
         if p.shape != (self.n_params,):
             raise ShapeError(f"params must have shape ({self.n_params},); got {p.shape}.")
         m = self.n_features * self.d_u
@@ -129,7 +130,7 @@ class LinearGaussianPolicy:
         return Theta, var
 
     def _actions(self, U, n) -> np.ndarray:
-        U = np.asarray(U, dtype=float)
+        U = as_real("U", U)
         if U.ndim == 1:
             U = U[:, None]
         if U.shape != (n, self.d_u):
@@ -190,7 +191,7 @@ class LinearGaussianPolicy:
         _, var = self.split(params)
         Phi = self._design(X)
         n, f = Phi.shape
-        w = np.ones(n) if weights is None else np.asarray(weights, dtype=float)
+        w = np.ones(n) if weights is None else as_real("weights", weights)
         if w.shape != (n,):
             raise ShapeError(f"weights must have one entry per row ({n},); got {w.shape}.")
         F = np.zeros((self.n_params, self.n_params))
@@ -233,7 +234,7 @@ class LinearGaussianPolicy:
         Phi = self._design(X)
         n, f = Phi.shape
         U = self._actions(U, n)
-        w = np.asarray(weights, dtype=float)
+        w = as_real("weights", weights)
         with np.errstate(over="ignore", invalid="ignore"):
             big = ~np.isfinite(np.sqrt(np.abs(w))[:, None] * np.concatenate([Phi, U], axis=1))
         if big.any():
@@ -285,7 +286,7 @@ class LinearGaussianPolicy:
 
     def bind(self, params) -> "BoundPolicy":
         """A policy that acts with fixed parameters."""
-        p = np.array(params, dtype=float)
+        p = np.array(as_real("params", params))  # a copy: the bound policy owns it
         self.split(p)
         if not np.isfinite(p).all():  # a nan gain would act with nan actions, silently
             bad = np.flatnonzero(~np.isfinite(p))
@@ -303,7 +304,7 @@ class BoundPolicy:
     params: np.ndarray
 
     def act(self, x, rng: np.random.Generator) -> np.ndarray:
-        x = np.asarray(x, dtype=float).reshape(1, -1)
+        x = as_real("x", x).reshape(1, -1)
         return self.model.sample(self.params, x, rng)[0]
 
     def mean(self, X) -> np.ndarray:

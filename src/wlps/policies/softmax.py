@@ -27,6 +27,7 @@ import numpy as np
 
 from .._validation import (
     Interval,
+    as_real,
     InvalidWeightsError,
     NonFiniteError,
     OneOf,
@@ -155,7 +156,7 @@ class SoftmaxPolicy:
 
     def initial_params(self, coef=None) -> np.ndarray:
         """A parameter vector from coefficients (zeros, the uniform policy, by default)."""
-        theta = np.zeros(self.n_params) if coef is None else np.asarray(coef, dtype=float).ravel().copy()
+        theta = np.zeros(self.n_params) if coef is None else as_real("coef", coef).ravel().copy()
         if theta.size != self.n_params:
             raise ShapeError(f"coef must have {self.n_params} entries (n_features x (n_actions - 1)); "
                              f"got {theta.size}.")
@@ -163,7 +164,7 @@ class SoftmaxPolicy:
 
     def split(self, params) -> np.ndarray:
         """``Theta`` (n_features, n_actions) from a parameter vector; the reference column is 0."""
-        p = np.asarray(params, dtype=float)
+        p = as_real("params", params)
         if p.shape != (self.n_params,):
             raise ShapeError(f"params must have shape ({self.n_params},); got {p.shape}.")
         Theta = np.zeros((self.n_features, self.n_actions))
@@ -235,7 +236,7 @@ class SoftmaxPolicy:
         means unit weights."""
         Phi = self._design(X)
         n = Phi.shape[0]
-        w = np.ones(n) if weights is None else np.asarray(weights, dtype=float)
+        w = np.ones(n) if weights is None else as_real("weights", weights)
         if w.shape != (n,):
             raise ShapeError(f"weights must have one entry per row ({n},); got {w.shape}.")
         P = self._free(np.exp(log_softmax(Phi @ self.split(params))))
@@ -323,7 +324,7 @@ class SoftmaxPolicy:
         Phi = self._design(X)
         n = Phi.shape[0]
         a = self._actions(U, n)
-        w = np.asarray(weights, dtype=float)
+        w = as_real("weights", weights)
         if w.shape != (n,):
             raise ShapeError(f"weights must have one entry per row ({n},); got {w.shape}.")
         check_finite("weights", w)
@@ -462,7 +463,7 @@ class SoftmaxPolicy:
 
     def bind(self, params) -> "BoundSoftmaxPolicy":
         """A policy that acts with fixed parameters."""
-        p = np.array(params, dtype=float)
+        p = np.array(as_real("params", params))  # a copy: the bound policy owns it
         self.split(p)
         p.setflags(write=False)
         return BoundSoftmaxPolicy(self, p)
@@ -474,7 +475,7 @@ class BoundSoftmaxPolicy(BoundPolicy):
     probabilities), ``greedy(X)`` (the most probable actions), ``log_prob(X, U)``."""
 
     def act(self, x, rng: np.random.Generator) -> int:
-        x = np.asarray(x, dtype=float).reshape(1, -1)
+        x = as_real("x", x).reshape(1, -1)
         return int(self.model.sample(self.params, x, rng)[0])
 
     def greedy(self, X) -> np.ndarray:
