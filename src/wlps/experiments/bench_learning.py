@@ -350,13 +350,10 @@ def _plot(data: dict, path: Path) -> Path:
     ax.set_title("median and IQR over trials")
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
-    from ..store import _atomic_write_bytes
-    import io
+    from ..plotting import write_png
 
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120)
+    write_png(fig, path, dpi=120)
     plt.close(fig)
-    _atomic_write_bytes(path, buf.getvalue())
     return path
 
 

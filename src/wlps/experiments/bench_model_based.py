@@ -454,14 +454,10 @@ def markdown(data: dict) -> str:
 
 
 def _plot(data: dict, path: Path) -> Path:
-    import io
-
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from ..store import _atomic_write_bytes
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
     labels = {"well_specified": "excess mean-policy cost / optimum",
@@ -481,10 +477,10 @@ def _plot(data: dict, path: Path) -> Path:
         ax.set_title(case.replace("_", " ") + " (median, IQR)")
         ax.legend(fontsize=8)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
+    from ..plotting import write_png
+
+    write_png(fig, path, dpi=110)
     plt.close(fig)
-    _atomic_write_bytes(path, buf.getvalue())
     return path
 
 
