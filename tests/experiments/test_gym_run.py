@@ -7,6 +7,7 @@ equality for seeded runs and saved policies; evaluation-SE margins with fixed se
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -291,11 +292,14 @@ def test_evaluation_clips_box_actions_as_training_does():
 def test_a_tasks_sub_env_count_is_part_of_its_defaults_and_a_flag_overrides_it():
     # the continuous tasks were tuned on 4 (Swimmer 8) sub-envs; at 1, InvertedPendulum's
     # seeds 0-1 ended near 90 instead of 1000, so the count belongs to the task's defaults
-    from wlps.experiments.gym_defaults import TASK_DEFAULTS
+    from wlps.experiments.gym_defaults import TASK_DEFAULTS, TaskDefaults
 
+    settings = [f.name for f in dataclasses.fields(TaskDefaults) if f.name not in ("tuning_seeds", "note")]
     for env_id, d in TASK_DEFAULTS.items():
         cfg = gr.GymRunConfig.for_task(env_id)
         assert cfg.n_envs == d.n_envs and cfg.samples % cfg.n_envs == 0
+        for name in settings:  # every setting of the entry reaches the config
+            assert getattr(cfg, name) == getattr(d, name), (env_id, name)
     assert TASK_DEFAULTS["InvertedPendulum-v5"].n_envs == 4
     assert gr.GymRunConfig.for_task("InvertedPendulum-v5", n_envs=2).n_envs == 2
     assert gr.GymRunConfig.for_task("Acrobot-v1").n_envs == 1

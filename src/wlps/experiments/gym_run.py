@@ -158,9 +158,11 @@ class GymRunConfig:
         """The config of ``env``: its :data:`~wlps.experiments.gym_defaults.TASK_DEFAULTS` entry,
         then every field of ``given`` that is not None (``options`` update the entry's)."""
         d = defaults_for(env)
-        base = {"policy": d.policy, "features": d.features, "criterion": d.criterion,
-                "learner": d.learner, "iterations": d.iterations, "samples": d.samples,
-                "n_envs": d.n_envs, "beta": d.beta, "options": dict(d.options)}
+        # every setting of the entry that is a config field (not its provenance: tuning_seeds,
+        # note), derived rather than listed, so a new TaskDefaults field cannot be dropped here
+        ours = {f.name for f in dataclasses.fields(cls)}
+        base = {f.name: getattr(d, f.name) for f in dataclasses.fields(d) if f.name in ours}
+        base["options"] = dict(d.options)
         opts = given.pop("options", None) or {}
         base.update({k: v for k, v in given.items() if v is not None})
         base["options"] = {**base["options"], **opts}
