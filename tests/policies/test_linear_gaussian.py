@@ -17,6 +17,7 @@ from scipy import stats
 from wlps._validation import ParameterError, ParameterTypeError, ShapeError
 from wlps.features import Identity, Polynomial
 from wlps.policies import BoundPolicy, LinearGaussianPolicy
+from _numdiff import central_diff  # tests/policies/_numdiff.py
 
 # (d_x, d_u, learn_variance) with polynomial order 2
 CASES = list(itertools.product([1, 2], [1, 2], [False, True]))
@@ -36,15 +37,6 @@ def _data(model, d_x, n=15, seed=0):
     U = model.sample(params, X, rng)
     return params, X, U
 
-
-def _central_diff(f, params, h):
-    """d f / d params by central differences, stacked on the last axis."""
-    cols = []
-    for a in range(params.size):
-        e = np.zeros_like(params)
-        e[a] = h
-        cols.append((f(params + e) - f(params - e)) / (2 * h))
-    return np.stack(cols, axis=-1)
 
 
 # ----------------------------------------------------------------------------- layout
@@ -109,7 +101,7 @@ def test_log_prob_accepts_one_dimensional_states_and_actions():
 def test_score_is_gradient_of_log_prob(d_x, d_u, learn):
     model = _model(d_x, d_u, learn)
     params, X, U = _data(model, d_x, seed=2)
-    fd = _central_diff(lambda p: model.log_prob(p, X, U), params, h=1e-5)
+    fd = central_diff(lambda p: model.log_prob(p, X, U), params, h=1e-5)
     S = model.score(params, X, U)
     assert S.shape == (X.shape[0], model.n_params)
     # central-difference error ~ h^2 * third derivative ~ 1e-10 here
@@ -120,7 +112,7 @@ def test_score_is_gradient_of_log_prob(d_x, d_u, learn):
 def test_hessian_is_jacobian_of_score(d_x, d_u, learn):
     model = _model(d_x, d_u, learn)
     params, X, U = _data(model, d_x, seed=3)
-    fd = _central_diff(lambda p: model.score(p, X, U), params, h=1e-5)  # (n, p, p): d score_a / d theta_b
+    fd = central_diff(lambda p: model.score(p, X, U), params, h=1e-5)  # (n, p, p): d score_a / d theta_b
     H = model.hessian(params, X, U)
     assert H.shape == (X.shape[0], model.n_params, model.n_params)
     np.testing.assert_allclose(H, fd, rtol=1e-6, atol=1e-6)

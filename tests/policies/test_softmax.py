@@ -20,6 +20,7 @@ from wlps.features import Identity, Polynomial, TotalDegreePolynomial
 from wlps.policies import BoundPolicy, NotConvergedError, SoftmaxPolicy
 from wlps.policies.softmax import log_softmax
 from wlps.selection import select_model
+from _numdiff import central_diff  # tests/policies/_numdiff.py
 
 # (features, n_actions, reference)
 CASES = [(Identity(d_x=1), 2, 0), (Identity(d_x=2), 3, 0), (TotalDegreePolynomial(2, d_x=2), 3, 1),
@@ -34,14 +35,6 @@ def _data(model, n=40, seed=0, scale=0.7):
     w = rng.uniform(0.2, 2.0, size=n)
     return params, X, U, w
 
-
-def _central_diff(f, params, h):
-    cols = []
-    for a in range(params.size):
-        e = np.zeros_like(params)
-        e[a] = h
-        cols.append((f(params + e) - f(params - e)) / (2 * h))
-    return np.stack(cols, axis=-1)
 
 
 def _objective(model, X, U, w):
@@ -112,7 +105,7 @@ def test_actions_are_checked():
 def test_score_is_gradient_of_log_prob(features, K, ref):
     model = SoftmaxPolicy(features, K, reference=ref)
     params, X, U, _ = _data(model, n=12, seed=2)
-    fd = _central_diff(lambda p: model.log_prob(p, X, U), params, h=1e-5)
+    fd = central_diff(lambda p: model.log_prob(p, X, U), params, h=1e-5)
     S = model.score(params, X, U)
     assert S.shape == (12, model.n_params)
     np.testing.assert_allclose(S, fd, rtol=1e-6, atol=1e-7)
@@ -122,7 +115,7 @@ def test_score_is_gradient_of_log_prob(features, K, ref):
 def test_hessian_is_jacobian_of_score(features, K, ref):
     model = SoftmaxPolicy(features, K, reference=ref)
     params, X, U, _ = _data(model, n=12, seed=3)
-    fd = _central_diff(lambda p: model.score(p, X, U), params, h=1e-5)
+    fd = central_diff(lambda p: model.score(p, X, U), params, h=1e-5)
     H = model.hessian(params, X, U)
     assert H.shape == (12, model.n_params, model.n_params)
     np.testing.assert_allclose(H, fd, rtol=1e-6, atol=1e-7)
