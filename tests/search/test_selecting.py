@@ -226,6 +226,47 @@ def test_learner_updates_the_selected_model_by_its_own_rule():
     np.testing.assert_array_equal(np.vstack(sel.params_path()), alone.params_path())
 
 
+def test_a_model_switch_carries_the_iterate_average_by_the_transfer():
+    """With ProximalWLPS as the learner a switch continues the run's Polyak average: the reported
+    parameters are the mean of the iterates from round(average_from * max_iter) on, each carried
+    into the final model by the switches after it, here by np.linalg.lstsq of its mean actions
+    on the polynomial design of each switch's batch (the independent computation)."""
+    n_iter, average_from = 60, 0.1
+    search = SelectingWLPS(MODELS, [0.0, -0.5], max_iter=n_iter,
+                           learner=functools.partial(ProximalWLPS, average_from=average_from))
+    sample = LQGSampler(BOUNDED, MODELS[0], 200, trial_rng(SEED, 0))
+    states = []
+    while not search.done:
+        batch = sample(search.ask())
+        states.append(np.ravel(batch.X))
+        search.tell(batch)
+    res = search.result()
+    w = res.winners
+    switches = [j for j in range(1, n_iter) if w[j] != w[j - 1]]
+    first = round(average_from * n_iter)  # theta_k (after k updates) for k >= first
+    assert res.stop_reason == "max_iter" and sum(j > first for j in switches) >= 3
+
+    def carried(i):  # iterate i (history index) carried through the later switches
+        theta = res.history[i].new_params
+        for j in (j for j in switches if j > i):
+            V = lambda k: np.vander(states[j], ORDERS[w[k]] + 1, increasing=True)  # noqa: E731
+            theta = np.linalg.lstsq(V(j), V(j - 1) @ theta, rcond=None)[0]
+        return theta
+
+    want = np.mean([carried(i) for i in range(first - 1, n_iter)], axis=0)
+    np.testing.assert_allclose(res.params, want, rtol=0, atol=1e-9)
+    # the former rule, the average restarted at the last switch, is another estimate
+    restarted = np.mean([h.new_params for h in res.history[switches[-1]:]], axis=0)
+    assert np.max(np.abs(restarted - want)) > 1e-3
+
+
+@pytest.mark.parametrize("average,count", [([0.0, -0.5, 0.1], 3), ([0.0, -0.5], -1)])
+def test_continue_average_refuses_a_wrong_size_or_count(average, count):
+    with pytest.raises(ParameterError) as e:
+        ProximalWLPS(MODELS[0], [0.0, -0.5], max_iter=10).continue_average(average, count, done=2)
+    assert "\n" not in str(e.value)
+
+
 def test_select_every_chooses_by_the_criterion_summed_over_the_window():
     w = 4
     res = SelectingWLPS(MODELS, [0.0, -0.5], select_every=w, max_iter=9).run(

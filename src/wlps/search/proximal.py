@@ -29,7 +29,9 @@ weighted maximum-likelihood fit and changes three things:
    correlated with the current estimating function, which biases the fixed point (the same
    Hurwicz-type ratio bias as the literal algorithm's).
 3. **Iterate averaging** (Polyak-Ruppert): the estimate is the mean of the iterates from
-   iteration ``average_from * max_iter`` on; sampling always uses the last iterate.
+   iteration ``average_from * max_iter`` on; sampling always uses the last iterate. Under
+   model selection a switch carries the average into the new model with the policy
+   (:meth:`ProximalWLPS.continue_average`).
 
 Inference: each update is a weighted MLE on the augmented sample (the maximum exists because
 ``M`` is positive definite), so it is an M-estimator with weights ``(A, C)``. That is not yet
@@ -347,6 +349,8 @@ class ProximalWLPS(PolicySearch):
     averaged_params : ndarray
         The running Polyak-Ruppert average (the current iterate before averaging starts);
         :meth:`result` reports it as ``params``.
+    n_averaged : int
+        How many iterates it holds.
     """
 
     def __init__(self, model, start, *, weighting=None, beta: float = 0.99,
@@ -411,6 +415,30 @@ class ProximalWLPS(PolicySearch):
         if self._avg_count == 0:
             return self._params.copy()
         return self._avg_sum / self._avg_count
+
+    @property
+    def n_averaged(self) -> int:
+        return self._avg_count
+
+    def continue_average(self, average, count: int, done: int) -> None:
+        """Continue the iterate average of the learner this one replaces, ``done`` iterations in.
+
+        :class:`~wlps.search.selecting.SelectingWLPS` calls it when the selection changes model:
+        ``average`` is the previous learner's :attr:`averaged_params` carried into this model
+        (by :func:`~wlps.search.selecting.transfer_params`, linear in the parameters: the
+        average of the carried iterates) and ``count`` its :attr:`n_averaged`. The averaging
+        window stays that of the whole run: the iterates from ``averaging_start(done +
+        max_iter, average_from)`` on, counted from the run's start (this learner's
+        ``max_iter`` is what remains of the run's).
+        """
+        check("count", count, Interval(0, None, integer=True))
+        average = np.asarray(average, dtype=float)
+        if average.shape != self._params.shape:
+            raise ParameterError(f"average must have this model's {self._params.size} parameters; "
+                                 f"got shape {average.shape}.")
+        self._avg_start = averaging_start(done + self.max_iter, self.average_from) - done
+        self._avg_sum = count * average
+        self._avg_count = int(count)
 
     def result(self) -> SearchResult:
         r = super().result()

@@ -17,7 +17,10 @@ With ``learner=None`` the winner's fit is the new policy (the paper). With a ``l
 example :class:`~wlps.search.proximal.ProximalWLPS`) the criterion still scores every candidate
 with the paper's ``Q^beta`` fits on the batch, and the selected model is then updated by the
 learner's own rule; when the selection changes model, the current policy is carried into the
-new model by :func:`transfer_params` and a fresh learner starts from there.
+new model by :func:`transfer_params` and a new learner starts from there. A learner that
+averages its iterates (``ProximalWLPS``) continues the run's average: the previous average is
+carried by the same :func:`transfer_params`, with its count, and the averaging window stays
+that of the whole run (:meth:`~wlps.search.proximal.ProximalWLPS.continue_average`).
 """
 
 from __future__ import annotations
@@ -155,7 +158,8 @@ class SelectingWLPS(PolicySearch):
     learner : callable(model, start, max_iter=...) -> PolicySearch, optional
         None: the winner's weighted MLE is the new policy (the paper). Otherwise the update rule
         of the selected model, e.g. ``functools.partial(ProximalWLPS, kappa=3.5)``; it is
-        rebuilt, from the transferred policy, whenever the selection changes model.
+        rebuilt, from the transferred policy (and, if it has ``continue_average``, the
+        transferred iterate average), whenever the selection changes model.
     select_every : int >= 1
         Choose the model every ``select_every`` iterations, by the criterion summed over the
         ``select_every`` batches since the last choice (1: every iteration on its own batch, the
@@ -253,9 +257,13 @@ class SelectingWLPS(PolicySearch):
             new = np.array(fit.params)                                 # the winner's root of eq. 7
         else:
             if best != self.current:                                   # carry the policy over
-                start = transfer_params(self.model, params, self.models[best], batch.X)
-                self._learner = self.learner(self.models[best], start,
-                                             max_iter=self.max_iter - t)
+                old, to = self._learner, self.models[best]
+                start = transfer_params(self.model, params, to, batch.X)
+                self._learner = self.learner(to, start, max_iter=self.max_iter - t)
+                if hasattr(self._learner, "continue_average"):         # and its iterate average
+                    count = old.n_averaged
+                    avg = transfer_params(self.model, old.averaged_params, to, batch.X) if count else start
+                    self._learner.continue_average(avg, count, done=t)
             rec = self._learner.tell(batch)                            # the learner's own rule
             if self._learner.stop_reason in _STOP_ERRORS:
                 raise _STOP_ERRORS[self._learner.stop_reason](
@@ -414,12 +422,11 @@ class BatchedSelectingWLPS:
             self.kappa = RECOMMENDED["kappa"] if kappa is None else float(kappa)
             self.average_from = RECOMMENDED["average_from"] if average_from is None else average_from
             self.adv = Advantages(beta, RECOMMENDED["lam"] if lam is None else lam)
-            self._avg_start_of = lambda budget: averaging_start(budget, self.average_from)
             self.has_ref = np.zeros(B, dtype=bool)
             self.ref_Phi = None
             self.ref_scale = np.ones(B)
-            self.steps = np.zeros(B, dtype=np.int64)  # iterations of the current learner
-            self.avg_start = np.full(B, self._avg_start_of(n_iter))
+            self.steps = np.zeros(B, dtype=np.int64)  # updates of the run, across switches
+            self.avg_start = averaging_start(n_iter, self.average_from)
             self.avg_sum = np.zeros_like(self.theta)
             self.avg_count = np.zeros(B, dtype=np.int64)
 
@@ -498,12 +505,13 @@ class BatchedSelectingWLPS:
             theta[g] = 0.0
             theta[g, : ob + 1] = np.where(ok[:, None], coef[..., 0], 0.0)
             alive[g] &= ok
-        budget = self.n_iter - self.t
+            # and the iterate average, with its count (ProximalWLPS.continue_average)
+            cnt = self.avg_count[g]
+            avg = self.avg_sum[g, : oc + 1] / np.maximum(cnt, 1)[:, None]
+            coef, _ = project_mean(Phi[g, :, : oc + 1], avg[..., None], Phi[g, :, : ob + 1])
+            self.avg_sum[g] = 0.0
+            self.avg_sum[g, : ob + 1] = np.where(ok[:, None], cnt[:, None] * coef[..., 0], 0.0)
         self.has_ref &= ~switch
-        self.steps = np.where(switch, 0, self.steps)
-        self.avg_start = np.where(switch, self._avg_start_of(budget), self.avg_start)
-        self.avg_sum = np.where(switch[:, None], 0.0, self.avg_sum)
-        self.avg_count = np.where(switch, 0, self.avg_count)
         A = self.adv.from_arrays(X[..., None], R)
         scale_now = weight_scale(A)
         Pref = Phi if self.ref_Phi is None else np.where(self.has_ref[:, None, None], self.ref_Phi, Phi)
