@@ -218,9 +218,15 @@ def test_feature_families_from_one_spec():
     assert names == ["poly:1", "poly:2", "poly:3", "rbf:10", "rbf:20", "rbf:40", "rbf:50",
                      "fourier:8", "fourier:16", "fourier:32", "fourier:64"]
     sizes = [m.n_features for _, m in fams]
-    assert sizes == [4, 10, 20, 11, 21, 41, 51, 9, 17, 33, 65]
-    for _, m in fams:
-        assert isinstance(m, Standardized) and m.transform(STATES).shape == (50, m.n_features)
+    # every family is full rank on the 50 states but the two with more columns than states,
+    # which keep at most 50 columns that span them (drop_dependent_columns)
+    assert sizes[:6] + sizes[7:10] == [4, 10, 20, 11, 21, 41, 9, 17, 33]
+    assert sizes[6] <= 50 and sizes[10] <= 50
+    full = feature_families("poly:1-3,rbf:10-50,fourier:8-64", STATES, seed=4, rtol=None)
+    assert [m.n_features for _, m in full] == [4, 10, 20, 11, 21, 41, 51, 9, 17, 33, 65]
+    for (nm, m), (_, f) in zip(fams, full):
+        assert isinstance(f, Standardized) and f.transform(STATES).shape == (50, f.n_features)
+        assert m == f or (nm in ("rbf:50", "fourier:64") and m.base == f)
     rbf = dict(fams)["rbf:20"]
     assert rbf.base.bandwidth == median_distance(rbf.standardize(STATES))
     assert np.all(np.abs(np.asarray(rbf.base.centres)) <= 2.0)

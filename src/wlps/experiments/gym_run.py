@@ -571,7 +571,8 @@ def _classes():
     from ..policies.softmax import SoftmaxPolicy
 
     return {c.__name__: c for c in (LinearGaussianPolicy, SoftmaxPolicy, maps.Identity, maps.Polynomial,
-                                    maps.TotalDegreePolynomial, maps.RBF, maps.Fourier, maps.Standardized)}
+                                    maps.TotalDegreePolynomial, maps.RBF, maps.Fourier, maps.Standardized,
+                                    maps.Columns)}
 
 
 def _encode(obj):

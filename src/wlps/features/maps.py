@@ -3,8 +3,9 @@
 Families: :class:`Polynomial` (the paper's per-dimension powers), :class:`Identity`,
 :class:`TotalDegreePolynomial` (every monomial of total degree <= k), :class:`RBF` (Gaussian
 bumps on a grid or at seeded random centres), :class:`Fourier` (cosines of grid or seeded random
-frequencies) and :class:`Standardized` (any map applied to states standardized by a mean and scale
-estimated from data).
+frequencies), :class:`Standardized` (any map applied to states standardized by a mean and scale
+estimated from data) and :class:`Columns` (the columns of a map that are linearly independent on
+data, :func:`drop_dependent_columns`).
 
 Every map is a frozen value: what the data determine (an RBF bandwidth, a standardization) is
 estimated by a ``fit`` that returns a new map, never stored as hidden state. The array math
@@ -20,11 +21,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .._validation import Interval, OneOf, ParameterError, ShapeError, as_real, check, check_finite
+from .._validation import (Interval, OneOf, ParameterError, ParameterTypeError, ShapeError, as_real, check,
+                           check_finite)
 
 __all__ = ["FeatureMap", "Polynomial", "Identity", "TotalDegreePolynomial", "RBF", "Fourier",
            "Standardized", "poly_features", "monomial_exponents", "total_degree_features",
-           "rbf_features", "fourier_features", "median_distance", "feature_families"]
+           "rbf_features", "fourier_features", "median_distance", "feature_families", "Columns",
+           "independent_columns", "drop_dependent_columns", "DEPENDENCE_RTOL"]
 
 
 def poly_features(X, order: int) -> np.ndarray:
@@ -542,6 +545,144 @@ class Standardized(FeatureMap):
         return f"Standardized({self.base!r}, d_x={self.d_x})"
 
 
+# ------------------------------------------------------------------ columns independent on data
+#: Relative tolerance of :func:`independent_columns`: a column whose distance to the span of the
+#: columns kept before it is at most this fraction of its norm is dropped. Gymnasium's classic
+#: control observations are float32 (unit roundoff 2^-24 = 6.0e-8), so an identity that holds
+#: exactly in the env (Pendulum's cos^2 + sin^2 = 1) leaves residuals at the rounding of the
+#: observations: at most 9.6e-8 for Pendulum's poly:2-3 over the first batches of seeds 150-170,
+#: against at least 0.18 for every independent polynomial column. A component below ~16
+#: roundoffs is not determined by float32 observations, so fitting a coefficient on it fits
+#: their rounding. (Smooth RBFs have no such gap: their distances decay continuously, and the
+#: tolerance drops the ones below it, e.g. up to 19 of rbf:64 on those Pendulum batches.)
+DEPENDENCE_RTOL = 1e-6
+
+
+def independent_columns(Phi, rtol: float = DEPENDENCE_RTOL) -> tuple:
+    r"""Indices of the columns of ``Phi`` (n, m) that are not linearly dependent on earlier ones.
+
+    Greedy in the columns' order: column ``j`` is kept iff its distance to the span of the kept
+    columns ``< j`` exceeds ``rtol`` times its norm, i.e. the sine of its angle to that span is
+    ``> rtol`` (a zero column is never kept). The distance is the residual of the unit-norm
+    column after projecting out an orthonormal basis of the kept columns (classical Gram-Schmidt
+    with one reorthogonalisation, "twice is enough", so the residual is orthogonal to the basis
+    to working precision); it is the column's diagonal entry of the QR factor of the kept
+    columns and itself. The kept columns
+    span the columns of ``Phi`` to within ``rtol`` (relative), and the earlier columns are
+    preferred, so the bias and the low-order terms of a graded family are kept and nested
+    families stay nested (the kept columns of the degree-k polynomial are the leading ones of
+    the degree-(k+1) one).
+
+    Unlike a column-pivoted QR, the choice does not depend on the columns' scale or on the
+    round-off of near ties: a dependent set loses its *last* member, so the result is a
+    deterministic function of ``Phi`` and the column order.
+
+    Parameters
+    ----------
+    Phi : array_like (n, m)
+    rtol : float in (0, 1)
+
+    Returns
+    -------
+    tuple of int
+        The kept column indices, increasing.
+    """
+    Phi = np.asarray(Phi, dtype=float)
+    if Phi.ndim != 2:
+        raise ShapeError(f"Phi must have shape (n, m); got {Phi.shape}.")
+    check("rtol", rtol, Interval(0.0, 1.0, closed="neither"), "Use e.g. 1e-6 (DEPENDENCE_RTOL).")
+    check_finite("Phi", Phi)
+    norms = np.linalg.norm(Phi, axis=0)
+    basis = np.empty((Phi.shape[0], min(Phi.shape)))
+    keep = []
+    for j in range(Phi.shape[1]):
+        if not norms[j] > 0 or len(keep) == basis.shape[1]:
+            continue
+        r = Phi[:, j] / norms[j]
+        B = basis[:, : len(keep)]
+        for _ in range(2):
+            r = r - B @ (B.T @ r)
+        dist = float(np.linalg.norm(r))
+        if dist > rtol:
+            basis[:, len(keep)] = r / dist
+            keep.append(j)
+    return tuple(keep)
+
+
+def drop_dependent_columns(fmap: FeatureMap, X, rtol: float = DEPENDENCE_RTOL) -> FeatureMap:
+    """``fmap`` without the columns that are linearly dependent on the others on the states ``X``.
+
+    Returns ``fmap`` itself if every column is kept (a full-rank family is unchanged: the same
+    value, the same output bit for bit), else ``Columns(fmap, keep)`` with ``keep`` from
+    :func:`independent_columns` of ``fmap.transform(X)``. A policy linear in the result has the
+    same mean functions on ``X`` as one linear in ``fmap`` (the span is kept to within ``rtol``),
+    with identifiable parameters: its weighted fits are full rank and its parameter count (the
+    ``m`` of the IC, eq. 12) is the number of kept columns, the dimension of the model.
+
+    The dependence is that of ``X`` (e.g. the first batch): an identity of the env's states
+    (Pendulum's ``cos^2 + sin^2 = 1``) holds on every later batch too; a dependence of this
+    sample only (a state dimension that is constant on it) removes those features for good.
+    """
+    if not isinstance(fmap, FeatureMap):
+        raise ParameterTypeError(f"fmap must be a FeatureMap such as TotalDegreePolynomial(3, d_x=3); "
+                                 f"got {type(fmap).__name__}.")
+    keep = independent_columns(fmap.transform(X), rtol)
+    if len(keep) == fmap.n_features:
+        return fmap
+    if not keep:
+        raise ParameterError(f"every feature of {fmap!r} is 0 on the states X; collect more varied states.")
+    return Columns(fmap, keep)
+
+
+@dataclass(frozen=True, repr=False)
+class Columns(FeatureMap):
+    """The columns ``keep`` of ``base``: ``phi(x) = base(x)[keep]``.
+
+    Built by :func:`drop_dependent_columns` (the columns of a family that are linearly
+    independent on data); a frozen value like every map, so it is saved in policy.json by its
+    fields.
+
+    Parameters
+    ----------
+    base : FeatureMap
+    keep : sequence of int
+        Strictly increasing indices into ``base``'s columns, at least one.
+    """
+
+    base: FeatureMap
+    keep: tuple
+
+    def __post_init__(self):
+        if not isinstance(self.base, FeatureMap):
+            raise ParameterTypeError(f"base must be a FeatureMap; got {type(self.base).__name__}.")
+        keep = np.asarray(self.keep)
+        if keep.ndim != 1 or keep.size < 1 or not np.issubdtype(keep.dtype, np.integer):
+            raise ParameterError(f"keep must be a non-empty sequence of column indices; got {self.keep!r}.")
+        if np.any(np.diff(keep) <= 0) or keep[0] < 0 or keep[-1] >= self.base.n_features:
+            raise ParameterError(
+                f"keep must be strictly increasing indices in [0, {self.base.n_features}) (the base "
+                f"map's columns); got {self.keep!r}.")
+        object.__setattr__(self, "keep", tuple(int(j) for j in keep))
+
+    @property
+    def d_x(self) -> int:
+        return self.base.d_x
+
+    @property
+    def n_features(self) -> int:
+        return len(self.keep)
+
+    def transform(self, X) -> np.ndarray:
+        return self.base.transform(X)[:, self.keep]
+
+    def names(self) -> list[str]:
+        names = self.base.names()
+        return [names[j] for j in self.keep]
+
+    def __repr__(self) -> str:
+        return f"Columns({self.base!r}, {self.n_features} of {self.base.n_features} columns)"
+
+
 # ------------------------------------------------------------------ families and sizes by name
 #: Family names of :func:`feature_families`, with the stable code that seeds their random parts.
 FAMILY_CODES = {"poly": 0, "rbf": 1, "fourier": 2}
@@ -576,7 +717,7 @@ def _sizes(family: str, text: str) -> list[int]:
     return sizes
 
 
-def feature_families(spec: str, X, seed: int = 0) -> tuple:
+def feature_families(spec: str, X, seed: int = 0, rtol: float | None = DEPENDENCE_RTOL) -> tuple:
     """Candidate feature maps across families and sizes from one string, fitted to states ``X``.
 
     ``spec`` is a comma-separated list of ``family:sizes``, e.g. ``"poly:1-3,rbf:10-50,fourier:8-64"``:
@@ -588,7 +729,11 @@ def feature_families(spec: str, X, seed: int = 0) -> tuple:
     Sizes are ``k``, a list ``a/b/c``, or a range ``a-b``: every degree for ``poly``, and
     ``a, 2a, 4a, ... < b`` then ``b`` for ``rbf`` and ``fourier`` (``8-64`` is 8, 16, 32, 64).
     Every map is :meth:`Standardized.fit` on ``X``, so the RBF and Fourier bandwidths are the
-    median distance of the standardized states. The random centres and frequencies of family f
+    median distance of the standardized states, then :func:`drop_dependent_columns` on ``X``
+    with ``rtol`` (None: keep every column): a family that is rank deficient on the states
+    (polynomials of Pendulum's ``(cos th, sin th, thdot)``, where ``cos^2 + sin^2 = 1``) becomes
+    the :class:`Columns` that span it, so its fits are full rank and its parameter count is
+    the model's dimension; a full-rank family is the same map with or without it. The random centres and frequencies of family f
     and size m are drawn from ``default_rng([seed, code(f), m])``: a candidate is the same map
     whatever else the spec lists.
 
@@ -598,6 +743,8 @@ def feature_families(spec: str, X, seed: int = 0) -> tuple:
     X : array_like (n, d_x)
         States to standardize by and to fit the bandwidths on (e.g. a first batch).
     seed : int >= 0
+    rtol : float in (0, 1) or None
+        Of :func:`independent_columns` (default :data:`DEPENDENCE_RTOL`).
 
     Returns
     -------
@@ -626,7 +773,8 @@ def feature_families(spec: str, X, seed: int = 0) -> tuple:
                 base = RBF.random(d_x, m, rng, low=-2.0, high=2.0)
             else:
                 base = Fourier.random(d_x, m, rng)
-            out.append((f"{family}:{m}", Standardized.fit(base, X)))
+            fmap = Standardized.fit(base, X)
+            out.append((f"{family}:{m}", fmap if rtol is None else drop_dependent_columns(fmap, X, rtol)))
     names = [nm for nm, _ in out]
     if len(set(names)) != len(names):
         dup = next(nm for nm in names if names.count(nm) > 1)
