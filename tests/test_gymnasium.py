@@ -301,6 +301,28 @@ def test_softmax_actions_have_the_policys_law():
     envs.close()
 
 
+def test_a_softmax_parameter_table_draws_each_sub_envs_law():
+    """A table (n_envs, n_params) of softmax parameters with action noise (with as many features
+    as actions it ran, otherwise it raised: one Gumbel per feature instead of per action):
+    sub-env i's action counts over 3000 draws are within 4 binomial standard errors of row i's
+    probabilities, and not of row 0's."""
+    from wlps.features import Identity as Id
+    from wlps.policies import SoftmaxPolicy
+
+    state = [0.5, -1.0]
+    envs = gym.vector.SyncVectorEnv([lambda: _Still(state)] * 3, autoreset_mode=AutoresetMode.SAME_STEP)
+    model = SoftmaxPolicy(Id(d_x=2, bias=False), n_actions=3)  # 2 features, 3 actions
+    table = np.array([[0.3, -0.8, 0.5, 0.2], [-1.0, 0.0, 0.0, 1.0], [1.0, 2.0, 0.4, -0.5]])
+    H = 3000
+    b = VectorEnvSampler(envs, model, 3 * H, np.random.default_rng(5))(table)
+    P = np.concatenate([model.mean(row, np.array([state])) for row in table])  # (3, K): sub-env i's law
+    counts = np.stack([np.bincount(b.U[i * H:(i + 1) * H, 0].astype(int), minlength=3) for i in range(3)])
+    se = np.sqrt(H * P * (1 - P))
+    assert np.all(np.abs(counts - H * P) < 4 * se), (counts, H * P)
+    assert np.all(np.any(np.abs(counts[1:] - H * P[0]) > 4 * se[1:], axis=1))
+    envs.close()
+
+
 def test_mean_action_sampler_acts_with_the_mean():
     envs, s = _pendulum_sampler(0, n_envs=2, n=40, action_noise=False)
     p = np.array([0.1, -1.0, 0.5, -0.2])

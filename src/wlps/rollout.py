@@ -633,33 +633,34 @@ class VectorEnvSampler:
         same_step = self.mode is AutoresetMode.SAME_STEP
         # one row per vector step; with NEXT_STEP the reset steps are recorded too, marked in
         # `real`, and dropped below (the sampler steps until each sub-env has H real rows)
+        disabled = not (next_step or same_step)
         rec = _Record(H + (H // 4 + 2 if next_step else 0), N, self._d_x, actor.d_u)
         obs, resetting, t, diverged = self._obs, self._resetting, 0, False
-        to_env = self._env_action
+        step, act = envs.step, actor.step
+        to_env = None if actor.flat else self._env_action  # a softmax's argmax is the env's action
         need = H
         while need > 0 and not diverged:
             rec.reserve(t + need)
             Z = actor.noise(rng, need, N)
+            X, R, TE, TR = rec.X, rec.R, rec.TE, rec.TR
+            U = rec.U[:, :, 0] if actor.flat else rec.U  # a view: (cap, N) for (N,) actions
+            t0 = t
             for j in range(need):
-                x = rec.X[t]
-                x[...] = obs.reshape(N, -1) if type(obs) is np.ndarray else np.reshape(obs, (N, -1))
-                u = actor(x, None if Z is None else Z[j], rng)
-                obs, r, te, tr, info = envs.step(to_env(u))
-                rec.U[t], rec.R[t], rec.TE[t], rec.TR[t] = u.reshape(N, -1), r, te, tr
+                X[t] = obs.reshape(N, -1) if type(obs) is np.ndarray else np.reshape(obs, (N, -1))
+                U[t] = u = act(X[t], None if Z is None else Z[j], rng)
+                obs, R[t], TE[t], TR[t], info = step(u if to_env is None else to_env(u))
                 t += 1
-                if next_step:  # the step after an episode end only resets: not a transition
-                    rec.real[t - 1] = ~resetting
-                    resetting = te | tr
-                    if info and _diverged(info, N, resetting, False):
-                        diverged = True
-                        break
-                elif info or not same_step:
-                    done = te | tr
+                if info or disabled:
+                    done = TE[t - 1] | TR[t - 1]
                     if info and _diverged(info, N, done, same_step):
                         diverged = True
                         break
-                    if not same_step and done.any():  # DISABLED: reset the ended sub-envs here
+                    if disabled and done.any():  # DISABLED: reset the ended sub-envs here
                         obs, _ = envs.reset(options={"reset_mask": done})
+            if next_step:  # the step after an episode end only resets: not a transition
+                rec.real[t0] = ~resetting
+                rec.real[t0 + 1:t] = ~(TE[t0:t - 1] | TR[t0:t - 1])
+                resetting = TE[t - 1] | TR[t - 1]
             need = H - int(rec.real[:t].sum(axis=0).min())
         self.env_steps += t * N
         self._obs, self._resetting = obs, resetting
@@ -774,13 +775,17 @@ class _BatchActor:
         elif self.kind == "other":
             self._act = ((lambda X, rng: np.concatenate([model.sample(p, X[i:i + 1], rng) for i, p in enumerate(params)]))
                          if table else (lambda X, rng: model.sample(params, X, rng)))
+        #: the actions come as the env takes them, (n_envs,) int64 (a softmax's argmax)
+        self.flat = self.kind in ("softmax", "softmax-mean")
+        self.step = self._stepper()
 
     def noise(self, rng, T: int, N: int):
-        """The random numbers of ``T`` vector steps, or None when the model draws its own."""
-        if self.kind == "gaussian":
-            return rng.standard_normal((T, N, self.d_u))
+        """The random numbers of ``T`` vector steps, (T, N, ...), or None when the model draws
+        its own: a Gaussian's ``sd * z`` (scaled in one block), a softmax's Gumbels."""
+        if self.kind == "gaussian":  # scaled here: sd * z, the product each step would form
+            return self.sd * rng.standard_normal((T, N, self.d_u))
         if self.kind == "softmax":
-            g = rng.standard_exponential(size=(T, N, self.Theta.shape[1]))
+            g = rng.standard_exponential(size=(T, N, self.Theta.shape[-1]))  # one per action
             return -np.log(g, out=g)  # standard Gumbel: -log Exp(1)
         return None
 
@@ -788,17 +793,31 @@ class _BatchActor:
         """``phi(x)' Theta`` per row: one matmul, or with a table one einsum (row i's Theta)."""
         return np.einsum("nf,nfk->nk", Phi, self.Theta) if self._table else Phi @ self.Theta
 
-    def __call__(self, X, z, rng) -> np.ndarray:
-        kind = self.kind
-        if kind == "gaussian":  # LinearGaussianPolicy.sample: mean + sd * N(0, 1)
-            return (self.transform(X) @ self.Theta if not self._table else self._lin(self.transform(X))) + self.sd * z
-        if kind == "softmax":  # Gumbel-max: the softmax law
-            eta = self.transform(X) @ self.Theta if not self._table else self._lin(self.transform(X))
-            return (eta + z).argmax(axis=1)
-        if kind == "gaussian-mean":
-            return self._lin(self.transform(X))
-        if kind == "softmax-mean":  # the most probable action
-            return self._lin(self.transform(X)).argmax(axis=1)
-        if kind == "other-mean":
-            return np.asarray(self._act(X), dtype=float)
-        return np.asarray(self._act(X, rng), dtype=float)
+    def _stepper(self):
+        """``step(X, z, rng) -> actions`` of this kind, its attributes bound once: the per-step
+        work is the features, one matmul, the noise added in place and (softmax) one argmax."""
+        kind, transform, Theta = self.kind, self.transform, getattr(self, "Theta", None)
+        lin = self._lin if self._table else (lambda Phi: Phi @ Theta)
+        if kind == "gaussian":  # LinearGaussianPolicy.sample: mean + sd * N(0, 1), sd * z by noise()
+            def step(X, z, rng):
+                u = lin(transform(X))
+                u += z
+                return u
+        elif kind == "softmax":  # Gumbel-max: the softmax law
+            def step(X, z, rng):
+                eta = lin(transform(X))
+                eta += z
+                return eta.argmax(axis=1)
+        elif kind == "gaussian-mean":
+            def step(X, z, rng):
+                return lin(transform(X))
+        elif kind == "softmax-mean":  # the most probable action
+            def step(X, z, rng):
+                return lin(transform(X)).argmax(axis=1)
+        elif kind == "other-mean":
+            def step(X, z, rng):
+                return np.asarray(self._act(X), dtype=float).reshape(X.shape[0], -1)
+        else:
+            def step(X, z, rng):
+                return np.asarray(self._act(X, rng), dtype=float).reshape(X.shape[0], -1)
+        return step

@@ -58,13 +58,21 @@ class NotConvergedError(NonFiniteError):
     """
 
 
-def log_softmax(eta) -> np.ndarray:
-    r""":math:`\eta_a - \log \sum_b \exp \eta_b` along the last axis, (..., K) -> (..., K), without
-    overflow (the maximum is subtracted first)."""
-    eta = np.asarray(eta, dtype=float)
-    top = np.max(eta, axis=-1, keepdims=True)
-    z = eta - top
-    return z - np.log(np.sum(np.exp(z), axis=-1, keepdims=True))
+def log_softmax(eta, axis: int = -1) -> np.ndarray:
+    r""":math:`\eta_a - \log \sum_b \exp \eta_b` along ``axis`` (the last by default), without
+    overflow (the maximum is subtracted first).
+
+    The actions are put first in a contiguous copy, so that the maximum and the sum run
+    across whole rows: along the short last axis of an (n, K) array numpy reduces row by row,
+    ~7x slower at K = 2. The result is a view of that copy with ``axis`` back in place.
+    """
+    e = np.asarray(eta, dtype=float)
+    axis = range(e.ndim)[axis]                        # an IndexError for an axis e does not have
+    if axis:
+        e = np.moveaxis(e, axis, 0)
+    z = np.subtract(e, np.max(e, axis=0), order="C")
+    z -= np.log(np.sum(np.exp(z), axis=0))
+    return np.moveaxis(z, 0, axis) if axis else z
 
 
 def softmax_information(P, Phi, w) -> np.ndarray:
@@ -91,6 +99,38 @@ def _scaled(M) -> tuple[np.ndarray, np.ndarray]:
     d = np.sqrt(np.abs(np.diag(M)))
     safe = np.where(d > 0, d, 1.0)
     return M / np.outer(safe, safe), d
+
+
+class _Newton:
+    """The arrays of one weighted fit, fixed across its Newton steps, action-major: the logits
+    of a step are one (K, n) array (one matmul), whose log-softmax, pick of the taken actions,
+    and gradient run along whole rows, and the information is :func:`softmax_information`.
+
+    ``loglik(theta)`` gives ``(L, logp)``; ``gradient(logp)`` and ``information(logp)`` reuse
+    that ``logp``, so a step evaluates the logits once, and a rejected line-search point
+    computes neither gradient nor information.
+    """
+
+    def __init__(self, model, Phi, a, v):
+        n = a.size
+        self.K, self.f, self.v, self.Phi = model.n_actions, Phi.shape[1], v, Phi
+        self.PhiT = np.ascontiguousarray(Phi.T)               # (f, n)
+        self.free = np.array(model.free_actions)
+        self.pick = a * n + np.arange(n)                      # (a_i, i) in a raveled (K, n) array
+        self.Yv = (a == self.free[:, None]) * v               # (k, n): v_i 1[a_i = b], b free
+
+    def loglik(self, theta):
+        eta = np.zeros((self.K, self.v.size))
+        eta[self.free] = theta.reshape(-1, self.f) @ self.PhiT
+        logp = log_softmax(eta, axis=0)                       # C-contiguous (K, n)
+        return float(self.v @ logp.ravel().take(self.pick)), logp
+
+    def gradient(self, logp):
+        """``sum_i v_i (1[u_i = b] - p_ib) phi_i`` for each free action b, in the parameter layout."""
+        return ((self.Yv - self.v * np.exp(logp[self.free])) @ self.Phi).ravel()
+
+    def information(self, logp):
+        return softmax_information(np.exp(logp[self.free]).T, self.Phi, self.v)
 
 
 @dataclass(frozen=True)
@@ -243,21 +283,6 @@ class SoftmaxPolicy:
         return softmax_information(P, Phi, w)
 
     # ------------------------------------------------------------------ the M-step
-    def _terms(self, theta, Phi, a, v):
-        """Weighted log-likelihood, gradient and information (minus the Hessian) at ``theta``."""
-        logp = log_softmax(Phi @ self.split(theta))
-        n = a.size
-        L = float(v @ logp[np.arange(n), a])
-        P = np.exp(logp)
-        R = -P
-        R[np.arange(n), a] += 1.0
-        g = ((v[:, None] * self._free(R)).T @ Phi).ravel()
-        return L, g, softmax_information(self._free(P), Phi, v)
-
-    def _loglik(self, theta, Phi, a, v) -> float:
-        with np.errstate(over="ignore", invalid="ignore"):
-            return float(v @ log_softmax(Phi @ self.split(theta))[np.arange(a.size), a])
-
     def _check_design(self, Phi, v) -> float:
         """Condition number of the column-scaled ``sqrt|w| Phi``; raises if rank deficient."""
         A = np.sqrt(np.abs(v))[:, None] * Phi
@@ -349,15 +374,17 @@ class SoftmaxPolicy:
         I0 = softmax_information(q, Phi, np.abs(v))      # curvature at uniform probabilities
         theta = np.zeros(self.n_params) if start is None else self.initial_params(start)
         check_finite("start", theta)
-        L, g, info = self._terms(theta, Phi, a, v)
+        nt = _Newton(self, Phi, a, v)
+        L, logp = nt.loglik(theta)
+        g, info = nt.gradient(logp), nt.information(logp)
         for _ in range(self.max_iter):
             d, dec = self._direction(g, info, mode, has_neg)
             if dec / 2.0 <= self.tol:
                 # inside the quadratic region the full step squares the error: take it
                 theta = theta + d
-                L, g, info = self._terms(theta, Phi, a, v)
+                info = nt.information(nt.loglik(theta)[1])  # the curvature check's, at the fit
                 break
-            theta, L, g, info = self._line_search(theta, d, L, g, Phi, a, v, mode)
+            theta, L, g, info = self._line_search(theta, d, L, g, nt, mode)
         else:
             if has_neg:
                 raise InvalidWeightsError(
@@ -375,16 +402,20 @@ class SoftmaxPolicy:
         return theta, cond
 
     def _direction(self, g, info, mode, has_neg):
-        """Newton direction ``d = I^{-1} g`` and the decrement ``|g^T d|``."""
+        """Newton direction ``d = I^{-1} g`` and the decrement ``|g^T d|``: one Cholesky of the
+        unit-diagonal scaling of ``I`` both checks it is positive definite and solves
+        (``allow``); ``solve`` checks the condition number and solves by LU."""
+        from scipy.linalg import LinAlgError, cho_factor, cho_solve
+
         Ms, dsc = _scaled(info)
-        gs = g / np.where(dsc > 0, dsc, 1.0)
+        safe = np.where(dsc > 0, dsc, 1.0)
+        gs = g / safe
         if mode == "allow":
             try:
-                np.linalg.cholesky(Ms)
-                ok = bool(np.all(dsc > 0))
-            except np.linalg.LinAlgError:
-                ok = False
-            if not ok:
+                factor = cho_factor(Ms, lower=True, check_finite=False) if np.all(dsc > 0) else None
+            except LinAlgError:
+                factor = None
+            if factor is None or not np.all(np.isfinite(factor[0])):
                 if has_neg:
                     raise InvalidWeightsError(
                         "weights with negative entries make the weighted likelihood non-concave on the "
@@ -396,6 +427,7 @@ class SoftmaxPolicy:
                     "the actions, so the weighted likelihood has no finite maximum. Use fewer "
                     "features or more samples."
                 )
+            ds = cho_solve(factor, gs, check_finite=False)
         else:
             c = np.linalg.cond(Ms)
             if not c < MAX_COND:
@@ -403,25 +435,27 @@ class SoftmaxPolicy:
                     f"the weighted information is singular (condition number {c:.3g}) on the way to a root "
                     "of eq. 7 with negative weights; raise reward_offset or choose a non-negative weighting."
                 )
-        ds = np.linalg.solve(Ms, gs)
-        d = ds / np.where(dsc > 0, dsc, 1.0)
+            ds = np.linalg.solve(Ms, gs)
+        d = ds / safe
         return d, abs(float(g @ d))
 
-    def _line_search(self, theta, d, L, g, Phi, a, v, mode):
+    def _line_search(self, theta, d, L, g, nt, mode):
         """Backtracking: Armijo on the log-likelihood (``allow``) or on ``|g|^2`` (``solve``)."""
         slope = float(g @ d)
         gg = float(g @ g)
         s = 1.0
         for _ in range(60):
             t = theta + s * d
-            if mode == "allow":
-                Lt = self._loglik(t, Phi, a, v)
-                if np.isfinite(Lt) and Lt >= L + 1e-4 * s * slope:
-                    return (t, *self._terms(t, Phi, a, v))
-            else:
-                Lt, gt, it = self._terms(t, Phi, a, v)
-                if np.isfinite(Lt) and float(gt @ gt) <= (1.0 - 1e-4 * s) * gg:
-                    return t, Lt, gt, it
+            with np.errstate(over="ignore", invalid="ignore"):
+                Lt, logp = nt.loglik(t)
+            if np.isfinite(Lt):
+                if mode == "allow":
+                    if Lt >= L + 1e-4 * s * slope:
+                        return t, Lt, nt.gradient(logp), nt.information(logp)
+                else:
+                    gt = nt.gradient(logp)
+                    if float(gt @ gt) <= (1.0 - 1e-4 * s) * gg:
+                        return t, Lt, gt, nt.information(logp)
             s *= 0.5
         if mode == "solve":
             raise NotConvergedError(
