@@ -22,7 +22,7 @@ from wlps.experiments import gym_run as gr
 from wlps.features import Fourier, Identity, RBF, Standardized, TotalDegreePolynomial
 from wlps.policies import SoftmaxPolicy
 from wlps.policies.linear_gaussian import LinearGaussianPolicy
-from wlps.search.proximal import proximal_weight, softmax_proximal_update
+from wlps.search.proximal import proximal_weight, softmax_kl, softmax_proximal_update
 from wlps.search.selecting import transfer_params
 from wlps._validation import ParameterError
 from wlps.store import to_jsonable
@@ -57,7 +57,7 @@ def test_softmax_proximal_step_maximises_the_kl_penalised_objective():
     X, Xref = _states(300, 2), _states(200, 3)
     U = model.sample(theta, X, rng)
     A = rng.normal(size=300)
-    new, _, C = softmax_proximal_update(model, theta, X, U, A, Xref, A.std(), 3.5)
+    new, _, C, _ = softmax_proximal_update(model, theta, X, U, A, Xref, A.std(), 3.5)
     Phi, Pr = Identity(d_x=3).transform(X), Identity(d_x=3).transform(Xref)
     P = model.mean(theta, Xref)
     w_ref = C * 300 / 200
@@ -89,6 +89,38 @@ def test_softmax_proximal_step_shrinks_as_kappa_grows():
     steps = [np.linalg.norm(softmax_proximal_update(model, theta, X, U, A, X, A.std(), k)[0] - theta)
              for k in (2.0, 8.0, 32.0)]
     assert steps[0] > steps[1] > steps[2] > 0
+
+
+def test_softmax_kl_is_the_kl_of_the_logits():
+    """softmax_kl against sum_a p_a (ln p_a - ln p'_a) written from the logits by logsumexp."""
+    rng = np.random.default_rng(11)
+    e0, e1 = rng.normal(size=(50, 3)), rng.normal(size=(50, 3))
+    l0, l1 = e0 - logsumexp(e0, axis=1, keepdims=True), e1 - logsumexp(e1, axis=1, keepdims=True)
+    ref = np.mean(np.sum(np.exp(l0) * (l0 - l1), axis=1))
+    assert softmax_kl(np.exp(l0), np.exp(l1)) == pytest.approx(ref, rel=1e-12)
+    assert softmax_kl(np.exp(l0), np.exp(l0)) == 0.0
+
+
+def test_softmax_kl_target_sets_the_step_kl_and_reaches_the_learner():
+    model = SoftmaxPolicy(Identity(d_x=3), 3)
+    rng = np.random.default_rng(12)
+    theta = rng.normal(0, 0.5, model.n_params)
+    X, Xref = _states(300, 13), _states(200, 14)
+    U = model.sample(theta, X, rng)
+    A = rng.normal(size=300) + (U == 2)
+    steps = []
+    for target in (0.003, 0.03):
+        new, _, _, kl = softmax_proximal_update(model, theta, X, U, A, Xref, A.std(), 3.5, kl=target)
+        assert kl == pytest.approx(target, rel=1e-2)
+        assert softmax_kl(model.mean(theta, Xref), model.mean(new, Xref)) == pytest.approx(kl, rel=1e-12)
+        steps.append(np.linalg.norm(new - theta))
+    assert steps[1] > steps[0] > 0
+    from wlps.rollout import Batch
+    from wlps.search.proximal import ProximalWLPS
+
+    b = Batch(X, U[:, None].astype(float), A, np.zeros(300, bool), np.zeros(300, bool), X[-1])
+    rec = ProximalWLPS(model, theta, weighting=lambda batch: A, kl=0.03, reference="current").tell(b)
+    assert rec.info["step_kl"] == pytest.approx(0.03, rel=1e-2)
 
 
 def test_fit_from_a_start_reaches_the_same_unique_maximum():

@@ -85,10 +85,12 @@ OPTIONS = {
     "value_order": (Interval(0, 4, integer=True), 2, "recommended: degree of the value fit"),
     "horizon_terms": (OneOf((False, True)), True, "recommended: value features of the time to a truncation"),
     "kl": (Interval(0.0, None), 0.0,
-           "recommended, Gaussian: the mean KL of each step, a trust-region strength (0: the kappa rule)"),
+           "recommended: the mean KL of each step, a trust-region strength (0: the kappa rule)"),
     "value_features": (_FeatureSpec(), "",
                        "recommended: fit the value on this feature family (e.g. poly:3), not value_order"),
     "variance_floor": (Interval(0.0, None, closed="neither"), 1e-6, "lower bound of a learned Gaussian variance"),
+    "kl_end": (Interval(0.0, None), 0.0,
+               "recommended, with kl: the KL target of the last iteration, geometric from kl (0: kl throughout)"),
 }
 
 #: The stream of the evaluation episodes (apart from any training stream).
@@ -145,6 +147,9 @@ class GymRunConfig:
         check_kwargs("options", dict(self.options), list(OPTIONS))
         for k, v in self.options.items():
             check(k, v, OPTIONS[k][0])
+        if _option(self, "kl_end") and not _option(self, "kl"):
+            raise ParameterError("option kl_end needs a kl target to decrease from; add kl=0.02 (say) "
+                                 "or drop kl_end.")
         _check_features(self.features)
         if self.baseline is not None:
             from ..search.baselines.registry import METHODS
@@ -275,7 +280,8 @@ def _learner(cfg, X=None):
     adv = Advantages(cfg.beta, _option(cfg, "lam"), value_order=_option(cfg, "value_order"),
                      horizon_terms=_option(cfg, "horizon_terms"), value_map=vmap)
     return functools.partial(ProximalWLPS, weighting=adv, kappa=_option(cfg, "kappa"),
-                             average_from=_option(cfg, "average_from"), kl=_option(cfg, "kl") or None)
+                             average_from=_option(cfg, "average_from"), kl=_option(cfg, "kl") or None,
+                             kl_end=_option(cfg, "kl_end") or None)
 
 
 # ------------------------------------------------------------------------ evaluation

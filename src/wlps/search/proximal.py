@@ -73,7 +73,7 @@ from .weightings import Advantages, ess_fraction
 
 __all__ = ["ProximalWLPS", "proximal_weight", "proximal_direction", "proximal_update",
            "weight_scale", "averaging_start", "BatchedProximalWLPS", "RECOMMENDED",
-           "softmax_proximal_update"]
+           "softmax_proximal_update", "softmax_kl"]
 
 #: The recommended settings (chosen on tuning trials 10000-10099, never on the bench's 0-99).
 RECOMMENDED = {"lam": 0.9, "kappa": 3.5, "average_from": 0.1, "reference": "previous"}
@@ -145,14 +145,28 @@ def proximal_update(Phi, U, A, Pref, mean_ref, scale, kappa):
 _RAISES = 4
 
 
-def softmax_proximal_update(model, params, X, U, A, Xref, scale, kappa):
+def _kl_kappa(gap) -> float:
+    """The proximal strength ``kappa`` in [1e-3, 1e6] of a KL-target step: the root of
+    ``gap(ln kappa)`` (the step's KL minus the target, falling as ``kappa`` grows) by
+    :func:`scipy.optimize.brentq`, or a bound when the target lies outside."""
+    from scipy import optimize
+
+    lo, hi = math.log(1e-3), math.log(1e6)
+    if gap(hi) >= 0:
+        return math.exp(hi)
+    if gap(lo) <= 0:
+        return math.exp(lo)
+    return math.exp(optimize.brentq(gap, lo, hi, xtol=1e-3))
+
+
+def softmax_proximal_update(model, params, X, U, A, Xref, scale, kappa, kl=None):
     r"""The proximal WLPS step for a softmax policy: the weighted MLE of the augmented sample.
 
     The Gaussian pseudo-sample ``(x'_j, mu_theta(x'_j))`` becomes, for discrete actions, one
     pseudo-row per action ``a`` at each reference state with weight ``w_ref pi_theta(a|x'_j)``:
-    :math:`\sum_a \pi_	heta(a|x') \ln \pi_{	heta'}(a|x') = -\mathrm{KL}(\pi_	heta(\cdot|x') \|
-    \pi_{	heta'}(\cdot|x')) - H(\pi_	heta(\cdot|x'))`, so the maximised function is the module
-    docstring's :math:`L(	heta')`, solved by the model's weighted Newton/IRLS
+    :math:`\sum_a \pi_\theta(a|x') \ln \pi_{\theta'}(a|x') = -\mathrm{KL}(\pi_\theta(\cdot|x') \|
+    \pi_{\theta'}(\cdot|x')) - H(\pi_\theta(\cdot|x'))`, so the maximised function is the module
+    docstring's :math:`L(\theta')`, solved by the model's weighted Newton/IRLS
     (:meth:`~wlps.policies.softmax.SoftmaxPolicy.fit_weighted`). The Hessian of ``ln pi`` does
     not depend on the action, so ``C = proximal_weight(GA, Gref, kappa * scale)`` on the
     information matrices at ``theta`` (``GA = sum_i A_i I(x_i)``, ``Gref = (n / n_ref) sum_j
@@ -160,34 +174,65 @@ def softmax_proximal_update(model, params, X, U, A, Xref, scale, kappa):
 
     If Newton leaves the region where :math:`L` is concave (signed weights), ``C`` is raised
     4-fold and the step redone, at most ``_RAISES`` times (a shorter step, closer to ``theta``).
-    Returns ``(theta' (n_params,), cond, C)`` with the ``C`` used; raises a wlps error (the
-    search stops with its reason) when even the largest ``C`` has no maximum.
+
+    With a target ``kl > 0`` (nats) the strength is instead set per batch so that the step's
+    mean :func:`softmax_kl` over the reference states equals ``kl``, as in
+    :func:`gaussian_proximal_step`: a root in ``ln kappa`` by :func:`scipy.optimize.brentq` over
+    ``kappa`` in [1e-3, 1e6] (``C = proximal_weight(GA, Gref, kappa * scale)``, so ``L`` stays
+    concave at ``theta``; a ``kappa`` whose Newton path leaves the concave region counts as too
+    large a step; a bound is taken when the target lies outside). Ours, not the paper's.
+
+    Returns ``(theta' (n_params,), cond, C, kl_of_step)`` with the ``C`` used; raises a wlps
+    error (the search stops with its reason) when even the largest ``C`` has no maximum.
     """
     Xa, Xr = as_states(X), as_states(Xref)
     n, nref, K = Xa.shape[0], Xr.shape[0], model.n_actions
     GA = model.fisher(params, Xa, weights=A)
     Gref = (n / nref) * model.fisher(params, Xr)
-    try:
-        C = float(proximal_weight(GA, Gref, kappa * float(scale)))
-    except np.linalg.LinAlgError:
-        raise RankDeficientError(
-            "the reference states do not determine the softmax policy (their information is "
-            "singular: saturated probabilities or collinear features); use fewer features.") from None
     P = model.mean(params, Xr)                                        # (n_ref, K)
     Xaug = np.concatenate([Xa, np.tile(Xr, (K, 1))])
     Uaug = np.concatenate([np.asarray(U, dtype=float).ravel(), np.repeat(np.arange(K), nref)])
+
+    def weight(k):
+        try:
+            return float(proximal_weight(GA, Gref, k * float(scale)))
+        except np.linalg.LinAlgError:
+            raise RankDeficientError(
+                "the reference states do not determine the softmax policy (their information is "
+                "singular: saturated probabilities or collinear features); use fewer features.") from None
+
+    def fit(C):  # Newton from theta, where L is strictly concave by the choice of C
+        new, cond = model.fit_weighted(
+            Xaug, Uaug, np.concatenate([np.asarray(A, dtype=float), (C * n / nref) * P.T.ravel()]),
+            negative="allow", start=params)
+        return new, cond, C, softmax_kl(P, model.mean(new, Xr))
+
+    if kl is not None:
+        def gap(log_k):
+            try:
+                return fit(weight(math.exp(log_k)))[3] - kl
+            except (InvalidWeightsError, NonFiniteError):
+                return 1e6  # the Newton path left the concave region: too large a step
+        kappa = _kl_kappa(gap)
+    C = weight(kappa)
     for attempt in range(_RAISES + 1):
-        try:  # Newton from theta, where L is strictly concave by the choice of C
-            new, cond = model.fit_weighted(
-                Xaug, Uaug, np.concatenate([np.asarray(A, dtype=float), (C * n / nref) * P.T.ravel()]),
-                negative="allow", start=params)
-            return new, cond, C
+        try:
+            return fit(C)
         except (InvalidWeightsError, NonFiniteError):
             # L is concave at theta but not on the whole Newton path: a larger C keeps the
             # step closer to theta, where it is (at most _RAISES times, then the error stands)
             if attempt == _RAISES:
                 raise
             C *= 4.0
+
+
+def softmax_kl(P_old, P_new) -> float:
+    r"""Mean over rows of :math:`\mathrm{KL}(p \,\|\, p') = \sum_a p_a \ln(p_a / p'_a)` of action
+    probabilities ``P_old``, ``P_new`` (n, K) (:func:`scipy.special.rel_entr`: 0 where p_a = 0)."""
+    from scipy.special import rel_entr
+
+    return float(np.mean(np.sum(rel_entr(np.asarray(P_old, dtype=float), np.asarray(P_new, dtype=float)),
+                                axis=1)))
 
 
 def weight_scale(A) -> np.ndarray:
@@ -256,8 +301,6 @@ def gaussian_proximal_step(model, params, Phi, U, A, Pref, scale, kappa, kl=None
 
     Returns ``(new_params, cond, C, kl_of_step)``.
     """
-    from scipy import optimize
-
     Theta0, var = model.split(params)
     mean_ref = Pref @ Theta0
     n, nref = Phi.shape[0], Pref.shape[0]
@@ -288,14 +331,7 @@ def gaussian_proximal_step(model, params, Phi, U, A, Pref, scale, kappa, kl=None
         def gap(log_k):
             o = step(math.exp(log_k))
             return math.inf if o is None or not np.isfinite(o[4]) else o[4] - kl
-        lo, hi = math.log(1e-3), math.log(1e6)
-        if gap(hi) >= 0:
-            log_k = hi
-        elif gap(lo) <= 0:
-            log_k = lo
-        else:
-            log_k = optimize.brentq(gap, lo, hi, xtol=1e-3)
-        out = step(math.exp(log_k))
+        out = step(_kl_kappa(gap))
     if out is None:
         raise RankDeficientError(
             "the proximal fit has no solution (the weighted design is singular); use fewer "
@@ -338,10 +374,17 @@ class ProximalWLPS(PolicySearch):
     average_from : float in [0, 1]
         Average the iterates from iteration ``average_from * max_iter`` on; 1 keeps only the last.
     kl : float > 0 or None
-        Gaussian models: set the proximal strength per batch so that the step moves the policy
-        by this mean KL (nats) over the reference states (:func:`gaussian_proximal_step`, a
-        trust-region step) instead of by the ``kappa`` rule. Ours, not the paper's; it is what
-        the Gymnasium tasks of ``docs/gymnasium.md`` train with (``kappa`` is then unused).
+        Set the proximal strength per batch so that the step moves the policy by this mean KL
+        (nats) over the reference states (Gaussian: :func:`gaussian_proximal_step`; softmax:
+        :func:`softmax_proximal_update`; a trust-region step) instead of by the ``kappa`` rule.
+        Ours, not the paper's; it is what the Gymnasium tasks of ``docs/gymnasium.md`` train
+        with (``kappa`` is then unused).
+    kl_end : float > 0 or None
+        With ``kl``: the KL target of the run's last update; the target of update ``k`` (0 to
+        ``max_iter - 1``) is ``kl (kl_end / kl)^(k / (max_iter - 1))``, a geometric decrease (a
+        decreasing step size, so that the last iterate settles instead of moving by ``kl`` to
+        the end). None: ``kl`` throughout. Across a model switch the schedule is the run's
+        (:meth:`continue_average`).
     max_iter, tol : see :class:`~wlps.search.base.PolicySearch`.
 
     Attributes
@@ -357,13 +400,19 @@ class ProximalWLPS(PolicySearch):
                  lam: float = RECOMMENDED["lam"], kappa: float = RECOMMENDED["kappa"],
                  reference: str = RECOMMENDED["reference"],
                  average_from: float = RECOMMENDED["average_from"], kl: float | None = None,
-                 max_iter: int = 200, tol: float = 0.0, **kwargs):
+                 kl_end: float | None = None, max_iter: int = 200, tol: float = 0.0, **kwargs):
         check_kwargs("ProximalWLPS", kwargs, [])
         super().__init__(model, start, max_iter=max_iter, tol=tol)
         check("kappa", kappa, Interval(0.0, None, closed="neither"), "Use e.g. 7.")
         if kl is not None:
             check("kl", kl, Interval(0.0, None, closed="neither"), "Use e.g. 0.01 nats, or None for kappa.")
-        self.kl = None if kl is None else float(kl)
+        self._kl = None if kl is None else float(kl)
+        if kl_end is not None:
+            if kl is None:
+                raise ParameterError("kl_end needs a kl target to decrease from; pass kl too, or kl_end=None.")
+            check("kl_end", kl_end, Interval(0.0, None, closed="neither"), "Use e.g. kl / 10, or None.")
+        self.kl_end = None if kl_end is None else float(kl_end)
+        self._done = 0  # updates of the run before this learner (a model switch)
         check("reference", reference, OneOf(("previous", "current")))
         check("average_from", average_from, Interval(0.0, 1.0), "Use 1 for no averaging.")
         self.weighting = weighting if weighting is not None else Advantages(beta, lam)
@@ -385,10 +434,11 @@ class ProximalWLPS(PolicySearch):
         use_prev = self.reference == "previous" and self._ref_X is not None
         Xref = self._ref_X if use_prev else X
         if hasattr(self.model, "n_actions"):  # a softmax policy: soft-label pseudo-samples
-            new, cond, C = softmax_proximal_update(
+            new, cond, C, step_kl = softmax_proximal_update(
                 self.model, params, X, batch.U, A, Xref,
-                self._ref_scale if use_prev else weight_scale(A), self.kappa)
-            return self._accepted(X, A, new, cond, C)
+                self._ref_scale if use_prev else weight_scale(A), self.kappa, self.kl)
+            new, stats = self._accepted(X, A, new, cond, C)
+            return new, {**stats, "step_kl": step_kl}
         new, cond, C, step_kl = gaussian_proximal_step(
             self.model, params, self.model.features.transform(X),
             np.asarray(batch.U, dtype=float).reshape(batch.n, -1), A, self.model.features.transform(Xref),
@@ -417,6 +467,14 @@ class ProximalWLPS(PolicySearch):
         return self._avg_sum / self._avg_count
 
     @property
+    def kl(self) -> float | None:
+        """The KL target of the next update (None: the ``kappa`` rule); see ``kl_end``."""
+        if self._kl is None or self.kl_end is None:
+            return self._kl
+        k, last = self._done + len(self._history), self._done + self.max_iter - 1
+        return self._kl * (self.kl_end / self._kl) ** (min(k, last) / max(last, 1))
+
+    @property
     def n_averaged(self) -> int:
         return self._avg_count
 
@@ -429,14 +487,16 @@ class ProximalWLPS(PolicySearch):
         average of the carried iterates) and ``count`` its :attr:`n_averaged`. The averaging
         window stays that of the whole run: the iterates from ``averaging_start(done +
         max_iter, average_from)`` on, counted from the run's start (this learner's
-        ``max_iter`` is what remains of the run's).
+        ``max_iter`` is what remains of the run's), and so does the ``kl_end`` schedule.
         """
         check("count", count, Interval(0, None, integer=True))
+        check("done", done, Interval(0, None, integer=True))
         average = np.asarray(average, dtype=float)
         if average.shape != self._params.shape:
             raise ParameterError(f"average must have this model's {self._params.size} parameters; "
                                  f"got shape {average.shape}.")
         self._avg_start = averaging_start(done + self.max_iter, self.average_from) - done
+        self._done = int(done)
         self._avg_sum = count * average
         self._avg_count = int(count)
 
