@@ -123,6 +123,16 @@ def test_softmax_kl_target_sets_the_step_kl_and_reaches_the_learner():
     assert rec.info["step_kl"] == pytest.approx(0.03, rel=1e-2)
 
 
+def test_the_kl_end_option_reaches_the_learner():
+    from wlps.experiments.gym_run import GymRunConfig, _learner
+    from wlps.policies import LinearGaussianPolicy
+
+    cfg = GymRunConfig(env="Pendulum-v1", learner="recommended", options={"kl": 0.02, "kl_end": 0.002})
+    model = LinearGaussianPolicy(Identity(d_x=3))
+    learner = _learner(cfg)(model, model.initial_params(), max_iter=5)
+    assert (learner.kl, learner.kl_end) == (0.02, 0.002)
+
+
 def test_fit_from_a_start_reaches_the_same_unique_maximum():
     model = SoftmaxPolicy(Identity(d_x=3), 3)
     rng = np.random.default_rng(6)
@@ -243,6 +253,7 @@ def test_run_writes_its_files_and_eval_reproduces_the_evaluation(tmp_path, capsy
     (["run", "--env", "CartPole-v1", "--seeds", "3-1"], "empty"),
     (["run", "--env", "CartPole-v1", "--option", "kappa=-1"], "kappa"),
     (["run", "--env", "CartPole-v1", "--option", "nope=1"], "KEY=VALUE"),
+    (["run", "--env", "Pendulum-v1", "--option", "kl=0", "--option", "kl_end=0.01"], "kl_end"),
     (["run", "--env", "CartPole-v1", "--samples", "7", "--n-envs", "2"], "multiple"),
     (["eval", "--policy", "missing.json", "--env", "CartPole-v1"], "no file"),
     (["eval", "--policy", "missing.json", "--env", "CartPole-v1", "--episodes", "0"], "episodes"),

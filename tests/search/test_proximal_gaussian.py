@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from scipy import optimize, stats
 
+from wlps._validation import ParameterError
 from wlps.features import Identity, Polynomial
 from wlps.policies import LinearGaussianPolicy
 from wlps.search.proximal import (
@@ -145,6 +146,27 @@ def test_proximal_wlps_learns_the_variance_and_keeps_the_floor():
     _, var = model.split(rec.new_params)
     assert np.all(var >= model.variance_floor) and not np.allclose(var, model.split(params)[1])
     assert rec.info["step_kl"] == pytest.approx(0.5, rel=1e-2)
+
+
+def test_kl_end_decreases_the_step_kl_geometrically_over_the_run():
+    """With kl_end, update k of a T-update run moves the policy by kl (kl_end / kl)^(k / (T - 1)):
+    each recorded step KL against that closed form (to the root finder's 1 %), also for a learner
+    that takes over after a model switch (continue_average, done=2)."""
+    from wlps.rollout import Batch
+
+    model, params, X, U, A, Xref = _problem(seed=7)
+    b = Batch(X, U, A, np.zeros(len(X), bool), np.zeros(len(X), bool), X[-1])
+    T, kl, kl_end = 4, 0.2, 0.002
+    want = kl * (kl_end / kl) ** (np.arange(T) / (T - 1))
+    s = ProximalWLPS(model, params, weighting=lambda batch: A, kl=kl, kl_end=kl_end,
+                     reference="current", average_from=1.0, max_iter=T)
+    np.testing.assert_allclose([s.tell(b).info["step_kl"] for _ in range(T)], want, rtol=1e-2)
+    late = ProximalWLPS(model, params, weighting=lambda batch: A, kl=kl, kl_end=kl_end,
+                        reference="current", average_from=1.0, max_iter=T - 2)
+    late.continue_average(params, 0, done=2)
+    np.testing.assert_allclose([late.tell(b).info["step_kl"] for _ in range(T - 2)], want[2:], rtol=1e-2)
+    with pytest.raises(ParameterError, match="kl_end"):
+        ProximalWLPS(model, params, kl_end=kl_end)
 
 
 def test_inverted_pendulum_short_run_improves_by_more_than_its_evaluation_se():
