@@ -383,6 +383,22 @@ def test_bench_gym_prints_both_rates_and_their_ratio(capsys):
     assert lines[4].startswith(f"ratio training / raw: {data['ratio']:.2f}")
 
 
+def test_compare_vector_modes_pairs_two_forms_of_one_id():
+    from wlps.experiments.bench_gym import compare_vector_modes
+
+    lines = []
+    data = compare_vector_modes("CartPole-v1", n_envs=2, modes=("auto", "sync"), rounds=3, block=5, out=lines.append)
+    assert data["vector_envs"] == ["CartPoleVectorEnv", "SyncVectorEnv"]
+    for key in ("raw", "sampler"):
+        d = data[key]
+        assert d["auto"] > 0 and d["sync"] > 0 and d["ratio_min"] <= d["ratio"] <= d["ratio_max"]
+    assert "CartPoleVectorEnv (auto) against SyncVectorEnv (sync)" in lines[0] and len(lines) == 5
+    with pytest.raises(ParameterError, match="modes must name two vector forms"):
+        compare_vector_modes("CartPole-v1", modes=("sync",))
+    with pytest.raises(ParameterError, match="rounds"):
+        compare_vector_modes("CartPole-v1", rounds=0)
+
+
 def test_a_parameter_table_acts_with_one_row_per_sub_env():
     """(n_envs, n_params): sub-env i's segment acts with row i, with or without action noise;
     with noise the actions are model.sample's of each row (the same normals, in order)."""

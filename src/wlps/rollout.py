@@ -797,7 +797,8 @@ class _BatchActor:
         """``step(X, z, rng) -> actions`` of this kind, its attributes bound once: the per-step
         work is the features, one matmul, the noise added in place and (softmax) one argmax."""
         kind, transform, Theta = self.kind, self.transform, getattr(self, "Theta", None)
-        lin = self._lin if self._table else (lambda Phi: Phi @ Theta)
+        # ndarray.dot: the product of Phi @ Theta bit for bit, at half its call cost on (16, 5)
+        lin = self._lin if self._table else (lambda Phi: Phi.dot(Theta))
         if kind == "gaussian":  # LinearGaussianPolicy.sample: mean + sd * N(0, 1), sd * z by noise()
             def step(X, z, rng):
                 u = lin(transform(X))

@@ -16,6 +16,10 @@ hits both alike:
 
 The ratio is training steps/s over raw steps/s, the median over the repeats (each a whole
 interleaved run).
+
+:func:`compare_vector_modes` pairs two vector forms of one id instead (e.g. ``SyncVectorEnv``
+against ``AsyncVectorEnv``): round by round, in alternating order, each takes the same raw
+steps and one sampler call.
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ import numpy as np
 
 from .._validation import Interval, ParameterError, check
 
-__all__ = ["run_gym_benchmark", "linear_model"]
+__all__ = ["run_gym_benchmark", "compare_vector_modes", "linear_model"]
 
 
 def linear_model(envs):
@@ -156,4 +160,68 @@ def run_gym_benchmark(env_id: str, *, n_envs: int = 16, steps: int = 100_000, sa
         f"{data['training_steps_per_s']:12,.0f} {data['training_wall_s']:8.3f}")
     out(f"ratio training / raw: {data['ratio']:.2f} (repeats {data['ratio_min']:.2f}-{data['ratio_max']:.2f}); "
         f"peak RSS {data['peak_rss_mb']:.0f} MiB; search stopped by {', '.join(data['stop_reasons'])}")
+    return data
+
+
+def compare_vector_modes(env_id: str, *, n_envs: int = 8, modes=("sync", "async"), rounds: int = 15,
+                         block: int = 100, seed: int = 0, out=print) -> dict:
+    """Paired steps/s of two vector forms of ``env_id`` (:func:`wlps.rollout.make_vector_env` modes).
+
+    Each of ``rounds`` rounds times, on each form and in alternating order (so a change of
+    machine load hits both alike), ``block`` vector steps of raw ``envs.step`` on pre-drawn
+    actions and one :class:`~wlps.rollout.VectorEnvSampler` call of ``block`` steps per
+    sub-env with the bench's linear policy at zero parameters (the update is the same for
+    both forms, so it is left out). Wall time: an async env's work runs in other processes.
+    Prints and returns the median steps/s of each and of the second over the first, with the
+    range over the rounds.
+    """
+    from ..rollout import VectorEnvSampler, make_vector_env
+
+    check("n_envs", n_envs, Interval(1, None, integer=True))
+    check("rounds", rounds, Interval(1, None, integer=True))
+    check("block", block, Interval(1, None, integer=True))
+    if len(modes) != 2:
+        raise ParameterError(f"modes must name two vector forms, e.g. ('sync', 'async'); got {modes!r}.")
+    envs, twins = {}, {}
+    try:
+        for m in modes:
+            envs[m] = make_vector_env(env_id, n_envs, mode=m)
+            twins[m] = make_vector_env(env_id, n_envs, mode=m)
+        model = linear_model(envs[modes[0]])
+        samplers = {m: VectorEnvSampler(envs[m], model, block * n_envs, np.random.default_rng(seed)) for m in modes}
+        twins[modes[0]].action_space.seed(seed)
+        actions = [twins[modes[0]].action_space.sample() for _ in range(block)]
+        params = model.initial_params()
+        for m in modes:  # the first reset (and an async env's process start) is not timed
+            twins[m].reset(seed=seed)
+            samplers[m](params)
+        raw, train = {m: [] for m in modes}, {m: [] for m in modes}
+        for r in range(rounds):
+            for m in (modes if r % 2 == 0 else modes[::-1]):
+                t = time.perf_counter()
+                for a in actions:
+                    twins[m].step(a)
+                raw[m].append(block * n_envs / (time.perf_counter() - t))
+                n0 = samplers[m].env_steps
+                t = time.perf_counter()
+                samplers[m](params)
+                train[m].append((samplers[m].env_steps - n0) / (time.perf_counter() - t))
+        kinds = [type(envs[m]).__name__ for m in modes]
+    finally:
+        for e in (*envs.values(), *twins.values()):
+            e.close()
+    a, b = modes
+    data = {"env": env_id, "n_envs": n_envs, "modes": list(modes), "vector_envs": kinds, "rounds": rounds,
+            "block": block, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
+    out(f"wlps bench gym: {env_id}, {n_envs} sub-envs, {kinds[0]} ({a}) against {kinds[1]} ({b}), "
+        f"{rounds} paired rounds of {block} vector steps, wall time")
+    out(f"{'path':34s} {a + ' steps/s':>14s} {b + ' steps/s':>14s} {b + '/' + a:>10s} {'range':>11s}")
+    for name, d in (("raw envs.step (pre-drawn actions)", raw), ("sampler (rollout, no update)", train)):
+        ratio = [y / x for x, y in zip(d[a], d[b])]
+        key = "raw" if d is raw else "sampler"
+        data[key] = {a: statistics.median(d[a]), b: statistics.median(d[b]), "ratio": statistics.median(ratio),
+                     "ratio_min": min(ratio), "ratio_max": max(ratio)}
+        out(f"{name:34s} {data[key][a]:14,.0f} {data[key][b]:14,.0f} {data[key]['ratio']:10.2f} "
+            f"{min(ratio):5.2f}-{max(ratio):.2f}")
+    out(f"peak RSS of this process {data['peak_rss_mb']:.0f} MiB (an async env's workers not included)")
     return data
