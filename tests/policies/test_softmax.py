@@ -88,6 +88,16 @@ def test_log_softmax_does_not_overflow():
     np.testing.assert_allclose(out, [[0.0, -1000.0], [-np.log1p(np.exp(-1.0)), -1.0 - np.log1p(np.exp(-1.0))]])
 
 
+@pytest.mark.parametrize("shape", [(50, 2), (50, 3), (4, 5, 3), (30, 40), (3, 20, 17)])
+def test_log_softmax_along_any_axis_is_scipys(shape):
+    """Short axes (a contiguous copy, actions first) and long ones (in place) alike."""
+    from scipy.special import log_softmax as scipy_log_softmax
+
+    x = np.random.default_rng(1).normal(scale=30.0, size=shape)
+    for axis in range(-len(shape), len(shape)):
+        np.testing.assert_allclose(log_softmax(x, axis=axis), scipy_log_softmax(x, axis=axis), rtol=1e-13, atol=1e-12)
+
+
 def test_actions_are_checked():
     model = SoftmaxPolicy(Identity(), 3)
     X = np.zeros(3)

@@ -64,13 +64,18 @@ def log_softmax(eta, axis: int = -1) -> np.ndarray:
 
     The actions are put first in a contiguous copy, so that the maximum and the sum run
     across whole rows: along the short last axis of an (n, K) array numpy reduces row by row,
-    ~7x slower at K = 2. The result is a view of that copy with ``axis`` back in place.
+    ~4-5x slower at K = 2-4 (timeit on 3200 rows); the result is a view with ``axis`` back in
+    place. Beyond 16 actions the reductions run in place along ``axis``.
     """
     e = np.asarray(eta, dtype=float)
     axis = range(e.ndim)[axis]                        # an IndexError for an axis e does not have
+    if axis and e.shape[axis] > 16:  # a long axis reduces well in place (measured: equal at 33)
+        z = e - np.max(e, axis=axis, keepdims=True)
+        z -= np.log(np.sum(np.exp(z), axis=axis, keepdims=True))
+        return z
     if axis:
-        e = np.moveaxis(e, axis, 0)
-    z = np.subtract(e, np.max(e, axis=0), order="C")
+        e = np.ascontiguousarray(np.moveaxis(e, axis, 0))  # a strided view reduces as slowly
+    z = e - np.max(e, axis=0)
     z -= np.log(np.sum(np.exp(z), axis=0))
     return np.moveaxis(z, 0, axis) if axis else z
 
