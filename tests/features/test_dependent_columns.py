@@ -169,3 +169,21 @@ def test_bad_input_is_refused_with_one_line_errors():
         drop_dependent_columns(Columns(base, (1,)), np.zeros((5, 3)))
     with pytest.raises(ParameterError, match="rtol"):
         feature_families("poly:2", X, rtol=2.0)
+
+
+def test_a_sweep_whose_seeds_keep_different_column_counts_stacks_and_rebuilds():
+    """How many columns a family keeps depends on the seed's first batch (rbf:32 on 200 Pendulum
+    states keeps 33 columns at seed 1, 32 at seed 3); the sweep's arrays are padded to the
+    config's width (32 centres + bias + variance = 34), so they stack, and every trial rebuilds."""
+    cfg = gr.GymRunConfig.for_task("Pendulum-v1", features="poly:1,rbf:32", iterations=2, samples=200,
+                                   eval_episodes=1)
+    sweep = gr.SweepConfig(cfg, (1, 3))
+    a = gr.gym_trials(sweep, range(2))
+    assert a["params"].shape == (2, 34)
+    sizes = []
+    for i, s in enumerate(sweep.seeds):
+        res = gr.result_from_arrays(cfg.with_seed(s), a, i)
+        sizes.append(res.n_params[1])
+        assert res.params.size == res.n_params[res.model_index] and np.all(np.isfinite(res.params))
+        assert np.all(np.isnan(a["params"][i][res.params.size:]))
+    assert sizes == [34, 33]

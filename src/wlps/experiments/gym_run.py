@@ -241,14 +241,15 @@ def _zero_model(kind, obs, act, variance=None):
     return LinearGaussianPolicy(Identity(d_x=d_x), variance=variance, d_u=int(np.prod(act.shape)))
 
 
-def candidate_models(cfg: GymRunConfig, X, kind: str, act) -> tuple:
+def candidate_models(cfg: GymRunConfig, X, kind: str, act, *, keep_all: bool = False) -> tuple:
     """``(names, models)``: one policy model per feature family and size of ``cfg.features``,
-    the features fitted on the states ``X`` with the run's seed."""
+    the features fitted on the states ``X`` with the run's seed (without the columns that are
+    linearly dependent on ``X``, unless ``keep_all``: :func:`~wlps.features.feature_families`)."""
     from ..features.maps import feature_families
     from ..policies.linear_gaussian import LinearGaussianPolicy
     from ..policies.softmax import SoftmaxPolicy
 
-    fams = feature_families(cfg.features, X, cfg.seed)
+    fams = feature_families(cfg.features, X, cfg.seed, **({"rtol": None} if keep_all else {}))
     if kind == "softmax":
         models = [SoftmaxPolicy(f, int(act.n)) for _, f in fams]
     else:
@@ -694,11 +695,14 @@ _STOPS = ("max_iter", "converged", "diverged", "negative_weights", "ill_conditio
 def gym_trials(config: SweepConfig, trials: range, *, n_threads=None) -> dict:
     """Per-trial arrays of the seeds ``config.seeds[i]``, ``i`` in ``trials`` (for
     :func:`~wlps.experiments.runner.run_trials`). Fixed shapes across seeds: iterations padded
-    (NaN returns, winner -1, steps -1), parameters padded with NaN to the largest candidate."""
+    (NaN returns, winner -1, steps -1), parameters padded with NaN to the largest candidate
+    with every feature column kept (how many a family keeps depends on the seed's first batch)."""
     out = []
+    kind, _, act = check_task(config.run)
     for i in trials:
         res = train(config.run.with_seed(config.seeds[i]))
-        I, P = config.run.iterations, max(res.n_params)
+        I = config.run.iterations
+        P = max(m.n_params for m in candidate_models(res.config, res.first_states, kind, act, keep_all=True)[1])
         pad = lambda a, v, dt: np.concatenate([a, np.full(I - a.size, v, dtype=dt)]).astype(dt)  # noqa: E731
         out.append({
             "trial": np.int64(i), "seed": np.int64(config.seeds[i]),
