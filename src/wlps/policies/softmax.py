@@ -87,13 +87,19 @@ def softmax_information(P, Phi, w) -> np.ndarray:
     (n, k): probabilities of the k free (non-reference) actions; ``Phi`` (n, f); ``w`` (n,).
     Returns (k f, k f) in the parameter layout (action-major).
     """
-    n, f = Phi.shape
-    k = P.shape[1]
+    return _information(np.asarray(P).T, np.ascontiguousarray(np.asarray(Phi).T), w)
+
+
+def _information(PT, PhiT, w) -> np.ndarray:
+    """:func:`softmax_information` from ``PT`` (k, n) and ``PhiT`` (f, n): each block is
+    ``(PhiT * c) @ PhiT.T``, the weights ``c`` scaling contiguous rows (~1/3 less time than on
+    the (n, f) layout at 3200 x 5)."""
+    k, f = PT.shape[0], PhiT.shape[0]
     out = np.empty((k, f, k, f))
     for a in range(k):
         for b in range(a, k):
-            c = w * ((P[:, a] if a == b else 0.0) - P[:, a] * P[:, b])
-            blk = (Phi * c[:, None]).T @ Phi
+            c = w * ((PT[a] if a == b else 0.0) - PT[a] * PT[b])
+            blk = (PhiT * c) @ PhiT.T
             out[a, :, b, :] = blk
             out[b, :, a, :] = blk.T
     return out.reshape(k * f, k * f)
@@ -111,9 +117,9 @@ class _Newton:
     of a step are one (K, n) array (one matmul), whose log-softmax, pick of the taken actions,
     and gradient run along whole rows, and the information is :func:`softmax_information`.
 
-    ``loglik(theta)`` gives ``(L, logp)``; ``gradient(logp)`` and ``information(logp)`` reuse
-    that ``logp``, so a step evaluates the logits once, and a rejected line-search point
-    computes neither gradient nor information.
+    ``loglik(theta)`` gives ``(L, logp)``; ``gradient`` and ``information`` take the free
+    actions' ``probs(logp)``, so a step evaluates the logits once, and a rejected line-search
+    point computes neither gradient nor information.
     """
 
     def __init__(self, model, Phi, a, v):
@@ -130,12 +136,16 @@ class _Newton:
         logp = log_softmax(eta, axis=0)                       # C-contiguous (K, n)
         return float(self.v @ logp.ravel().take(self.pick)), logp
 
-    def gradient(self, logp):
-        """``sum_i v_i (1[u_i = b] - p_ib) phi_i`` for each free action b, in the parameter layout."""
-        return ((self.Yv - self.v * np.exp(logp[self.free])) @ self.Phi).ravel()
+    def probs(self, logp):
+        """``p_ib`` of the free actions, (k, n)."""
+        return np.exp(logp[self.free])
 
-    def information(self, logp):
-        return softmax_information(np.exp(logp[self.free]).T, self.Phi, self.v)
+    def gradient(self, P):
+        """``sum_i v_i (1[u_i = b] - p_ib) phi_i`` for each free action b, in the parameter layout."""
+        return ((self.Yv - self.v * P) @ self.Phi).ravel()
+
+    def information(self, P):
+        return _information(P, self.PhiT, self.v)
 
 
 @dataclass(frozen=True)
@@ -381,13 +391,14 @@ class SoftmaxPolicy:
         check_finite("start", theta)
         nt = _Newton(self, Phi, a, v)
         L, logp = nt.loglik(theta)
-        g, info = nt.gradient(logp), nt.information(logp)
+        P = nt.probs(logp)
+        g, info = nt.gradient(P), nt.information(P)
         for _ in range(self.max_iter):
             d, dec = self._direction(g, info, mode, has_neg)
             if dec / 2.0 <= self.tol:
                 # inside the quadratic region the full step squares the error: take it
                 theta = theta + d
-                info = nt.information(nt.loglik(theta)[1])  # the curvature check's, at the fit
+                info = nt.information(nt.probs(nt.loglik(theta)[1]))  # the curvature check's, at the fit
                 break
             theta, L, g, info = self._line_search(theta, d, L, g, nt, mode)
         else:
@@ -456,11 +467,13 @@ class SoftmaxPolicy:
             if np.isfinite(Lt):
                 if mode == "allow":
                     if Lt >= L + 1e-4 * s * slope:
-                        return t, Lt, nt.gradient(logp), nt.information(logp)
+                        P = nt.probs(logp)
+                        return t, Lt, nt.gradient(P), nt.information(P)
                 else:
-                    gt = nt.gradient(logp)
+                    P = nt.probs(logp)
+                    gt = nt.gradient(P)
                     if float(gt @ gt) <= (1.0 - 1e-4 * s) * gg:
-                        return t, Lt, gt, nt.information(logp)
+                        return t, Lt, gt, nt.information(P)
             s *= 0.5
         if mode == "solve":
             raise NotConvergedError(
