@@ -77,13 +77,18 @@ TASK_DEFAULTS: dict = {
     # ---------------------------------------------------------------- discrete actions
     "CartPole-v1": TaskDefaults(
         policy="softmax", features="poly:1-2,rbf:16-32,fourier:16-32", learner="paper",
-        iterations=24, samples=2000, beta=0.99, options={"weighting": "exp", "ess_target": 0.5},
-        tuning_seeds=tuple(range(100, 133)),
+        iterations=24, samples=2000, beta=0.99,
+        options={"weighting": "exp", "ess_target": 0.35, "select_every": 3},
+        tuning_seeds=tuple(range(100, 183)) + tuple(range(190, 195)),
         note="grid weighting rank|exp x (24x2000, 48x1000, 16x3000) x beta .99|.95 on poly:1 alone, "
              "30 evaluation episodes, seeds 100-112: exp at 24 x 2000 the only cell >= 475 on all 13 "
              "(rank: 4 of 13 below 320); then ESS target 0.5 | 0.25 with these candidates on seeds "
-             "113-132: 1 | 6 of 20 below 475 (lowest 288.1 | 176.3; at 0.25 the IC picks richer "
-             "models, at 0.5 poly:1 on every iteration); 24 x 2000 keeps every counted step under 50 000"),
+             "113-132: 1 | 6 of 20 below 475 (at 0.25 the IC picks richer models); then on seeds "
+             "133-157 (a cell stopped early at 2-3 misses): ESS .5 2 of 25 below 475, beta "
+             ".995 3 of 13, ESS .35 1 of 25 (470.4, 5 poly:2 picks), ESS .35 select_every 3 0 of 25, "
+             "poly:1 alone at ESS .25 0 of 25, the recommended learner with kl .03 5 of 21 | kl .05 "
+             "beta .995 3 of 3; rule: no miss, keeping model selection: ESS .35 select_every 3, "
+             "0 of 25 below 475 on 158-182 too; 24 x 2000 keeps every counted step under 50 000"),
     # ---------------------------------------------------------------- continuous actions
     "MountainCarContinuous-v0": TaskDefaults(
         policy="gaussian", features="poly:1-2,rbf:16-32", learner="paper",
