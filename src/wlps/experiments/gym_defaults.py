@@ -115,13 +115,18 @@ TASK_DEFAULTS: dict = {
     "Pendulum-v1": TaskDefaults(
         policy="gaussian", features="poly:3", learner="recommended",
         iterations=50, samples=4000, n_envs=4, beta=0.99,
-        options={**_KL_GAUSSIAN, "variance": 1.0, "kl": 0.02, "value_features": "poly:3"},
-        tuning_seeds=(100, 101, 102, 103, 104),
+        options={**_KL_GAUSSIAN, "variance": 1.0, "kl": 0.02, "kl_end": 0.005,
+                 "value_features": "poly:3"},
+        tuning_seeds=tuple(range(100, 125)),
         note="on seed 100 (20 episodes) rbf:16-64 / fourier:32-64 with kl .02-.05, beta .9-.99, "
              "variance fixed or learned: -400 to -880; poly:3 -657 at 100 x 2000 (unstable after "
              "-150); 50 x 4000 on 101-104 (30 episodes): -146/-135/-192/-279; the IC over "
              "poly:1-3,rbf:32 kept poly:1 (poly:2-3 are rank deficient on cos^2 + sin^2 = 1 and "
-             "drop out of the selection): -940/-844 on 102-103"),
+             "drop out of the selection): -940/-844 on 102-103; then (17-column poly:3, 100 "
+             "episodes) on 105-112 the last iterate at constant kl .02 | average_from .5 | .8 | .9 | "
+             "kl_end .002 | .005: lowest -261.3 | -281.1 | -407.9 | -381.3 (seed 105 each, the only "
+             "miss) | -178.4 | -175.2; kl_end .002 | .005 on 113-124: lowest -208.2 (115) | -172.3: "
+             "kl_end .005, the highest lowest, >= -200 on all 20"),
     "Swimmer-v5": TaskDefaults(
         policy="gaussian", features="poly:1", learner="recommended",
         iterations=125, samples=8000, n_envs=8, beta=0.9999,
