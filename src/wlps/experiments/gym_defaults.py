@@ -130,13 +130,16 @@ TASK_DEFAULTS: dict = {
     "Swimmer-v5": TaskDefaults(
         policy="gaussian", features="poly:1", learner="recommended",
         iterations=125, samples=8000, n_envs=8, beta=0.9999,
-        options={**_KL_GAUSSIAN, "variance": 0.3, "variance_floor": 0.05, "kl": 0.03},
-        tuning_seeds=(100, 101),
-        note="a 1M-step run took 5-15 min on the shared machine, so few cells: on seed 100 beta "
-             "0.999 with variance 0.1 stalled at ~33 by 680k steps; beta 0.9999 variance 0.1 lam "
-             ".98 was 27 at 104k, variance 0.3 kl .03 136 at 104k (it ended at 39, floor 1e-3); "
-             "then floor 0.05 x kl .03 | .05 on seeds 100-101 (30 episodes): 346.5 / 31.1 | "
-             "-18.8 / 32.9: kl .03 with floor 0.05"),
+        options={**_KL_GAUSSIAN, "variance": 0.3, "variance_floor": 0.2, "kl": 0.05},
+        tuning_seeds=tuple(range(100, 108)),
+        note="first on seeds 100-101 (30 episodes): floor 0.05 x kl .03 | .05 gave 346.5 / 31.1 | "
+             "-18.8 / 32.9 (floor 1e-3, kl .03: 39.0 on 100); then 1M steps, 20 episodes, seeds "
+             "102-105: floor 0.05 kl .03 65.1 / - / 36.6 / -; with lam 1 | .99 55.2 / -9.9 | 40.0 "
+             "(102-103); 250 x 4000 on 4 sub-envs 12.8 (102); floor 0.2 114.9 / 353.6 / 35.6 / "
+             "45.5; floor 0.2 with 62 x 16000 on 16 sub-envs 26.2 (102); variance 0.5 floor 0.4 "
+             "50.2 (102); floor 0.2 kl .05 329.5 / 16.5 / 355.2 / 26.4; the same with kl_end .01 "
+             "- / 11.4 / - / 1.0: the highest mean over 102-105 (181.9), floor 0.2 with kl .05; "
+             "then 176.8 / 3.5 on 106-107 (the outcome is bimodal, see docs/gymnasium.md)"),
 }
 
 
