@@ -86,9 +86,10 @@ TASK_DEFAULTS: dict = {
              "113-132: 1 | 6 of 20 below 475 (at 0.25 the IC picks richer models); then on seeds "
              "133-157 (a cell stopped early at 2-3 misses): ESS .5 2 of 25 below 475, beta "
              ".995 3 of 13, ESS .35 1 of 25 (470.4, 5 poly:2 picks), ESS .35 select_every 3 0 of 25, "
-             "poly:1 alone at ESS .25 0 of 25, the recommended learner with kl .03 5 of 21 | kl .05 "
-             "beta .995 3 of 3; rule: no miss, keeping model selection: ESS .35 select_every 3, "
-             "0 of 25 below 475 on 158-182 too; 24 x 2000 keeps every counted step under 50 000"),
+             "poly:1 alone at ESS .25 0 of 25, the recommended learner with a kl target (.01 | .03 | .1: "
+             "1 | 0 | 0 of seeds 190-194) kl .03 5 of 22 | kl .05 beta .995 3 of 3; rule: no miss, "
+             "keeping model selection: ESS .35 select_every 3, 0 of 25 below 475 on 158-182 too "
+             "(poly:1 alone at .25 also 0 of 25 there); 24 x 2000 keeps every counted step under 50 000"),
     # ---------------------------------------------------------------- continuous actions
     "MountainCarContinuous-v0": TaskDefaults(
         policy="gaussian", features="poly:1-2,rbf:16-32", learner="paper",
