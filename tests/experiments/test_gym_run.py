@@ -300,6 +300,16 @@ def test_a_baseline_runs_through_the_driver_at_the_same_budget():
         gr.GymRunConfig.for_task("MountainCarContinuous-v0", baseline="nope")
 
 
+def test_a_baseline_ignores_the_tasks_learned_variance():
+    """Swimmer's defaults learn the Gaussian variance (WLPS's); PGPE searches the mean only: its
+    parameter perturbations would otherwise make variances negative (a crash, before the fix)."""
+    kw = dict(features="poly:1", iterations=2, samples=400, eval_episodes=1,
+              options={"learn_variance": True, "variance": 0.3, "variance_floor": 0.2})
+    b = gr.train(gr.GymRunConfig.for_task("Pendulum-v1", seed=3, baseline="pgpe", **kw))
+    assert not b.model.learn_variance and b.params.shape == (b.model.n_features,) == (4,)
+    assert np.all(np.isfinite(b.params)) and not np.allclose(b.params, 0)
+
+
 @pytest.mark.parametrize("env_id, options", [("CartPole-v1", {}), ("MountainCarContinuous-v0", {"variance": 2.0})])
 def test_the_zero_policy_batch_is_the_first_ask_of_every_candidate(env_id, options):
     """The first batch (sampled before the candidates exist) is what each candidate at zero

@@ -510,7 +510,9 @@ def train_baseline(cfg: GymRunConfig, progress=None) -> GymRunResult:
         batch = sampler(zero.bind(zero.initial_params()))
         first = batch.X.copy()
         names, models = candidate_models(cfg, first, kind, act)
-        model = models[0]
+        # a baseline searches the mean's parameters and explores by its own rule (parameter
+        # perturbations, or its fixed action noise): a learned variance is WLPS's, not its
+        model = dataclasses.replace(models[0], learn_variance=False)
         settings = Settings(beta=cfg.beta, episode_length=H, n_iter=max(cfg.iterations - 1, 1),
                             hyper=method.tuned(M, H))
         search = method.per_trial(model, model.initial_params(), np.random.default_rng([cfg.seed, 1]), settings)
