@@ -308,6 +308,8 @@ def test_a_baseline_ignores_the_tasks_learned_variance():
     b = gr.train(gr.GymRunConfig.for_task("Pendulum-v1", seed=3, baseline="pgpe", **kw))
     assert not b.model.learn_variance and b.params.shape == (b.model.n_features,) == (4,)
     assert np.all(np.isfinite(b.params)) and not np.allclose(b.params, 0)
+    # the sweep's summary names the baseline, not the WLPS learner it did not run
+    assert gr.summary_table([to_jsonable(gr.run_record(b))])[1].splitlines()[2].startswith("baseline pgpe")
 
 
 @pytest.mark.parametrize("env_id, options", [("CartPole-v1", {}), ("MountainCarContinuous-v0", {"variance": 2.0})])

@@ -750,8 +750,10 @@ def summary_table(records: list[dict]) -> tuple[dict, str]:
                              "max_mean": float(means.max()), "max_samples": max(r["samples"] for r in rows)}}
     c = records[0]["config"]
     lines = [f"# {data['env']}: {len(rows)} seeds", "",
-             f"learner {c['learner']}, criterion {c['criterion']}, features `{c['features']}`, "
-             f"{c['iterations']} iterations x {c['samples']} samples, beta {c['beta']}, options {c['options']}; "
+             (f"baseline {c['baseline']} (no selection: the first family), features `{c['features']}`, "
+              if c.get("baseline") else
+              f"learner {c['learner']}, criterion {c['criterion']}, features `{c['features']}`, ")
+             + f"{c['iterations']} iterations x {c['samples']} samples, beta {c['beta']}, options {c['options']}; "
              f"evaluation: {rows[0]['episodes']} seeded episodes (eval seed {c['eval_seed']}, "
              f"{'stochastic' if c['stochastic'] else 'deterministic'} actions).", "",
              "| seed | mean ± sd | env steps | final model | selected (iterations) | stop | train s |",
