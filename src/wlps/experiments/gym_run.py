@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from .._validation import Interval, OneOf, ParameterError, ParameterTypeError, check, check_kwargs
-from .gym_defaults import defaults_for
+from .gym_defaults import GENERIC, defaults_for
 
 __all__ = ["GymRunConfig", "GymRunResult", "Evaluation", "SweepConfig", "OPTIONS", "train",
            "evaluate", "candidate_models", "check_task", "policy_to_dict", "policy_from_dict",
@@ -114,15 +114,16 @@ class GymRunConfig:
     """
 
     env: str
-    policy: str = "auto"
-    features: str = "poly:1"
-    criterion: str = "ic"
-    learner: str = "paper"
-    iterations: int = 25
-    samples: int = 2000
+    # a field that a task's entry also sets defaults to the generic entry's value (one source)
+    policy: str = GENERIC.policy
+    features: str = GENERIC.features
+    criterion: str = GENERIC.criterion
+    learner: str = GENERIC.learner
+    iterations: int = GENERIC.iterations
+    samples: int = GENERIC.samples
     seed: int = 0
-    beta: float = 0.99
-    n_envs: int = 1
+    beta: float = GENERIC.beta
+    n_envs: int = GENERIC.n_envs
     options: dict = field(default_factory=dict)
     eval_episodes: int = 100
     eval_seed: int = 0
