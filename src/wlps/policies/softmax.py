@@ -420,18 +420,19 @@ class SoftmaxPolicy:
     def _direction(self, g, info, mode, has_neg):
         """Newton direction ``d = I^{-1} g`` and the decrement ``|g^T d|``: one Cholesky of the
         unit-diagonal scaling of ``I`` both checks it is positive definite and solves
-        (``allow``); ``solve`` checks the condition number and solves by LU."""
-        from scipy.linalg import LinAlgError, cho_factor, cho_solve
+        (``allow``); ``solve`` checks the condition number and solves by LU.
+
+        The Cholesky is LAPACK's ``potrf``/``potrs``, called as ``scipy.linalg.cho_factor`` /
+        ``cho_solve`` call them (the same numbers) without their wrappers' checks, which took
+        ~3/4 of a step's solve at 5 x 5."""
+        from scipy.linalg.lapack import dpotrf, dpotrs
 
         Ms, dsc = _scaled(info)
         safe = np.where(dsc > 0, dsc, 1.0)
         gs = g / safe
         if mode == "allow":
-            try:
-                factor = cho_factor(Ms, lower=True, check_finite=False) if np.all(dsc > 0) else None
-            except LinAlgError:
-                factor = None
-            if factor is None or not np.all(np.isfinite(factor[0])):
+            factor, fail = dpotrf(Ms, lower=1, clean=0) if np.all(dsc > 0) else (None, 1)
+            if fail or not np.all(np.isfinite(factor)):
                 if has_neg:
                     raise InvalidWeightsError(
                         "weights with negative entries make the weighted likelihood non-concave on the "
@@ -443,7 +444,7 @@ class SoftmaxPolicy:
                     "the actions, so the weighted likelihood has no finite maximum. Use fewer "
                     "features or more samples."
                 )
-            ds = cho_solve(factor, gs, check_finite=False)
+            ds, _ = dpotrs(factor, gs, lower=1)
         else:
             c = np.linalg.cond(Ms)
             if not c < MAX_COND:
