@@ -328,7 +328,23 @@ def test_non_boolean_mask_values():
         discounted_returns(np.ones(3), 0.9, terminated=np.array([0, 2, 0]))
 
 
-@pytest.mark.parametrize("B, n", [(3, 500), (40, 60)])  # the segment sweep; the loop over steps
+def _plain_recursion(r, term, trunc, boot, beta):
+    """Q_t = r_t + beta (cont_t Q_{t+1} + trunc_t V_t), one Python step at a time, per row."""
+    want = np.empty_like(r)
+    B, n = r.shape
+    for b in range(B):
+        nxt = 0.0
+        for t in range(n - 1, -1, -1):
+            last = t == n - 1
+            tail = 0.0 if (term[b, t] or trunc[b, t] or last) else nxt
+            if (trunc[b, t] or last) and not term[b, t]:
+                tail = tail + boot[b, t]
+            nxt = r[b, t] + beta * tail
+            want[b, t] = nxt
+    return want
+
+
+@pytest.mark.parametrize("B, n", [(3, 500), (40, 60)])  # the segment filter; the loop over steps
 def test_boundaries_equal_the_plain_backward_recursion_bit_for_bit(B, n):
     """Either path computes Q_t = r_t + beta (cont_t Q_{t+1} + trunc_t V_t) with the recursion's
     own operations: equal to the last bit to a plain loop over t, on (B, n) rewards with random
@@ -339,20 +355,32 @@ def test_boundaries_equal_the_plain_backward_recursion_bit_for_bit(B, n):
     trunc = (rng.random((B, n)) < 0.03) & ~term
     boot = rng.standard_normal((B, n))
     beta = 0.97
-    want = np.empty_like(r)
-    for b in range(B):
-        nxt = 0.0
-        for t in range(n - 1, -1, -1):
-            last = t == n - 1
-            tail = 0.0 if (term[b, t] or trunc[b, t] or last) else nxt
-            if (trunc[b, t] or last) and not term[b, t]:
-                tail = tail + boot[b, t]
-            nxt = r[b, t] + beta * tail
-            want[b, t] = nxt
+    want = _plain_recursion(r, term, trunc, boot, beta)
     got = discounted_returns(r, beta, terminated=term, truncated=trunc, bootstrap=boot)
     np.testing.assert_array_equal(got, want)
     np.testing.assert_array_equal(discounted_returns(r[1], beta, terminated=term[1], truncated=trunc[1],
                                                      bootstrap=boot[1]), want[1])
+
+
+@pytest.mark.parametrize("long", [40, 900])
+def test_segment_filter_pads_or_splits_by_length_bit_for_bit(long):
+    """The segments are filtered as rows of one padded array (a 40-row segment before 20-row
+    ones pads to 49 x 40 <= 4n entries) or by length classes (a 900-row one before five would
+    pad to 6 x 900 > 4n): both equal the plain recursion to the last bit, with terminated and
+    truncated ends."""
+    rng = np.random.default_rng(5)
+    n = 1000
+    r = rng.standard_normal((1, n)) * 10.0 ** rng.uniform(-3, 3, (1, n))
+    ends = np.zeros(n, dtype=bool)
+    ends[long - 1::20] = True  # one long segment, then 20-row ones
+    assert (ends.sum() * long <= 4 * n) == (long == 40)
+    term = (ends & (rng.random(n) < 0.5))[None]
+    trunc = ends[None] & ~term
+    boot = rng.standard_normal((1, n))
+    want = _plain_recursion(r, term, trunc, boot, 0.99)
+    np.testing.assert_array_equal(discounted_returns(r, 0.99, terminated=term, truncated=trunc, bootstrap=boot), want)
+    np.testing.assert_array_equal(discounted_returns(r, 0.99, terminated=term, truncated=trunc),
+                                  _plain_recursion(r, term, trunc, np.zeros_like(boot), 0.99))
 
 
 @pytest.mark.parametrize("arg", ["rewards", "bootstrap"])

@@ -103,35 +103,44 @@ def discounted_returns(
     return q
 
 
-#: Below this many sequences, sweeping all segments at once by steps-to-end beats the loop
-#: over time steps (measured: 0.75 against 20.5 ms for one sequence of 3200 in segments of 200;
-#: 41 against 5 ms for 1000 sequences of 200).
+#: Below this many sequences the segments are filtered at once (:func:`_segment_sweep`), else
+#: the loop over time steps runs (measured, load ~1: 0.07 against 0.42 ms by the former
+#: steps-to-end sweep for one sequence of 3200 in ~33 segments; the loop over time 1.3-1.4 ms
+#: against 3.8-7.3 ms for 1000 sequences of 200, 6.9 against 2.3 ms for 32 of 3200).
 _SWEEP_ROWS = 32
 
 
 def _segment_sweep(r, beta, stop, tail):
     """``Q_t = r_t + beta Q_{t+1}`` within segments that end at ``stop`` (where the next term
-    is ``tail``, or 0), along the last axis.
+    is ``tail``, or 0), along the last axis, whose last entry must be a stop.
 
-    All segments are swept at once, by steps-to-their-end k = 0, 1, ..: as many numpy steps as
-    the longest segment has rows (not n), with the operations of the plain backward
-    recursion (the loop above), so the result is the same to the last bit.
+    Each segment, read backwards from its stop, is one row of a padded array filtered by one
+    ``scipy.signal.lfilter`` call (the no-boundary path's filter, which takes the operations of
+    the plain backward recursion, the loop above, so the result is the same to the last bit;
+    ``tail`` enters as the filter's initial state ``beta * tail``). A row's padding comes after
+    its segment and cannot reach it. When one long segment among many short ones would pad to
+    more than 4n entries, the segments are filtered by classes of length within a factor 4.
     """
-    shape, n = r.shape, r.shape[-1]
-    r, stop = r.reshape(-1, n), stop.reshape(-1, n)
-    # steps to the segment's end: 0 at a stop, 1 + that of the next row elsewhere
-    idx = np.where(stop, np.arange(n), n)
-    end = np.minimum.accumulate(idx[:, ::-1], axis=1)[:, ::-1]
-    k = (end - np.arange(n)).ravel()
-    flat = r.ravel()
+    from scipy.signal import lfilter
+
+    shape = r.shape
+    flat = r.reshape(-1)
+    ends = np.flatnonzero(stop.reshape(-1))  # each segment's last entry, in order
+    lengths = np.diff(ends, prepend=-1)
+    z = beta * tail.reshape(-1)[ends] if tail is not None else np.zeros(ends.size)
+    if lengths.size * lengths.max() <= 4 * flat.size:
+        groups = (slice(None),)
+    else:
+        cls = np.frexp(lengths - 1)[1] // 2  # lengths (2^(2c-1), 2^(2c+1)] share class c
+        groups = [np.flatnonzero(cls == c) for c in np.unique(cls)]
     q = np.empty_like(flat)
-    order = np.argsort(k, kind="stable")
-    bounds = np.searchsorted(k[order], np.arange(k.max() + 2))
-    at = order[bounds[0]:bounds[1]]  # k = 0: the stops
-    q[at] = flat[at] + beta * (tail.reshape(-1)[at] if tail is not None else 0.0)
-    for j in range(1, k.max() + 1):
-        at = order[bounds[j]:bounds[j + 1]]
-        q[at] = flat[at] + beta * q[at + 1]
+    for g in groups:
+        e, ln = ends[g], lengths[g]
+        k = np.arange(ln.max())
+        idx = e[:, None] - k  # (segments, longest): entries from the stop backwards
+        valid = k < ln[:, None]
+        out, _ = lfilter([1.0], [1.0, -beta], flat.take(idx, mode="wrap"), axis=1, zi=z[g, None])
+        q[idx[valid]] = out[valid]
     return q.reshape(shape)
 
 
