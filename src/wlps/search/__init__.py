@@ -13,6 +13,7 @@ _EXPORTS = {
     ".wlps": ("WLPS", "DiscountedReturns"),
     ".emps": ("EMPS",),
     ".proximal": ("ProximalWLPS",),
+    ".parameter": ("ParameterWLPS",),
     ".selecting": ("SelectingWLPS", "compare_chains"),
     ".weightings": ("Advantages", "ExponentialReturns", "RankReturns", "ShiftedReturns"),
 }
@@ -22,6 +23,7 @@ __getattr__, __dir__, __all__ = attach(__name__, _EXPORTS)
 if TYPE_CHECKING:
     from .base import IterationRecord, PolicySearch, SearchResult
     from .emps import EMPS
+    from .parameter import ParameterWLPS
     from .proximal import ProximalWLPS
     from .selecting import SelectingWLPS, compare_chains
     from .weightings import Advantages, ExponentialReturns, RankReturns, ShiftedReturns
