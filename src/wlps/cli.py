@@ -448,7 +448,7 @@ def cmd_run(args) -> int:
         args.env, policy=args.policy, features=args.features, criterion=args.criterion,
         learner=args.learner, iterations=args.iterations, samples=args.samples, seed=args.seed,
         beta=args.beta, n_envs=args.n_envs, eval_episodes=args.episodes, options=_gym_options(args.option),
-        baseline=args.baseline)
+        baseline=args.baseline, exploration=args.exploration)
     sweep = gr.SweepConfig(cfg, gr.parse_seeds(args.seeds)) if args.seeds is not None else None
     if sweep is None and args.resume:
         raise ParameterError("resume needs --seeds (a single run is not chunked); rerun it with --overwrite.")
@@ -610,6 +610,9 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--criterion", choices=("ic", "wll"), default=None, help="model selection (default ic)")
     pr.add_argument("--learner", choices=("paper", "recommended"), default=None,
                     help="update of the selected model: weighted MLE (paper) or ProximalWLPS (recommended)")
+    pr.add_argument("--exploration", choices=("action", "parameter"), default=None,
+                    help="explore by action noise (the paper's) or by a search distribution over the "
+                         "controller's parameters, one per episode (ParameterWLPS; default: the task's)")
     pr.add_argument("--iterations", type=int, default=None, help="iterations (default: the task's)")
     pr.add_argument("--samples", type=int, default=None, help="env steps per iteration (default: the task's)")
     pr.add_argument("--seed", type=int, default=0, help="training seed (default 0)")

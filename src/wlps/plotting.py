@@ -170,7 +170,8 @@ def plot_gym_run(data: dict, path) -> None:
     ax.set_xlabel("env steps (training)")
     ax.set_ylabel("mean episode return")
     c = data["config"]
-    ax.set_title(f"{data['env']}: {c['learner']} learner, {c['criterion']}, seed {c['seed']}", fontsize=10)
+    method = data.get("method", f"learner {c['learner']}, criterion {c['criterion']}")  # older run.json
+    ax.set_title(f"{data['env']}: {method}, seed {c['seed']}", fontsize=10)
     ax.legend(fontsize=8, loc="best")
     save_figure(fig, path)
 

@@ -255,6 +255,10 @@ def test_run_writes_its_files_and_eval_reproduces_the_evaluation(tmp_path, capsy
     (["run", "--env", "CartPole-v1", "--option", "nope=1"], "KEY=VALUE"),
     (["run", "--env", "Pendulum-v1", "--option", "kl=0", "--option", "kl_end=0.01"], "kl_end"),
     (["run", "--env", "CartPole-v1", "--samples", "7", "--n-envs", "2"], "multiple"),
+    (["run", "--env", "Pendulum-v1", "--exploration", "parameter", "--features", "poly:1-2"], "one model"),
+    (["run", "--env", "Pendulum-v1", "--exploration", "parameter", "--baseline", "pgpe"], "baseline"),
+    (["run", "--env", "Pendulum-v1", "--exploration", "parameter", "--samples", "1000", "--n-envs", "4"],
+     "--n-envs 5 --samples 1000"),
     (["eval", "--policy", "missing.json", "--env", "CartPole-v1"], "no file"),
     (["eval", "--policy", "missing.json", "--env", "CartPole-v1", "--episodes", "0"], "episodes"),
 ])
@@ -358,3 +362,25 @@ def test_a_tasks_sub_env_count_is_part_of_its_defaults_and_a_flag_overrides_it()
     assert TASK_DEFAULTS["InvertedPendulum-v5"].n_envs == 4
     assert gr.GymRunConfig.for_task("InvertedPendulum-v5", n_envs=2).n_envs == 2
     assert gr.GymRunConfig.for_task("Acrobot-v1").n_envs == 1
+
+
+def test_a_parameter_space_run_is_reproducible_counts_every_step_and_saves_its_controller(tmp_path):
+    """exploration="parameter": one controller per sub-environment and episode (Pendulum: 200
+    steps), the zero-policy batch first; two seeded runs are identical, the saved policy is the
+    search distribution's mean and acts as it does."""
+    kw = dict(features="poly:1", iterations=3, samples=600, n_envs=3, eval_episodes=2, exploration="parameter",
+              options={"kl": 0.2, "average_from": 1.0})
+    a = gr.train(gr.GymRunConfig.for_task("Pendulum-v1", seed=2, **kw))
+    b = gr.train(gr.GymRunConfig.for_task("Pendulum-v1", seed=2, **kw))
+    np.testing.assert_array_equal(a.params, b.params)
+    assert a.evaluation.mean == b.evaluation.mean
+    assert a.samples == 3 * 600 and a.names == ("poly:1",) and not a.model.learn_variance
+    assert a.params.shape == (a.model.n_params,) and not np.allclose(a.params, 0)
+    rec = to_jsonable(gr.run_record(a))
+    assert rec["method"].startswith("parameter-space WLPS, recommended learner")
+    gr.write_run(a, tmp_path)
+    loaded = gr.load_policy(tmp_path / "policy.json")
+    X = a.first_states[:7]
+    np.testing.assert_array_equal(loaded.mean(X), a.policy().mean(X))
+    c = gr.train(gr.GymRunConfig.for_task("Pendulum-v1", seed=3, **kw))
+    assert not np.array_equal(c.params, a.params)

@@ -36,6 +36,9 @@ class TaskDefaults:
     features : str
         A :func:`wlps.features.feature_families` spec; the IC chooses among its candidates.
     learner : {"paper", "recommended"}
+    exploration : {"action", "parameter"}
+        Where the search explores: the paper's action noise, or a search distribution over the
+        controller's parameters (:class:`wlps.search.parameter.ParameterWLPS`, our variant).
     iterations, samples : int
         Iterations and env steps per iteration.
     n_envs : int
@@ -55,6 +58,7 @@ class TaskDefaults:
     policy: str = "auto"
     features: str = "poly:1"
     learner: str = "paper"
+    exploration: str = "action"
     iterations: int = 25
     samples: int = 2000
     n_envs: int = 1

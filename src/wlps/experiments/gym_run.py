@@ -49,7 +49,7 @@ from .gym_defaults import GENERIC, defaults_for
 __all__ = ["GymRunConfig", "GymRunResult", "Evaluation", "SweepConfig", "OPTIONS", "train",
            "evaluate", "candidate_models", "check_task", "policy_to_dict", "policy_from_dict",
            "save_policy", "load_policy", "run_record", "gym_trials", "result_from_arrays",
-           "summary_table", "parse_seeds", "train_baseline", "random_evaluation", "episode_length"]
+           "summary_table", "parse_seeds", "train_baseline", "train_parameter", "method_label", "random_evaluation", "episode_length"]
 
 class _FeatureSpec:
     """The constraint of an option naming one feature family and size, e.g. ``poly:3`` ("": none)."""
@@ -91,6 +91,10 @@ OPTIONS = {
     "variance_floor": (Interval(0.0, None, closed="neither"), 1e-6, "lower bound of a learned Gaussian variance"),
     "kl_end": (Interval(0.0, None), 0.0,
                "recommended, with kl: the KL target of the last iteration, geometric from kl (0: kl throughout)"),
+    "param_variance": (Interval(0.0, None, closed="neither"), 0.01,
+                       "exploration 'parameter': the search distribution's initial variance of every parameter"),
+    "param_variance_floor": (Interval(0.0, None, closed="neither"), 1e-4,
+                             "exploration 'parameter': lower bound of the search distribution's variances"),
 }
 
 #: The stream of the evaluation episodes (apart from any training stream).
@@ -129,6 +133,7 @@ class GymRunConfig:
     eval_seed: int = 0
     stochastic: bool = False
     baseline: str | None = None
+    exploration: str = GENERIC.exploration
 
     def __post_init__(self):
         if not isinstance(self.env, str) or not self.env:
@@ -136,6 +141,7 @@ class GymRunConfig:
         check("policy", self.policy, OneOf(("auto", "gaussian", "softmax")))
         check("criterion", self.criterion, OneOf(("ic", "wll")))
         check("learner", self.learner, OneOf(("paper", "recommended")))
+        check("exploration", self.exploration, OneOf(("action", "parameter")))
         check("iterations", self.iterations, Interval(1, None, integer=True))
         check("samples", self.samples, Interval(2, None, integer=True))
         check("seed", self.seed, Interval(0, None, integer=True))
@@ -151,7 +157,15 @@ class GymRunConfig:
         if _option(self, "kl_end") and not _option(self, "kl"):
             raise ParameterError("option kl_end needs a kl target to decrease from; add kl=0.02 (say) "
                                  "or drop kl_end.")
-        _check_features(self.features)
+        n_candidates = _check_features(self.features)
+        if self.exploration == "parameter":
+            if self.baseline is not None:
+                raise ParameterError("exploration: a baseline explores by its own rule; drop --baseline or "
+                                     "--exploration parameter.")
+            if n_candidates > 1:
+                raise ParameterError(f"features: a parameter-space run searches one model (candidates of other "
+                                     f"sizes have search distributions on other spaces, so the IC cannot "
+                                     f"compare them); name one family:size, not {self.features!r}.")
         if self.baseline is not None:
             from ..search.baselines.registry import METHODS
 
@@ -185,14 +199,15 @@ class GymRunConfig:
         return cls(**d)
 
 
-def _check_features(spec: str) -> None:
-    """Parse ``spec`` as :func:`feature_families` would, on stand-in states, before any work."""
+def _check_features(spec: str) -> int:
+    """Parse ``spec`` as :func:`feature_families` would, on stand-in states, before any work;
+    return its number of candidates."""
     from ..features.maps import feature_families
 
     if not isinstance(spec, str):
         raise ParameterTypeError(f"features must be a spec string such as 'poly:1-3,rbf:10-50'; got {spec!r}.")
     try:
-        feature_families(spec, np.random.default_rng(0).standard_normal((8, 2)), 0)
+        return len(feature_families(spec, np.random.default_rng(0).standard_normal((8, 2)), 0))
     except ParameterError as e:
         raise type(e)(f"features: {e} (spec {spec!r})") from None
 
@@ -226,6 +241,14 @@ def check_task(cfg: GymRunConfig):
     if kind == "auto":
         kind = "softmax" if isinstance(act, spaces.Discrete) else "gaussian"
     check_action_space(act, gaussian=kind == "gaussian", where="env")
+    if cfg.exploration == "parameter":  # one controller per sub-environment, one episode each
+        H = episode_length(cfg.env)
+        if cfg.n_envs < 2 or cfg.samples != cfg.n_envs * H:
+            M = max(2, cfg.samples // H)
+            raise ParameterError(f"samples: a parameter-space run takes one episode of {cfg.env}'s {H} steps "
+                                 f"per sub-environment and per iteration, so samples = n_envs x {H}; got "
+                                 f"samples {cfg.samples} with n_envs {cfg.n_envs}. Use e.g. --n-envs {M} "
+                                 f"--samples {M * H}.")
     return kind, obs, act
 
 
@@ -423,6 +446,8 @@ def train(cfg: GymRunConfig, progress=None) -> GymRunResult:
 
     if cfg.baseline is not None:
         return train_baseline(cfg, progress)
+    if cfg.exploration == "parameter":
+        return train_parameter(cfg, progress)
     kind, obs, act = check_task(cfg)
     t0 = time.perf_counter()
     envs = make_vector_env(cfg.env, cfg.n_envs)
@@ -489,7 +514,6 @@ def train_baseline(cfg: GymRunConfig, progress=None) -> GymRunResult:
     iteration's ``samples`` become ``M = samples // H`` sub-environments of ``H`` steps each
     (``H`` the env's time limit), one table row each; the others sample like :func:`train`.
     """
-    from ..rollout import VectorEnvSampler, make_vector_env
     from ..search.baselines.registry import METHODS, Settings
 
     method = METHODS[cfg.baseline]
@@ -502,24 +526,77 @@ def train_baseline(cfg: GymRunConfig, progress=None) -> GymRunResult:
     if M < 2:
         raise ParameterError(f"samples must hold at least 2 episodes of {H} steps for the episodic "
                              f"baseline {cfg.baseline!r}; use samples >= {2 * H}.")
+    settings = Settings(beta=cfg.beta, episode_length=H, n_iter=max(cfg.iterations - 1, 1),
+                        hyper=method.tuned(M, H))
+
+    def make_search(model):
+        return method.per_trial(model, model.initial_params(), np.random.default_rng([cfg.seed, 1]), settings)
+
+    return _train_one_model(cfg, kind, obs, act, M, H, method.action_noise, make_search, progress)
+
+
+def train_parameter(cfg: GymRunConfig, progress=None) -> GymRunResult:
+    """``exploration="parameter"``: :class:`~wlps.search.parameter.ParameterWLPS` on ``cfg.env``.
+
+    Our variant (the paper explores in action space): the search distribution over the
+    controller's parameters is refitted by WLPS (``learner``: the weighted MLE of eq. 7 on the
+    episode returns, weighted by ``options["weighting"]``, or the proximal step with the KL
+    target ``kl``). Each iteration's ``samples`` are ``M = n_envs`` episodes of the env's time
+    limit ``H`` (:func:`check_task` checks ``samples = n_envs H``), each acting with the mean
+    action of its own controller. The first iteration is the zero-policy batch of
+    :func:`train` (its states fit the features), without action noise, as the
+    parameter-exploring baselines' (:func:`train_baseline`); the search then runs
+    ``iterations - 1`` iterations. One model: ``features`` names one candidate.
+    """
+    from ..search.parameter import ParameterWLPS
+
+    kind, obs, act = check_task(cfg)
+    H = episode_length(cfg.env)
+    kl = _option(cfg, "kl") or None
+
+    def make_search(model):
+        paper = cfg.learner == "paper"
+        return ParameterWLPS(model, episodes=cfg.n_envs, rng=np.random.default_rng([cfg.seed, 1]),
+                             variance=_option(cfg, "param_variance"),
+                             variance_floor=_option(cfg, "param_variance_floor"), learner=cfg.learner,
+                             weighting=_weighting(cfg) if paper else None, beta=cfg.beta, kl=kl,
+                             kl_end=(_option(cfg, "kl_end") or None) if kl else None,
+                             kappa=_option(cfg, "kappa"), average_from=_option(cfg, "average_from"),
+                             max_iter=max(cfg.iterations - 1, 1))
+
+    return _train_one_model(cfg, kind, obs, act, cfg.n_envs, H, False, make_search, progress)
+
+
+def _train_one_model(cfg, kind, obs, act, M, H, action_noise, make_search, progress) -> GymRunResult:
+    """The loop of :func:`train_baseline` and :func:`train_parameter`: one search on one model.
+
+    ``M`` sub-environments of ``H`` steps per iteration; the first batch is the zero policy's
+    (with ``action_noise`` as the search samples), whose states fit the first candidate of
+    ``cfg.features``; ``make_search(model)`` then builds the search on that model (a learned
+    variance switched off: such a search explores by its own rule) and samples its own
+    batches, each ``ask()`` a vector or a table ``(M, P)`` of one per sub-environment.
+    """
+    from ..rollout import VectorEnvSampler, make_vector_env
+
     t0 = time.perf_counter()
     envs = make_vector_env(cfg.env, M)
     rng = np.random.default_rng(cfg.seed)
     try:
         zero = _zero_model(kind, obs, act, _option(cfg, "variance"))
-        sampler = VectorEnvSampler(envs, zero, M * H, rng, action_noise=method.action_noise)
+        sampler = VectorEnvSampler(envs, zero, M * H, rng, action_noise=action_noise)
         batch = sampler(zero.bind(zero.initial_params()))
+        if batch is None:
+            raise ParameterError(f"env: {cfg.env} diverged on the first batch of the zero policy.")
         first = batch.X.copy()
         names, models = candidate_models(cfg, first, kind, act)
-        # a baseline searches the mean's parameters and explores by its own rule (parameter
-        # perturbations, or its fixed action noise): a learned variance is WLPS's, not its
-        model = dataclasses.replace(models[0], learn_variance=False)
-        settings = Settings(beta=cfg.beta, episode_length=H, n_iter=max(cfg.iterations - 1, 1),
-                            hyper=method.tuned(M, H))
-        search = method.per_trial(model, model.initial_params(), np.random.default_rng([cfg.seed, 1]), settings)
+        model = models[0]
+        if getattr(model, "learn_variance", False):
+            # such a search optimises the mean and explores by its own rule (parameter
+            # perturbations, or its fixed action noise): a learned variance is WLPS's, not its
+            model = dataclasses.replace(model, learn_variance=False)
+        search = make_search(model)
         sampler.model = model
-        # the zero-policy batch fitted the features and counts as the first iteration's budget;
-        # the method then samples its own batches (an episodic one needs its own parameter table)
+        # the zero-policy batch fitted the features and counts as the first iteration's budget
         returns = [float(np.mean(sampler.episode_returns)) if sampler.episode_returns else math.nan]
         steps = [sampler.env_steps]
         if progress is not None:
@@ -651,12 +728,23 @@ def load_policy(path):
 
 
 # ------------------------------------------------------------------------ run records
+def method_label(config: dict) -> str:
+    """What a run's config trains, in words (run.json's ``method``, the plot's title, the summary)."""
+    if config.get("baseline"):
+        return f"baseline {config['baseline']} (no selection: the first family)"
+    if config.get("exploration") == "parameter":
+        return (f"parameter-space WLPS, {config['learner']} learner (our variant; no selection: one "
+                f"model)")
+    return f"learner {config['learner']}, criterion {config['criterion']}"
+
+
 def run_record(res: GymRunResult) -> dict:
     """The run.json data of one run."""
     sel = [res.names[w] if w >= 0 else None for w in res.winners]
     counts = {nm: int(np.sum(res.winners == i)) for i, nm in enumerate(res.names)}
     return {
         "env": res.config.env,
+        "method": method_label(res.config.to_dict()),
         "config": res.config.to_dict(),
         "evaluation": res.evaluation.to_dict(),
         "samples": res.samples,
@@ -751,10 +839,8 @@ def summary_table(records: list[dict]) -> tuple[dict, str]:
                              "max_mean": float(means.max()), "max_samples": max(r["samples"] for r in rows)}}
     c = records[0]["config"]
     lines = [f"# {data['env']}: {len(rows)} seeds", "",
-             (f"baseline {c['baseline']} (no selection: the first family), features `{c['features']}`, "
-              if c.get("baseline") else
-              f"learner {c['learner']}, criterion {c['criterion']}, features `{c['features']}`, ")
-             + f"{c['iterations']} iterations x {c['samples']} samples, beta {c['beta']}, options {c['options']}; "
+             f"{method_label(c)}, features `{c['features']}`, "
+             f"{c['iterations']} iterations x {c['samples']} samples, beta {c['beta']}, options {c['options']}; "
              f"evaluation: {rows[0]['episodes']} seeded episodes (eval seed {c['eval_seed']}, "
              f"{'stochastic' if c['stochastic'] else 'deterministic'} actions).", "",
              "| seed | mean ± sd | env steps | final model | selected (iterations) | stop | train s |",
