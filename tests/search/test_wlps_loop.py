@@ -280,3 +280,82 @@ def test_one_step_moves_towards_the_optimum(theta1, expected_sign, R):
     # theta_0 = 0 is a symmetry of the LQG (x -> -x): its mean change is 0 within 4 SE
     d0 = rec.theta[:, 0, 1, 0]
     assert abs(d0.mean()) < 4 * d0.std(ddof=1) / math.sqrt(R)
+
+
+# ----------------------------------------------------------------------------- softmax: warm start
+def _softmax_batch(n=400, seed=0):
+    """A softmax policy's actions on Gaussian states, rewards of either sign (so Q^beta is)."""
+    from wlps.features import Identity
+    from wlps.policies import SoftmaxPolicy
+
+    model = SoftmaxPolicy(Identity(d_x=2), 3)
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(n, 2))
+    U = model.sample(rng.normal(0.0, 0.8, model.n_params), X, rng).astype(float)[:, None]
+    term = rng.random(n) < 0.05
+    batch = Batch(X=X, U=U, rewards=rng.normal(0.3, 1.0, n), terminated=term, truncated=np.zeros(n, bool),
+                  next_state=X[-1])
+    return model, batch
+
+
+def _count_logliks(monkeypatch):
+    from wlps.policies import softmax
+
+    calls = []
+    orig = softmax._Newton.loglik
+    monkeypatch.setattr(softmax._Newton, "loglik", lambda self, t: calls.append(1) or orig(self, t))
+    return calls
+
+
+def test_softmax_update_starts_newton_at_the_current_policy(monkeypatch):
+    """With non-negative weights the update's Newton starts at the parameters that generated the
+    batch: fewer log-likelihood evaluations than from the uniform policy, the same maximum (to
+    the fit's tolerance: half the decrement <= 1e-10 before a last full step), and eq. 7 at
+    rounding level."""
+    from wlps.estimation.mle import weighted_mle
+    from wlps.search.weightings import ShiftedReturns
+
+    model, batch = _softmax_batch()
+    weighting = ShiftedReturns(0.99)
+    w = weighting(batch)
+    cold = weighted_mle(model, batch.X, batch.U, w, negative_weights="allow")
+    near = np.asarray(cold.params) + 0.05  # a policy near the batch's fit, as after a few iterations
+    calls = _count_logliks(monkeypatch)
+    new, info = WLPS(model, near, weighting=weighting).update(near, batch)
+    n_warm = len(calls)
+    weighted_mle(model, batch.X, batch.U, w, negative_weights="allow")
+    assert n_warm < len(calls) - n_warm
+    np.testing.assert_allclose(new, cold.params, rtol=0, atol=1e-8)
+    assert np.max(np.abs(w @ model.score(new, batch.X, batch.U))) <= 1e-9 * w.sum()
+    assert info["cond"] == cold.cond
+
+
+def test_softmax_update_falls_back_to_the_uniform_start():
+    """Newton from a saturated policy (probabilities exactly 0 or 1: zero information) fails;
+    the update is then the fit from the model's own start, bit for bit, not a stopped search."""
+    from wlps.estimation.mle import weighted_mle
+    from wlps.policies import NotConvergedError
+    from wlps.search.weightings import ShiftedReturns
+
+    model, batch = _softmax_batch(seed=1)
+    w = ShiftedReturns(0.99)(batch)
+    far = np.full(model.n_params, 1e4)
+    with pytest.raises(NotConvergedError):
+        weighted_mle(model, batch.X, batch.U, w, negative_weights="allow", start=far)
+    search = WLPS(model, far, weighting=ShiftedReturns(0.99), max_iter=1)
+    rec = search.tell(batch)
+    assert search.stop_reason == "max_iter"
+    np.testing.assert_array_equal(rec.new_params, weighted_mle(model, batch.X, batch.U, w, negative_weights="allow").params)
+
+
+def test_softmax_update_with_signed_weights_keeps_the_uniform_start():
+    """Signed Q^beta: the weighted likelihood need not be concave, so where Newton starts can
+    change which root it reaches; the update keeps the model's start (bit for bit its fit)."""
+    from wlps.estimation.mle import weighted_mle
+
+    model, batch = _softmax_batch(seed=2)
+    q = DiscountedReturns(0.99)(batch)
+    assert (q < 0).any() and q.sum() > 0
+    start = np.full(model.n_params, 0.1)
+    new, _ = WLPS(model, start).update(start, batch)
+    np.testing.assert_array_equal(new, weighted_mle(model, batch.X, batch.U, q, negative_weights="allow").params)

@@ -241,7 +241,7 @@ def _readonly(a: np.ndarray) -> np.ndarray:
 
 
 def weighted_mle(model, X, U, weights, *, negative_weights: str = "raise", cov_type: str = "sandwich",
-                 maxlags=None) -> WeightedFitResult:
+                 maxlags=None, start=None) -> WeightedFitResult:
     """Fit ``model`` by maximising ``sum_i w_i ln pi_theta(u_i | x_i)`` (paper eq. 6-7).
 
     Parameters
@@ -264,6 +264,10 @@ def weighted_mle(model, X, U, weights, *, negative_weights: str = "raise", cov_t
         (:mod:`wlps.estimation.covariance`). Only stored; nothing is computed at fit time.
     maxlags : int in [0, n-1] or None
         Default sandwich bandwidth; None is the rule ``floor(4 (n/100)^(2/9))``.
+    start : array_like (n_params,) or None
+        Where an iterative fit starts (``model.fit_weighted(..., start=)``, e.g. the Newton of
+        :class:`~wlps.policies.softmax.SoftmaxPolicy`); None: the model's own start. With
+        non-negative weights the maximum is unique and the start changes only the path.
 
     Returns
     -------
@@ -316,8 +320,9 @@ def weighted_mle(model, X, U, weights, *, negative_weights: str = "raise", cov_t
     peak = float(np.max(np.abs(w)))
     e = int(np.frexp(peak)[1]) // 2 * 2
     v = np.ldexp(w, -e)
-    params, cond = (model.fit_weighted(Xa, Ua, v) if negative_weights == "raise" else
-                    model.fit_weighted(Xa, Ua, v, negative=negative_weights))
+    kw = {} if start is None else {"start": start}
+    params, cond = (model.fit_weighted(Xa, Ua, v, **kw) if negative_weights == "raise" else
+                    model.fit_weighted(Xa, Ua, v, negative=negative_weights, **kw))
     check_finite("params", params, "The fit overflowed; bound the states or rescale the features.")
     with np.errstate(over="ignore", invalid="ignore"):
         llf = float(np.ldexp(v @ model.log_prob(params, Xa, Ua), e))

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass
 
 import numpy as np
 
-from .._validation import Interval, OneOf, check, check_kwargs
+from .._validation import Interval, NonFiniteError, OneOf, check, check_kwargs
 from ..estimation.mle import weighted_mle
 from ..returns import discounted_returns
 from ..rollout import Batch
@@ -68,6 +69,7 @@ class WLPS(PolicySearch):
         check("negative_weights", negative_weights, OneOf(("allow", "raise")))
         self.weighting = weighting if weighting is not None else DiscountedReturns(beta, reward_offset)
         self.negative_weights = negative_weights
+        self._warm_start = "start" in inspect.signature(model.fit_weighted).parameters
 
     @staticmethod
     def _stats(w) -> dict:
@@ -77,7 +79,24 @@ class WLPS(PolicySearch):
         return self._stats(self.weighting(batch))
 
     def update(self, params, batch):
+        """The weighted MLE on ``batch`` (eq. 7).
+
+        An iterative fit (one whose ``fit_weighted`` takes a ``start``, e.g. the softmax
+        Newton) starts at ``params``, the policy that generated the batch, when the weights are
+        non-negative: the maximum is then unique, so only the path to it changes (on the bench's
+        CartPole batches ~4 instead of ~6 log-likelihood evaluations; the fits agree with
+        those from the model's own start to ~1e-9, the fit's tolerance). Should Newton fail
+        from there, the fit is redone from the model's start, so that a batch is refused only
+        when that fit fails too.
+        """
         w = self.weighting(batch)
-        fit = weighted_mle(self.model, batch.X, batch.U, w, negative_weights=self.negative_weights)
+        fit_kw = {"negative_weights": self.negative_weights}
+        warm = self._warm_start and not (w < 0).any()
+        try:
+            fit = weighted_mle(self.model, batch.X, batch.U, w, **fit_kw, start=params if warm else None)
+        except NonFiniteError:  # NotConvergedError of Newton from params: try the model's start
+            if not warm:
+                raise
+            fit = weighted_mle(self.model, batch.X, batch.U, w, **fit_kw)
         return np.array(fit.params), {**self._stats(w), "n_eff": fit.n_eff, "llf": fit.llf,
                                       "cond": fit.cond}
