@@ -244,6 +244,22 @@ def test_too_few_iterations_raise():
         SoftmaxPolicy(Identity(d_x=2), 3, max_iter=1).fit_weighted(X0, U0, W0)
 
 
+@pytest.mark.parametrize("eps", [1.0, 1e-2, 1e-5, 1e-6])
+def test_fit_reports_the_scaled_designs_condition_number(eps):
+    """cond is that of the column-scaled sqrt|w| Phi, by numpy's SVD here, to 1e-8 whether the fit
+    takes it from the weighted Gram (eps 1, 1e-2: cond ~2, ~180) or from the design's own
+    singular values (eps 1e-5, 1e-6: cond ~2e5, ~2e6, where the Gram keeps too few digits)."""
+    rng = np.random.default_rng(11)
+    X = rng.normal(size=(300, 2))
+    X[:, 1] = X[:, 0] + eps * rng.normal(size=300)
+    model = SoftmaxPolicy(Identity(d_x=2), 2)
+    U = model.sample(np.array([0.2, 0.5, -0.3]), X, rng)
+    w = rng.uniform(0.0, 2.0, 300)
+    A = np.sqrt(w)[:, None] * model.features.transform(X)
+    want = np.linalg.cond(A / np.linalg.norm(A, axis=0))
+    np.testing.assert_allclose(model.fit_weighted(X, U, w)[1], want, rtol=1e-8)
+
+
 def test_rank_deficient_design_raises():
     X = np.column_stack([np.random.default_rng(10).normal(size=30)] * 2)  # two equal state columns
     U = np.arange(30) % 2

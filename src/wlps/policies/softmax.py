@@ -299,16 +299,29 @@ class SoftmaxPolicy:
 
     # ------------------------------------------------------------------ the M-step
     def _check_design(self, Phi, v) -> float:
-        """Condition number of the column-scaled ``sqrt|w| Phi``; raises if rank deficient."""
-        A = np.sqrt(np.abs(v))[:, None] * Phi
-        scale = np.linalg.norm(A, axis=0)
+        """Condition number of the column-scaled ``sqrt|w| Phi``; raises if rank deficient.
+
+        From the eigenvalues of the column-scaled weighted Gram ``Phi' |W| Phi`` (5 x 5 at
+        CartPole's features) while its condition number is below ``1e8``: the square root is
+        then the design's to ~1e-8 relative (the eigenvalues' error is ~eps times the largest;
+        at the bench's designs, cond 4-11, ~1e-14). Beyond, the singular values of the
+        scaled design itself (an SVD of the (n, f) array, ~5x the time at 3200 x 5), which
+        resolve conditions up to ``MAX_COND``.
+        """
+        PhiT = Phi.T
+        G = (PhiT * np.abs(v)) @ Phi
+        scale = np.sqrt(np.diag(G))
         if np.any(~(scale > 0)):
             j = int(np.flatnonzero(~(scale > 0))[0])
             raise RankDeficientError(
                 f"the weighted design is rank deficient: feature {self.features.names()[j]!r} is zero "
                 "on every row with non-zero weight. Use fewer features or more varied states."
             )
-        sv = np.linalg.svd(A / scale, compute_uv=False)
+        ev = np.linalg.eigvalsh(G / np.outer(scale, scale))
+        if ev[0] > 1e-8 * ev[-1]:
+            return float(np.sqrt(ev[-1] / ev[0]))
+        A = np.sqrt(np.abs(v))[:, None] * Phi
+        sv = np.linalg.svd(A / np.linalg.norm(A, axis=0), compute_uv=False)
         cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
         if not cond < MAX_COND:
             raise RankDeficientError(
