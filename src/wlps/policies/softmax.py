@@ -105,11 +105,15 @@ def _information(PT, PhiT, w) -> np.ndarray:
     return out.reshape(k * f, k * f)
 
 
-def _scaled(M) -> tuple[np.ndarray, np.ndarray]:
-    """``M`` scaled to unit diagonal, ``M = D Ms D``: ``(Ms, d)``; ``d`` 0 where the diagonal is."""
-    d = np.sqrt(np.abs(np.diag(M)))
-    safe = np.where(d > 0, d, 1.0)
-    return M / np.outer(safe, safe), d
+def _scaled(M) -> tuple[np.ndarray, np.ndarray, bool]:
+    """``M`` scaled to unit diagonal, ``M = D Ms D`` with ``D = diag(safe)``: ``(Ms, safe,
+    positive)``; ``safe`` is ``sqrt|diag M|`` with 1 where that is 0, ``positive`` whether no
+    diagonal entry is 0. (Array methods and a broadcast product, the outer product's numbers:
+    at 5 x 5 numpy's function wrappers cost more than the arithmetic.)"""
+    d = np.sqrt(np.abs(M.diagonal()))
+    positive = bool((d > 0).all())
+    safe = d if positive else np.where(d > 0, d, 1.0)
+    return M / (safe[:, None] * safe), safe, positive
 
 
 class _Newton:
@@ -440,12 +444,11 @@ class SoftmaxPolicy:
         ~3/4 of a step's solve at 5 x 5."""
         from scipy.linalg.lapack import dpotrf, dpotrs
 
-        Ms, dsc = _scaled(info)
-        safe = np.where(dsc > 0, dsc, 1.0)
+        Ms, safe, positive = _scaled(info)
         gs = g / safe
         if mode == "allow":
-            factor, fail = dpotrf(Ms, lower=1, clean=0) if np.all(dsc > 0) else (None, 1)
-            if fail or not np.all(np.isfinite(factor)):
+            factor, fail = dpotrf(Ms, lower=1, clean=0) if positive else (None, 1)
+            if fail or not np.isfinite(factor).all():
                 if has_neg:
                     raise InvalidWeightsError(
                         "weights with negative entries make the weighted likelihood non-concave on the "
