@@ -377,7 +377,7 @@ def test_a_parameter_space_run_is_reproducible_counts_every_step_and_saves_its_c
     assert a.samples == 3 * 600 and a.names == ("poly:1",) and not a.model.learn_variance
     assert a.params.shape == (a.model.n_params,) and not np.allclose(a.params, 0)
     rec = to_jsonable(gr.run_record(a))
-    assert rec["method"].startswith("parameter-space WLPS, recommended learner")
+    assert rec["method"].startswith("parameter-space WLPS (ours), recommended learner")
     gr.write_run(a, tmp_path)
     loaded = gr.load_policy(tmp_path / "policy.json")
     X = a.first_states[:7]

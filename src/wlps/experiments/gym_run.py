@@ -543,9 +543,9 @@ def train_parameter(cfg: GymRunConfig, progress=None) -> GymRunResult:
     episode returns, weighted by ``options["weighting"]``, or the proximal step with the KL
     target ``kl``). Each iteration's ``samples`` are ``M = n_envs`` episodes of the env's time
     limit ``H`` (:func:`check_task` checks ``samples = n_envs H``), each acting with the mean
-    action of its own controller. The first iteration is the zero-policy batch of
-    :func:`train` (its states fit the features), without action noise, as the
-    parameter-exploring baselines' (:func:`train_baseline`); the search then runs
+    action of its own controller. The first iteration is a zero-policy batch as in
+    :func:`train` (with action noise of variance ``options["variance"]``; its states fit the
+    features); the search then runs
     ``iterations - 1`` iterations. One model: ``features`` names one candidate.
     """
     from ..search.parameter import ParameterWLPS
@@ -564,14 +564,16 @@ def train_parameter(cfg: GymRunConfig, progress=None) -> GymRunResult:
                              kappa=_option(cfg, "kappa"), average_from=_option(cfg, "average_from"),
                              max_iter=max(cfg.iterations - 1, 1))
 
-    return _train_one_model(cfg, kind, obs, act, cfg.n_envs, H, False, make_search, progress)
+    return _train_one_model(cfg, kind, obs, act, cfg.n_envs, H, False, make_search, progress, first_noise=True)
 
 
-def _train_one_model(cfg, kind, obs, act, M, H, action_noise, make_search, progress) -> GymRunResult:
+def _train_one_model(cfg, kind, obs, act, M, H, action_noise, make_search, progress, *,
+                     first_noise=None) -> GymRunResult:
     """The loop of :func:`train_baseline` and :func:`train_parameter`: one search on one model.
 
-    ``M`` sub-environments of ``H`` steps per iteration; the first batch is the zero policy's
-    (with ``action_noise`` as the search samples), whose states fit the first candidate of
+    ``M`` sub-environments of ``H`` steps per iteration, with ``action_noise`` or not; the
+    first batch is the zero policy's (with ``first_noise``, default ``action_noise``: at the
+    variance option), whose states fit the first candidate of
     ``cfg.features``; ``make_search(model)`` then builds the search on that model (a learned
     variance switched off: such a search explores by its own rule) and samples its own
     batches, each ``ask()`` a vector or a table ``(M, P)`` of one per sub-environment.
@@ -583,10 +585,12 @@ def _train_one_model(cfg, kind, obs, act, M, H, action_noise, make_search, progr
     rng = np.random.default_rng(cfg.seed)
     try:
         zero = _zero_model(kind, obs, act, _option(cfg, "variance"))
-        sampler = VectorEnvSampler(envs, zero, M * H, rng, action_noise=action_noise)
+        first_noise = action_noise if first_noise is None else first_noise
+        sampler = VectorEnvSampler(envs, zero, M * H, rng, action_noise=first_noise)
         batch = sampler(zero.bind(zero.initial_params()))
         if batch is None:
             raise ParameterError(f"env: {cfg.env} diverged on the first batch of the zero policy.")
+        sampler.action_noise = action_noise
         first = batch.X.copy()
         names, models = candidate_models(cfg, first, kind, act)
         model = models[0]
@@ -733,8 +737,7 @@ def method_label(config: dict) -> str:
     if config.get("baseline"):
         return f"baseline {config['baseline']} (no selection: the first family)"
     if config.get("exploration") == "parameter":
-        return (f"parameter-space WLPS, {config['learner']} learner (our variant; no selection: one "
-                f"model)")
+        return f"parameter-space WLPS (ours), {config['learner']} learner, one model"
     return f"learner {config['learner']}, criterion {config['criterion']}"
 
 
