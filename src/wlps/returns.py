@@ -51,7 +51,9 @@ def discounted_returns(
     -----
     Weights: Q_i^beta multiplies ln pi(u_i | x_i) in the weighted log-likelihood (eq. 6).
     Without boundaries this is a linear filter run backwards (``scipy.signal.lfilter``);
-    with boundaries it is one vectorised backward sweep over time, O(n) for the whole batch.
+    with boundaries the same filter runs on every segment at once (below 32 sequences) or one
+    vectorised backward sweep over time does (from 32 on), O(n) for the whole batch; both give
+    the plain recursion's numbers to the last bit.
     """
     check("beta", beta, Interval(0.0, 1.0, closed="left"))
     r = as_real("rewards", rewards)  # complex rewards are refused, not cut to their real part
