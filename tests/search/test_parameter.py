@@ -93,7 +93,7 @@ def test_both_learners_climb_a_noisy_quadratic_bandit(learner, opts):
     """R(theta) = -|theta - theta*|^2 + N(0, 0.01), 20 controllers per iteration, 80 iterations:
     the final mean closes at least 80 % of the start's gap (|theta*|^2 = 2.33) and the search
     distribution has shrunk. Not "converges": both shrink their variance before the mean
-    arrives (the mean stops 0.01-0.44 from theta* over seeds 6, 8, 9; docs/gymnasium.md)."""
+    arrives (largest coordinate error 0.04-0.44 over seeds 6, 8, 9; docs/gymnasium.md)."""
     star = np.array([0.8, -0.5, 1.2])
     rng = np.random.default_rng(6)
     s = ParameterWLPS(CTRL, episodes=20, rng=np.random.default_rng(7), variance=0.1, learner=learner,
@@ -133,3 +133,41 @@ def test_the_search_distribution_is_a_gaussian_policy_on_a_constant_state():
     Theta, var = h.split(h.initial_params(np.arange(5.0)))
     np.testing.assert_array_equal(Theta[0], np.arange(5.0))
     np.testing.assert_array_equal(var, np.full(5, 0.3))
+
+
+def test_an_episode_that_ends_inside_its_segment_is_the_controllers_return():
+    """CartPole: each sub-environment's segment of H = 500 rows starts at a reset; a controller
+    that drops the pole after k < H steps has the return of that episode (rows to the first
+    episode end), not the sum of the segment, whose autoreset episodes make every segment's
+    undiscounted sum 500 (a reward of 1 per row). Oracle: each controller's episode stepped
+    on its own env from the sub-environment's seed (gymnasium's sync vector env seeds
+    sub-environment i with seed + i), acting greedily; the table's row e is sub-env e's."""
+    import gymnasium as gym
+
+    from wlps.policies.softmax import SoftmaxPolicy
+    from wlps.rollout import VectorEnvSampler, make_vector_env
+
+    M, beta = 3, 0.97
+    model = SoftmaxPolicy(Identity(d_x=4), n_actions=2)
+    s = ParameterWLPS(model, episodes=M, rng=np.random.default_rng(8), variance=1.0, beta=beta)
+    T = s.ask()
+    envs = make_vector_env("CartPole-v1", M, mode="sync")
+    try:
+        batch = VectorEnvSampler(envs, model, M * 500, np.random.default_rng(9), action_noise=False)(T)
+    finally:
+        envs.close()
+    s.tell(batch)
+    seed = int(np.random.default_rng(9).integers(2**31))  # the sampler's first draw: its reset seed
+    want, lengths = [], []
+    for e in range(M):
+        env = gym.make("CartPole-v1")
+        x, _ = env.reset(seed=seed + e)
+        ret, t, done = 0.0, 0, False
+        while not done:
+            x, r, term, trunc, _ = env.step(int(model.bind(T[e]).greedy(x[None])[0]))
+            ret, t, done = ret + beta**t * r, t + 1, term or trunc
+        env.close()
+        want.append(ret)
+        lengths.append(t)
+    assert min(lengths) < 500  # some controller drops the pole inside its segment
+    np.testing.assert_allclose(s.episode_returns, want, rtol=1e-12)

@@ -14,7 +14,8 @@ PGPE (Sehnke et al. 2010) and PoWER (Kober and Peters 2009) do, and keeps WLPS's
   constant state (``Polynomial(order=0)``) with a learned diagonal variance;
 - each iteration's sample is ``M`` episodes, episode ``e`` acting with ``theta_e ~ p``: one row
   ``(x = 0, u = theta_e, r = R_e)`` each, ``R_e`` the episode's return discounted by ``beta``
-  from its start (:func:`~wlps.search.baselines.protocol.episode_returns`), every row
+  from its start (:func:`~wlps.search.baselines.protocol.episode_returns` on the segment's rows
+  up to its first episode end, :meth:`ParameterWLPS.tell`), every row
   ``terminated``. Eq. (7) on this sample has ``Q_e = R_e``: Algorithm 1 in the bandit whose
   action is a whole controller, that is, reward-weighted maximum likelihood of the search
   distribution;
@@ -164,13 +165,21 @@ class ParameterWLPS:
         return self._pending.copy()
 
     def tell(self, batch: Batch):
-        """Update the search distribution on the ``episodes`` equal segments of ``batch``."""
+        """Update the search distribution on the ``episodes`` equal segments of ``batch``.
+
+        Segment ``e`` must start at an episode start; ``R_e`` is the return of its first
+        episode, its rows up to the first one marked ``terminated`` or ``truncated`` (the rows
+        after an episode that ends inside the segment, e.g. a dropped CartPole pole, are an
+        autoreset's next episode and are not used)."""
         if self._pending is None:
             raise RuntimeError("tell() needs the controllers of the last ask(); sample with ask() first.")
         M = self.episodes
         if batch.n % M:
             raise ShapeError(f"batch must hold {M} equal segments (one per episode of ask()); got {batch.n} rows.")
-        R = episode_returns(np.asarray(batch.rewards, dtype=float).reshape(M, batch.n // M), self.beta)
+        shape = (M, batch.n // M)
+        ended = (np.asarray(batch.terminated, dtype=bool) | np.asarray(batch.truncated, dtype=bool)).reshape(shape)
+        first = np.cumsum(ended, axis=1) - ended == 0  # the rows up to each segment's first end
+        R = episode_returns(np.where(first, np.asarray(batch.rewards, dtype=float).reshape(shape), 0.0), self.beta)
         hb = Batch(X=self._X, U=self._pending, rewards=R, terminated=np.ones(M, dtype=bool),
                    truncated=np.zeros(M, dtype=bool), next_state=np.zeros(1))
         self._pending = None
