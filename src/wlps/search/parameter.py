@@ -44,6 +44,7 @@ from ..policies.linear_gaussian import LinearGaussianPolicy
 from ..rollout import Batch
 from .base import SearchResult
 from .baselines.protocol import check_rng, episode_returns
+from .weightings import segment_ends
 
 __all__ = ["ParameterWLPS", "search_distribution"]
 
@@ -177,7 +178,7 @@ class ParameterWLPS:
         if batch.n % M:
             raise ShapeError(f"batch must hold {M} equal segments (one per episode of ask()); got {batch.n} rows.")
         shape = (M, batch.n // M)
-        ended = (np.asarray(batch.terminated, dtype=bool) | np.asarray(batch.truncated, dtype=bool)).reshape(shape)
+        ended = segment_ends(batch.n, batch.terminated, batch.truncated).reshape(shape)
         first = np.cumsum(ended, axis=1) - ended == 0  # the rows up to each segment's first end
         R = episode_returns(np.where(first, np.asarray(batch.rewards, dtype=float).reshape(shape), 0.0), self.beta)
         hb = Batch(X=self._X, U=self._pending, rewards=R, terminated=np.ones(M, dtype=bool),
