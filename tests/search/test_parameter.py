@@ -171,3 +171,18 @@ def test_an_episode_that_ends_inside_its_segment_is_the_controllers_return():
         lengths.append(t)
     assert min(lengths) < 500  # some controller drops the pole inside its segment
     np.testing.assert_allclose(s.episode_returns, want, rtol=1e-12)
+
+
+def test_the_recommended_result_is_the_average_of_the_late_means():
+    """average_from 0.5 of 4 iterations: the reported controller is the mean of the search
+    distribution's means after updates 2, 3 and 4 (ProximalWLPS's averaging_start), not the
+    last mean, nor an average that includes the variances."""
+    s = ParameterWLPS(CTRL, episodes=8, rng=np.random.default_rng(10), variance=0.04, kl=0.1,
+                      average_from=0.5, max_iter=4)
+    means = []
+    while not s.done:
+        T = s.ask()
+        s.tell(_batch(-np.sum((T - 1.0) ** 2, axis=1)))
+        means.append(s.mean_)
+    np.testing.assert_allclose(s.result().params, np.mean(means[1:], axis=0), rtol=1e-12)
+    assert not np.allclose(s.result().params, means[-1], rtol=1e-3)
