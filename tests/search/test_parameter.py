@@ -186,3 +186,17 @@ def test_the_recommended_result_is_the_average_of_the_late_means():
         means.append(s.mean_)
     np.testing.assert_allclose(s.result().params, np.mean(means[1:], axis=0), rtol=1e-12)
     assert not np.allclose(s.result().params, means[-1], rtol=1e-3)
+
+
+def test_a_bad_start_or_weighting_is_refused_by_name_at_construction():
+    """Not a NaN "U" error at the first tell, nor numpy's float cast or "'str' object is not
+    callable" from inside WLPS's update."""
+    from wlps._validation import NonFiniteError, ParameterTypeError
+
+    rng = np.random.default_rng(0)
+    with pytest.raises(NonFiniteError, match="start"):
+        ParameterWLPS(CTRL, [np.nan, 0.0, 0.0], episodes=4, rng=rng)
+    with pytest.raises(ParameterTypeError, match="start"):
+        ParameterWLPS(CTRL, ["a", "b", "c"], episodes=4, rng=rng)
+    with pytest.raises(ParameterTypeError, match="weighting.*RankReturns"):
+        ParameterWLPS(CTRL, episodes=4, rng=rng, learner="paper", weighting="rank")

@@ -38,7 +38,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._validation import Interval, OneOf, ParameterError, ShapeError, check
+from .._validation import (Interval, OneOf, ParameterError, ParameterTypeError, ShapeError, as_real, check,
+                           check_finite)
 from ..features.maps import Polynomial
 from ..policies.linear_gaussian import LinearGaussianPolicy
 from ..rollout import Batch
@@ -122,8 +123,11 @@ class ParameterWLPS:
         check("beta", beta, Interval(0.0, 1.0), "Use 0 <= beta <= 1 (1: undiscounted returns).")
         self.rng = check_rng(rng)
         self.model, self.episodes, self.beta = model, int(episodes), float(beta)
-        mu = model.initial_params() if start is None else np.asarray(start, dtype=float)
+        mu = model.initial_params() if start is None else check_finite("start", as_real("start", start))
         model.split(mu)  # a typed error for a wrong shape
+        if weighting is not None and not callable(weighting):
+            raise ParameterTypeError(f"weighting must be a callable(batch) -> weights such as "
+                                     f"wlps.search.weightings.RankReturns(0.0); got {weighting!r}.")
         self.hyper = search_distribution(mu.size, variance, variance_floor)
         h0 = self.hyper.initial_params(mu)
         if learner == "paper":
