@@ -135,23 +135,27 @@ def test_the_search_distribution_is_a_gaussian_policy_on_a_constant_state():
     np.testing.assert_array_equal(var, np.full(5, 0.3))
 
 
-def test_an_episode_that_ends_inside_its_segment_is_the_controllers_return():
+@pytest.mark.parametrize("autoreset", ["SAME_STEP", "NEXT_STEP"])
+def test_an_episode_that_ends_inside_its_segment_is_the_controllers_return(autoreset):
     """CartPole: each sub-environment's segment of H = 500 rows starts at a reset; a controller
     that drops the pole after k < H steps has the return of that episode (rows to the first
     episode end), not the sum of the segment, whose autoreset episodes make every segment's
     undiscounted sum 500 (a reward of 1 per row). Oracle: each controller's episode stepped
     on its own env from the sub-environment's seed (gymnasium's sync vector env seeds
-    sub-environment i with seed + i), acting greedily; the table's row e is sub-env e's."""
+    sub-environment i with seed + i), acting greedily; the table's row e is sub-env e's, in
+    both autoreset modes (NEXT_STEP's reset rows are dropped by the sampler)."""
     import gymnasium as gym
+    from gymnasium.vector import AutoresetMode
 
     from wlps.policies.softmax import SoftmaxPolicy
-    from wlps.rollout import VectorEnvSampler, make_vector_env
+    from wlps.rollout import VectorEnvSampler
 
     M, beta = 3, 0.97
     model = SoftmaxPolicy(Identity(d_x=4), n_actions=2)
     s = ParameterWLPS(model, episodes=M, rng=np.random.default_rng(8), variance=1.0, beta=beta)
     T = s.ask()
-    envs = make_vector_env("CartPole-v1", M, mode="sync")
+    envs = gym.make_vec("CartPole-v1", M, vectorization_mode="sync",
+                        vector_kwargs={"autoreset_mode": AutoresetMode[autoreset]})
     try:
         batch = VectorEnvSampler(envs, model, M * 500, np.random.default_rng(9), action_noise=False)(T)
     finally:
