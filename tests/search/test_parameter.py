@@ -81,8 +81,9 @@ def test_the_recommended_step_meets_its_kl_target(kl):
     rec = s.tell(_batch(R))
     got = _kl(m0, v0, s.mean_, s.variance_)
     assert got == pytest.approx(rec.info["step_kl"], rel=1e-9)
-    # brentq's xtol 1e-3 on ln kappa: the KL is within ~0.2 % of its target
-    assert got == pytest.approx(kl, rel=0.01)
+    # brentq's xtol 1e-3 on ln kappa, and the KL of a small step ~ kappa^-2: within 0.2 % of
+    # its target (seeds 5-9 at kl .01-1: at most 0.07 %)
+    assert got == pytest.approx(kl, rel=2e-3)
     # the step moves the mean towards the better controllers
     assert np.linalg.norm(s.mean_ - [1.0, -1.0, 0.5]) < np.linalg.norm(m0 - [1.0, -1.0, 0.5])
 
