@@ -513,3 +513,46 @@ def test_mismatched_sizes_are_shape_errors_before_sampling():
     with pytest.raises(ShapeError, match="d_x = 2 .* has 3.*d_x=3"):
         EnvSampler(env, LinearGaussianPolicy(Identity(d_x=2), d_u=2), 10, np.random.default_rng(0))
     EnvSampler(env, LinearGaussianPolicy(Identity(d_x=3), d_u=2), 10, np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("mode", ["auto", "sync"])  # CartPole's native NEXT_STEP env; SAME_STEP sync
+def test_an_episodic_sampler_starts_every_segment_at_a_fresh_episode(mode):
+    """CartPole's random policy drops the pole in ~20 steps, so 50-step segments end mid-episode;
+    with episodic=True each later call starts every sub-env from a reset, whose states are
+    uniform in [-0.05, 0.05]^4 (gymnasium's CartPole), which a carried-over state leaves."""
+    from wlps.policies.softmax import SoftmaxPolicy
+    from wlps.features import Identity
+    from wlps.rollout import VectorEnvSampler, make_vector_env
+
+    model = SoftmaxPolicy(Identity(d_x=4), 2)
+    starts = {}
+    for episodic in (False, True):
+        envs = make_vector_env("CartPole-v1", 4, mode=mode)
+        s = VectorEnvSampler(envs, model, 4 * 50, np.random.default_rng(0), episodic=episodic)
+        firsts = []
+        for _ in range(4):
+            b = s(model.initial_params())
+            firsts.append(b.X[::50])  # each sub-env's first row
+        envs.close()
+        starts[episodic] = np.concatenate(firsts[1:])  # the first call starts from reset anyway
+    assert np.all(np.abs(starts[True]) <= 0.05)
+    assert np.any(np.abs(starts[False]) > 0.05)  # the check can fail: carried-over states do
+
+
+def test_an_episodic_sampler_takes_the_same_stream_when_episodes_fill_the_segments():
+    """Pendulum's episodes are exactly 200 steps: 200-step segments end at episode ends, so
+    episodic=True resets nothing and draws what episodic=False draws."""
+    from wlps.features import Identity
+    from wlps.rollout import VectorEnvSampler, make_vector_env
+
+    model = LinearGaussianPolicy(Identity(d_x=3), variance=0.5)
+    out = {}
+    for episodic in (False, True):
+        envs = make_vector_env("Pendulum-v1", 3)
+        s = VectorEnvSampler(envs, model, 3 * 200, np.random.default_rng(5), episodic=episodic)
+        out[episodic] = [s(model.initial_params()) for _ in range(3)]
+        envs.close()
+    for a, b in zip(out[False], out[True]):
+        np.testing.assert_array_equal(a.X, b.X)
+        np.testing.assert_array_equal(a.U, b.U)
+        np.testing.assert_array_equal(a.rewards, b.rewards)

@@ -570,6 +570,15 @@ class VectorEnvSampler:
         bit-identical for a given ``rng`` state.
     action_noise : bool
         False acts with the mean (or most probable) action.
+    episodic : bool
+        Start every call at fresh episodes, as the parameter-exploring methods need (sub-env
+        ``i``'s segment is then an episode of controller ``i`` from its reset): if a
+        sub-environment's last step did not end an episode, the call first resets all of them
+        (``envs.reset()`` without a seed: each continues its own generator); the unfinished
+        episodes cut off are not reported. When every segment ended at an episode end (a task
+        whose episodes are exactly ``H`` steps) nothing is reset, and the stream is that of
+        ``episodic=False``. Steps after an episode end inside a segment are still taken and
+        counted.
 
     Attributes
     ----------
@@ -581,7 +590,8 @@ class VectorEnvSampler:
         calls they spanned), in the order they ended.
     """
 
-    def __init__(self, envs, model, n: int, rng: np.random.Generator, *, action_noise: bool = True):
+    def __init__(self, envs, model, n: int, rng: np.random.Generator, *, action_noise: bool = True,
+                 episodic: bool = False):
         from ._validation import ParameterTypeError
 
         check("n", n, Interval(1, None, integer=True))
@@ -599,6 +609,8 @@ class VectorEnvSampler:
         self.envs, self.model, self.n, self.rng = envs, model, n, rng
         self.n_envs, self.H = n_envs, n // n_envs
         self.action_noise = action_noise
+        self.episodic = bool(episodic)
+        self._fresh = None  # per sub-env: its last step ended an episode (or was a reset step)
         self.mode = _autoreset_mode(envs)
         act = envs.single_action_space
         self._discrete = hasattr(act, "n") and not getattr(act, "shape", None)
@@ -629,6 +641,10 @@ class VectorEnvSampler:
         if self._obs is None:
             self._obs, _ = envs.reset(seed=int(rng.integers(2**31)))
             self._resetting[:] = False
+        elif self.episodic and not self._fresh.all():  # segments start at fresh episodes
+            self._obs, _ = envs.reset()
+            self._resetting[:] = False
+            self._ep_return[:] = 0.0
         next_step = self.mode is AutoresetMode.NEXT_STEP
         same_step = self.mode is AutoresetMode.SAME_STEP
         # one row per vector step; with NEXT_STEP the reset steps are recorded too, marked in
@@ -664,6 +680,7 @@ class VectorEnvSampler:
             need = H - int(rec.real[:t].sum(axis=0).min())
         self.env_steps += t * N
         self._obs, self._resetting = obs, resetting
+        self._fresh = rec.TE[t - 1] | rec.TR[t - 1] | ~rec.real[t - 1]
         self.episode_returns = rec.episode_returns(t, self._ep_return)
         if diverged:
             return None

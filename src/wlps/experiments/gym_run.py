@@ -176,7 +176,9 @@ class GymRunConfig:
     @classmethod
     def for_task(cls, env: str, **given) -> "GymRunConfig":
         """The config of ``env``: its :data:`~wlps.experiments.gym_defaults.TASK_DEFAULTS` entry,
-        then every field of ``given`` that is not None (``options`` update the entry's)."""
+        then every field of ``given`` that is not None (``options`` update the entry's). A
+        ``baseline`` explores by its own rule: it runs with ``exploration="action"`` unless
+        ``exploration`` is given (and then refused if it is "parameter")."""
         d = defaults_for(env)
         # every setting of the entry that is a config field (not its provenance: tuning_seeds,
         # note), derived rather than listed, so a new TaskDefaults field cannot be dropped here
@@ -184,6 +186,8 @@ class GymRunConfig:
         base = {f.name: getattr(d, f.name) for f in dataclasses.fields(d) if f.name in ours}
         base["options"] = dict(d.options)
         opts = given.pop("options", None) or {}
+        if given.get("baseline") is not None and given.get("exploration") is None:
+            base["exploration"] = "action"  # a baseline explores by its own rule, not by the task's
         base.update({k: v for k, v in given.items() if v is not None})
         base["options"] = {**base["options"], **opts}
         return cls(env=env, **base)
@@ -541,11 +545,13 @@ def train_parameter(cfg: GymRunConfig, progress=None) -> GymRunResult:
     Our variant (the paper explores in action space): the search distribution over the
     controller's parameters is refitted by WLPS (``learner``: the weighted MLE of eq. 7 on the
     episode returns, weighted by ``options["weighting"]``, or the proximal step with the KL
-    target ``kl``). Each iteration's ``samples`` are ``M = n_envs`` episodes of the env's time
-    limit ``H`` (:func:`check_task` checks ``samples = n_envs H``), each acting with the mean
-    action of its own controller. The first iteration is a zero-policy batch as in
-    :func:`train` (with action noise of variance ``options["variance"]``; its states fit the
-    features); the search then runs
+    target ``kl``). Each iteration's ``samples`` are ``M = n_envs`` segments of the env's time
+    limit ``H`` (:func:`check_task` checks ``samples = n_envs H``), each starting at a fresh
+    episode (``VectorEnvSampler(episodic=True)``) and acting with the mean action of its own
+    controller, whose return is that of the segment's first episode (on a task that can end
+    early the steps after it are taken and counted, not used). The first iteration is a
+    zero-policy batch as in :func:`train` (with action noise of variance
+    ``options["variance"]``; its states fit the features); the search then runs
     ``iterations - 1`` iterations. One model: ``features`` names one candidate.
     """
     from ..search.parameter import ParameterWLPS
@@ -564,14 +570,16 @@ def train_parameter(cfg: GymRunConfig, progress=None) -> GymRunResult:
                              kappa=_option(cfg, "kappa"), average_from=_option(cfg, "average_from"),
                              max_iter=max(cfg.iterations - 1, 1))
 
-    return _train_one_model(cfg, kind, obs, act, cfg.n_envs, H, False, make_search, progress, first_noise=True)
+    return _train_one_model(cfg, kind, obs, act, cfg.n_envs, H, False, make_search, progress, first_noise=True,
+                            episodic=True)
 
 
 def _train_one_model(cfg, kind, obs, act, M, H, action_noise, make_search, progress, *,
-                     first_noise=None) -> GymRunResult:
+                     first_noise=None, episodic=False) -> GymRunResult:
     """The loop of :func:`train_baseline` and :func:`train_parameter`: one search on one model.
 
-    ``M`` sub-environments of ``H`` steps per iteration, with ``action_noise`` or not; the
+    ``M`` sub-environments of ``H`` steps per iteration, with ``action_noise`` or not (each
+    starting at a fresh episode if ``episodic``: :class:`~wlps.rollout.VectorEnvSampler`); the
     first batch is the zero policy's (with ``first_noise``, default ``action_noise``: at the
     variance option), whose states fit the first candidate of
     ``cfg.features``; ``make_search(model)`` then builds the search on that model (a learned
@@ -586,7 +594,7 @@ def _train_one_model(cfg, kind, obs, act, M, H, action_noise, make_search, progr
     try:
         zero = _zero_model(kind, obs, act, _option(cfg, "variance"))
         first_noise = action_noise if first_noise is None else first_noise
-        sampler = VectorEnvSampler(envs, zero, M * H, rng, action_noise=first_noise)
+        sampler = VectorEnvSampler(envs, zero, M * H, rng, action_noise=first_noise, episodic=episodic)
         batch = sampler(zero.bind(zero.initial_params()))
         if batch is None:
             raise ParameterError(f"env: {cfg.env} diverged on the first batch of the zero policy.")
