@@ -517,3 +517,40 @@ def test_batched_wlps_with_episode_flags_is_the_per_trial_update(weighting):
         method = BatchedWLPS(MODEL, np.array([[0.0, -0.5]]), wt)
         assert method.update(b.X.T, b.U.T, b.rewards[None], np.ones(1, bool), truncated=trunc)[0]
         np.testing.assert_allclose(method.params[0], per_trial.tell(cut).new_params, atol=1e-12)
+
+
+def test_an_episode_return_stops_at_its_first_end():
+    """episode_returns with ends: each row's discounted sum up to and with its first end, the
+    rows after it (an autoreset's next episode) left out; without ends the whole row."""
+    from wlps.search.baselines.protocol import episode_ends, episode_returns
+
+    rng = np.random.default_rng(0)
+    r = rng.normal(size=(3, 6))
+    te = np.zeros(18, bool)
+    te[[2, 4, 8]] = True  # row 0 ends at 2 (and 4), row 1 at 2, row 2 never
+    ends = episode_ends(18, 3, terminated=te)
+    want = [sum(0.9**t * r[0, t] for t in range(3)), sum(0.9**t * r[1, t] for t in range(3)),
+            sum(0.9**t * r[2, t] for t in range(6))]
+    np.testing.assert_allclose(episode_returns(r, 0.9, ends), want, rtol=1e-12)
+    np.testing.assert_allclose(episode_returns(r, 0.9), r @ 0.9 ** np.arange(6), rtol=1e-12)
+    assert episode_ends(18, 3) is None
+
+
+def test_pgpe_scores_each_perturbation_by_its_first_episode():
+    """A batch whose segments hold an early episode end: PGPE's returns are the first episodes'."""
+    model = LinearGaussianPolicy(Polynomial(order=1), variance=0.5)
+    s = PGPE(model, np.zeros(2), rng=np.random.default_rng(1), pairs=2, beta=0.95)
+    s.ask()
+    rng = np.random.default_rng(2)
+    r = rng.uniform(0.5, 1.5, 4 * 5)
+    te = np.zeros(20, bool)
+    te[[1, 7]] = True  # segments 0 and 1 end early; 2 and 3 run their 5 rows
+    tr = np.zeros(20, bool)
+    tr[4::5] = True
+    b = Batch(X=np.zeros((20, 1)), U=np.zeros((20, 1)), rewards=r, terminated=te, truncated=tr & ~te,
+              next_state=np.zeros(1))
+    rec = s.tell(b)
+    seg = r.reshape(4, 5)
+    lengths = [2, 3, 5, 5]
+    want = np.mean([sum(0.95**t * seg[e, t] for t in range(lengths[e])) for e in range(4)])
+    assert rec.info["mean_return"] == pytest.approx(want, rel=1e-12)

@@ -145,7 +145,10 @@ class GymRunConfig:
         check("iterations", self.iterations, Interval(1, None, integer=True))
         check("samples", self.samples, Interval(2, None, integer=True))
         check("seed", self.seed, Interval(0, None, integer=True))
-        check("beta", self.beta, Interval(0.0, 1.0, closed="left"), "Use 0 <= beta < 1 (paper: 0.99).")
+        if self.exploration == "parameter":  # the discount of each episode's return: 1 is undiscounted
+            check("beta", self.beta, Interval(0.0, 1.0), "Use 0 <= beta <= 1 (1: undiscounted returns).")
+        else:
+            check("beta", self.beta, Interval(0.0, 1.0, closed="left"), "Use 0 <= beta < 1 (paper: 0.99).")
         check("n_envs", self.n_envs, Interval(1, None, integer=True))
         check("eval_episodes", self.eval_episodes, Interval(1, None, integer=True))
         check("eval_seed", self.eval_seed, Interval(0, None, integer=True))
@@ -165,7 +168,8 @@ class GymRunConfig:
             if n_candidates > 1:
                 raise ParameterError(f"features: a parameter-space run searches one model (candidates of other "
                                      f"sizes have search distributions on other spaces, so the IC cannot "
-                                     f"compare them); name one family:size, not {self.features!r}.")
+                                     f"compare them); name one family:size such as --features poly:1, "
+                                     f"not {self.features!r}.")
         if self.baseline is not None:
             from ..search.baselines.registry import METHODS
 
@@ -249,10 +253,11 @@ def check_task(cfg: GymRunConfig):
         H = episode_length(cfg.env)
         if cfg.n_envs < 2 or cfg.samples != cfg.n_envs * H:
             M = max(2, cfg.samples // H)
+            fix = (f"--samples {cfg.n_envs * H} for --n-envs {cfg.n_envs}, or " if cfg.n_envs >= 2 else "") + \
+                f"--n-envs {M} --samples {M * H}"
             raise ParameterError(f"samples: a parameter-space run takes one episode of {cfg.env}'s {H} steps "
                                  f"per sub-environment and per iteration, so samples = n_envs x {H}; got "
-                                 f"samples {cfg.samples} with n_envs {cfg.n_envs}. Use e.g. --n-envs {M} "
-                                 f"--samples {M * H}.")
+                                 f"samples {cfg.samples} with n_envs {cfg.n_envs}. Use e.g. {fix}.")
     return kind, obs, act
 
 
@@ -516,7 +521,9 @@ def train_baseline(cfg: GymRunConfig, progress=None) -> GymRunResult:
     then runs ``iterations - 1`` ask/tell iterations, so the budget is that of :func:`train`.
     Episodic methods (PGPE, PoWER, CMA-ES, ...) act with one parameter vector per episode: the
     iteration's ``samples`` become ``M = samples // H`` sub-environments of ``H`` steps each
-    (``H`` the env's time limit), one table row each; the others sample like :func:`train`.
+    (``H`` the env's time limit), one table row each, each starting at a fresh episode
+    (``VectorEnvSampler(episodic=True)``; PGPE's and CMA-ES's return of a row stops at its
+    first episode end); the others sample like :func:`train`.
     """
     from ..search.baselines.registry import METHODS, Settings
 
@@ -536,7 +543,8 @@ def train_baseline(cfg: GymRunConfig, progress=None) -> GymRunResult:
     def make_search(model):
         return method.per_trial(model, model.initial_params(), np.random.default_rng([cfg.seed, 1]), settings)
 
-    return _train_one_model(cfg, kind, obs, act, M, H, method.action_noise, make_search, progress)
+    return _train_one_model(cfg, kind, obs, act, M, H, method.action_noise, make_search, progress,
+                            episodic=method.episodic)
 
 
 def train_parameter(cfg: GymRunConfig, progress=None) -> GymRunResult:

@@ -183,8 +183,7 @@ class ParameterWLPS:
             raise ShapeError(f"batch must hold {M} equal segments (one per episode of ask()); got {batch.n} rows.")
         shape = (M, batch.n // M)
         ended = segment_ends(batch.n, batch.terminated, batch.truncated).reshape(shape)
-        first = np.cumsum(ended, axis=1) - ended == 0  # the rows up to each segment's first end
-        R = episode_returns(np.where(first, np.asarray(batch.rewards, dtype=float).reshape(shape), 0.0), self.beta)
+        R = episode_returns(np.asarray(batch.rewards, dtype=float).reshape(shape), self.beta, ended)
         hb = Batch(X=self._X, U=self._pending, rewards=R, terminated=np.ones(M, dtype=bool),
                    truncated=np.zeros(M, dtype=bool), next_state=np.zeros(1))
         self._pending = None

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..._validation import Interval, WlpsError, check, check_kwargs
-from .protocol import BatchedSearch, IterateState, check_rng, episode_returns
+from .protocol import BatchedSearch, IterateState, check_rng, episode_ends, episode_returns
 
 __all__ = ["CMAES", "MissingDependencyError", "import_cma", "BatchedCMAES"]
 
@@ -76,7 +76,8 @@ class BatchedCMAES(IterateState):
 
     def update(self, X, U, R, alive, *, terminated=None, truncated=None):
         B, n = R.shape
-        ret = episode_returns(R.reshape(B, self.episodes, n // self.episodes), self.beta)
+        ret = episode_returns(R.reshape(B, self.episodes, n // self.episodes), self.beta,
+                              episode_ends(n, self.episodes, terminated, truncated))
         told = alive & np.all(np.isfinite(ret), axis=1)
         new = self.theta.copy()
         for b in np.flatnonzero(told):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..._validation import Interval, check, check_kwargs
-from .protocol import BatchedSearch, IterateState, check_rng, episode_returns
+from .protocol import BatchedSearch, IterateState, check_rng, episode_ends, episode_returns
 
 __all__ = ["PGPE", "pgpe_update", "BatchedPGPE"]
 
@@ -80,7 +80,8 @@ class BatchedPGPE(IterateState):
 
     def update(self, X, U, R, alive, *, terminated=None, truncated=None):
         B, n = R.shape
-        ret = episode_returns(R.reshape(B, self.episodes, n // self.episodes), self.beta)
+        ret = episode_returns(R.reshape(B, self.episodes, n // self.episodes), self.beta,
+                              episode_ends(n, self.episodes, terminated, truncated))
         mu, sig = pgpe_update(self.theta, self.sigma, self._eps, ret[:, 0::2], ret[:, 1::2],
                               self.lr_mu, self.lr_sigma)
         ok = self._accept(mu, alive)

@@ -107,10 +107,28 @@ def trial_scores(model, theta, X, U) -> np.ndarray:
     return np.stack([model.score(theta[b], X[b], U[b]) for b in range(theta.shape[0])])
 
 
-def episode_returns(rewards, beta: float) -> np.ndarray:
-    """Discounted return of each episode from its start, ``sum_t beta^t r_t``: (..., M, H) -> (..., M)."""
+def episode_returns(rewards, beta: float, ends=None) -> np.ndarray:
+    """Discounted return of each episode from its start, ``sum_t beta^t r_t``: (..., M, H) -> (..., M).
+
+    ``ends`` (..., M, H) bool marks episode ends (e.g. :func:`~wlps.search.weightings.segment_ends`
+    of a batch's flags): the return of row ``m`` then stops at its first end, the rows after it
+    (an autoreset's next episode, acted by the same parameters) left out.
+    """
     r = np.asarray(rewards, dtype=float)
+    if ends is not None:
+        ends = np.asarray(ends, dtype=bool)
+        r = np.where(np.cumsum(ends, axis=-1) - ends == 0, r, 0.0)  # up to and with the first end
     return r @ (beta ** np.arange(r.shape[-1]))
+
+
+def episode_ends(n: int, episodes: int, terminated=None, truncated=None):
+    """The episode ends of a batch's ``episodes`` equal segments, (episodes, n / episodes), or
+    None without flags: for :func:`episode_returns`, whose rows then stop at their first end."""
+    from ..weightings import segment_ends
+
+    if terminated is None and truncated is None:
+        return None
+    return segment_ends(n, terminated, truncated).reshape(episodes, n // episodes)
 
 
 class IterateState:
