@@ -258,7 +258,8 @@ def test_run_writes_its_files_and_eval_reproduces_the_evaluation(tmp_path, capsy
     (["run", "--env", "Pendulum-v1", "--exploration", "parameter", "--features", "poly:1-2"], "one model"),
     (["run", "--env", "Pendulum-v1", "--exploration", "parameter", "--baseline", "pgpe"], "baseline"),
     (["run", "--env", "Pendulum-v1", "--exploration", "parameter", "--samples", "1000", "--n-envs", "4"],
-     "--n-envs 5 --samples 1000"),
+     "--samples 800 for --n-envs 4, or --n-envs 5 --samples 1000"),
+    (["run", "--env", "Pendulum-v1", "--exploration", "parameter", "--beta", "1.5"], "beta"),
     (["eval", "--policy", "missing.json", "--env", "CartPole-v1"], "no file"),
     (["eval", "--policy", "missing.json", "--env", "CartPole-v1", "--episodes", "0"], "episodes"),
 ])
@@ -312,6 +313,9 @@ def test_a_baseline_ignores_the_tasks_learned_variance():
     b = gr.train(gr.GymRunConfig.for_task("Pendulum-v1", seed=3, baseline="pgpe", **kw))
     assert not b.model.learn_variance and b.params.shape == (b.model.n_features,) == (4,)
     assert np.all(np.isfinite(b.params)) and not np.allclose(b.params, 0)
+    # a task whose default explores in parameter space (Swimmer) still runs a baseline by its rule
+    assert gr.GymRunConfig.for_task("Swimmer-v5").exploration == "parameter"
+    assert gr.GymRunConfig.for_task("Swimmer-v5", baseline="pgpe").exploration == "action"
     # the sweep's summary names the baseline, not the WLPS learner it did not run
     assert gr.summary_table([to_jsonable(gr.run_record(b))])[1].splitlines()[2].startswith("baseline pgpe")
 
@@ -384,3 +388,12 @@ def test_a_parameter_space_run_is_reproducible_counts_every_step_and_saves_its_c
     np.testing.assert_array_equal(loaded.mean(X), a.policy().mean(X))
     c = gr.train(gr.GymRunConfig.for_task("Pendulum-v1", seed=3, **kw))
     assert not np.array_equal(c.params, a.params)
+
+
+def test_a_parameter_space_run_may_take_undiscounted_returns():
+    """beta is the discount of each episode's return there, so 1 (undiscounted) is allowed; an
+    action-space run's Q^beta needs beta < 1."""
+    cfg = gr.GymRunConfig.for_task("Pendulum-v1", exploration="parameter", features="poly:1", beta=1.0)
+    assert cfg.beta == 1.0
+    with pytest.raises(ParameterError, match="beta"):
+        gr.GymRunConfig.for_task("Pendulum-v1", features="poly:1", beta=1.0)

@@ -134,18 +134,20 @@ TASK_DEFAULTS: dict = {
              "miss) | -178.4 | -175.2; kl_end .002 | .005 on 113-124: lowest -208.2 (115) | -172.3: "
              "kl_end .005, the highest lowest, >= -200 on all 20"),
     "Swimmer-v5": TaskDefaults(
-        policy="gaussian", features="poly:1", learner="recommended",
-        iterations=125, samples=8000, n_envs=8, beta=0.9999,
-        options={**_KL_GAUSSIAN, "variance": 0.3, "variance_floor": 0.2, "kl": 0.05},
-        tuning_seeds=tuple(range(100, 108)),
-        note="first on seeds 100-101 (30 episodes): floor 0.05 x kl .03 | .05 gave 346.5 / 31.1 | "
-             "-18.8 / 32.9 (floor 1e-3, kl .03: 39.0 on 100); then 1M steps, 20 episodes, seeds "
-             "102-105: floor 0.05 kl .03 65.1 / - / 36.6 / -; with lam 1 | .99 55.2 / -9.9 | 40.0 "
-             "(102-103); 250 x 4000 on 4 sub-envs 12.8 (102); floor 0.2 114.9 / 353.6 / 35.6 / "
-             "45.5; floor 0.2 with 62 x 16000 on 16 sub-envs 26.2 (102); variance 0.5 floor 0.4 "
-             "50.2 (102); floor 0.2 kl .05 329.5 / 16.5 / 355.2 / 26.4; the same with kl_end .01 "
-             "- / 11.4 / - / 1.0: the highest mean over 102-105 (181.9), floor 0.2 with kl .05; "
-             "then 176.8 / 3.5 on 106-107 (the outcome is bimodal, see docs/gymnasium.md)"),
+        policy="gaussian", features="poly:1", learner="recommended", exploration="parameter",
+        iterations=50, samples=20000, n_envs=20, beta=0.9999,
+        options={"variance": 0.3, "param_variance": 0.04, "kl": 0.4, "average_from": 0.9},
+        tuning_seeds=tuple(range(100, 119)),
+        note="parameter-space WLPS (ours), 50 x 20 episodes of 1000 steps, 100 evaluation episodes, "
+             "seeds 115-118: kl .2 with a zero-action first batch 308.4/320.0/317.7/315.7; then the "
+             "first batch at variance .3: kl .2 279.7/341.2/349.5/343.9 | kl .4 273.2/348.2/354.2/349.4 "
+             "| kl .2 first batch at variance .01 349.6/346.7/351.1/356.8 | kl .4 param_variance .04 "
+             "355.4/353.7/356.7/354.2 | 25 x 40 episodes kl .4 231.9/344.5/348.0/338.3: the highest "
+             "lowest, kl .4 with param_variance .04 (a script of the method on seed 114: kl .05 | .1 | "
+             ".2 296.6 | 343.2 | 349.7, 20 episodes). Action-space exploration, tuned on 100-113 (the "
+             "former default, mean 23.4 on the evaluation seeds: docs/gymnasium.md): --exploration "
+             "action --iterations 125 --samples 8000 --n-envs 8 --option learn_variance=true "
+             "--option variance_floor=0.2 --option kl=0.05 --option lam=0.95 --option average_from=1"),
 }
 
 
