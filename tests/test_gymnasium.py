@@ -224,28 +224,66 @@ def test_vector_sample_matches_the_stationary_reward_of_the_lqg():
 
 @pytest.mark.parametrize("kind", ["gaussian", "softmax"])
 def test_policy_is_evaluated_once_per_vector_step(monkeypatch, kind):
-    """The features are computed once per vector step, on the (n_envs, d_x) observations."""
-    from wlps.features import Identity as Id
+    """The features are computed once per vector step, on the (n_envs, d_x) observations
+    (Polynomial features: an Identity policy acts on the record's design rows instead, below)."""
+    from wlps.features import Polynomial
     from wlps.policies import SoftmaxPolicy
 
     calls = []
-    transform = Id.transform
+    transform = Polynomial.transform
 
     def counting(self, X):
         calls.append(np.shape(X))
         return transform(self, X)
 
-    monkeypatch.setattr(Id, "transform", counting)
+    monkeypatch.setattr(Polynomial, "transform", counting)
     if kind == "gaussian":
-        envs, s = _pendulum_sampler(0, n_envs=4, n=4 * 30)
+        envs = make_vector_env("Pendulum-v1", 4, max_episode_steps=50)
+        s = VectorEnvSampler(envs, LinearGaussianPolicy(Polynomial(order=1, d_x=3), variance=1.0), 4 * 30,
+                             np.random.default_rng(0))
         s(np.zeros(4))
         assert calls == [(4, 3)] * 30
     else:  # CartPole's native env: NEXT_STEP, one evaluation per vector step, reset steps too
         envs = make_vector_env("CartPole-v1", 4)
-        s = VectorEnvSampler(envs, SoftmaxPolicy(Id(d_x=4), n_actions=2), 4 * 30, np.random.default_rng(0))
+        s = VectorEnvSampler(envs, SoftmaxPolicy(Polynomial(order=1, d_x=4), n_actions=2), 4 * 30,
+                             np.random.default_rng(0))
         s(np.zeros(5))
         assert calls == [(4, 4)] * (s.env_steps // 4) and s.env_steps > 4 * 30
     envs.close()
+
+
+@pytest.mark.parametrize("kind", ["gaussian", "softmax", "gaussian-mean", "softmax-mean"])
+def test_identity_design_rows_act_as_the_transform_bit_for_bit(kind):
+    """An Identity policy acts on the record's (1, x) rows without Identity.transform; its
+    batches equal those of the same policy on Polynomial(order=1) features (the same design
+    columns, built by a transform per step), bit for bit, with bias and without."""
+    from wlps.features import Identity as Id
+    from wlps.features import Polynomial
+    from wlps.policies import SoftmaxPolicy
+
+    gaussian = kind.startswith("gaussian")
+    env_id, d_x = ("Pendulum-v1", 3) if gaussian else ("CartPole-v1", 4)
+    rng = np.random.default_rng(11)
+    make = ((lambda f: LinearGaussianPolicy(f, variance=0.3)) if gaussian
+            else (lambda f: SoftmaxPolicy(f, n_actions=2)))
+
+    def batches(features, p):
+        envs = make_vector_env(env_id, 3, max_episode_steps=40)
+        s = VectorEnvSampler(envs, make(features), 3 * 50, np.random.default_rng(4),
+                             action_noise=not kind.endswith("mean"))
+        out = [s(p), s(p)]  # the second continues the chains: reset steps inside a call
+        envs.close()
+        return out
+
+    p = rng.normal(size=make(Polynomial(order=1, d_x=d_x)).n_params)
+    for a, b in zip(batches(Id(d_x=d_x), p), batches(Polynomial(order=1, d_x=d_x), p)):
+        for f in ("X", "U", "rewards", "terminated", "truncated"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    if not gaussian:  # without bias the rows are x itself: Polynomial's bias column, weight 0, adds 0.0
+        W = p.reshape(d_x + 1, -1)[1:]
+        for a, b in zip(batches(Id(d_x=d_x, bias=False), W.ravel()),
+                        batches(Polynomial(order=1, d_x=d_x), np.vstack([np.zeros((1, W.shape[1])), W]).ravel())):
+            np.testing.assert_array_equal(a.U, b.U)
 
 
 def test_gaussian_actions_are_model_sample_bit_for_bit():

@@ -650,20 +650,27 @@ class VectorEnvSampler:
         # one row per vector step; with NEXT_STEP the reset steps are recorded too, marked in
         # `real`, and dropped below (the sampler steps until each sub-env has H real rows)
         disabled = not (next_step or same_step)
-        rec = _Record(H + (H // 4 + 2 if next_step else 0), N, self._d_x, actor.d_u)
+        rec = _Record(H + (H // 4 + 2 if next_step else 0), N, self._d_x, actor.d_u, bias=actor.bias)
         obs, resetting, t, diverged = self._obs, self._resetting, 0, False
         step, act = envs.step, actor.step
         to_env = None if actor.flat else self._env_action  # a softmax's argmax is the env's action
+        # (N, d_x) observations are written as they come (no reshape per step)
+        direct = type(obs) is np.ndarray and obs.shape == (N, self._d_x)
         need = H
         while need > 0 and not diverged:
             rec.reserve(t + need)
             Z = actor.noise(rng, need, N)
             X, R, TE, TR = rec.X, rec.R, rec.TE, rec.TR
+            # the actor's input: the record's design rows (1, x) when it holds them, else x
+            A = rec.Phi if actor.design else X
             U = rec.U[:, :, 0] if actor.flat else rec.U  # a view: (cap, N) for (N,) actions
             t0 = t
             for j in range(need):
-                X[t] = obs.reshape(N, -1) if type(obs) is np.ndarray else np.reshape(obs, (N, -1))
-                U[t] = u = act(X[t], None if Z is None else Z[j], rng)
+                if direct:
+                    X[t] = obs
+                else:
+                    X[t] = obs.reshape(N, -1) if type(obs) is np.ndarray else np.reshape(obs, (N, -1))
+                U[t] = u = act(A[t], None if Z is None else Z[j], rng)
                 obs, R[t], TE[t], TR[t], info = step(u if to_env is None else to_env(u))
                 t += 1
                 if info or disabled:
@@ -693,24 +700,35 @@ class VectorEnvSampler:
 
 class _Record:
     """The rows of ``n_envs`` sub-environments, one per vector step (``X[t, i]``: contiguous
-    writes in the loop), grown on demand; :meth:`segments` puts them in the sample's order."""
+    writes in the loop), grown on demand; :meth:`segments` puts them in the sample's order.
 
-    _FIELDS = ("X", "U", "R", "TE", "TR", "real")
+    With ``bias`` the observations are stored as design rows ``Phi[t, i] = (1, x)`` (``X`` is
+    the view of their ``x``), so that an :class:`~wlps.features.maps.Identity` policy acts on
+    ``Phi[t]`` without building it per step: the same numbers as ``Identity.transform``."""
 
-    def __init__(self, cap, n_envs, d_x, d_u):
-        self.N = n_envs
-        self.X, self.U, self.R = np.empty((cap, n_envs, d_x)), np.empty((cap, n_envs, d_u)), np.empty((cap, n_envs))
+    _FIELDS = ("Phi", "U", "R", "TE", "TR", "real")
+
+    def __init__(self, cap, n_envs, d_x, d_u, bias: bool = False):
+        self.N, self._bias = n_envs, int(bias)
+        self.Phi, self.U, self.R = np.empty((cap, n_envs, d_x + self._bias)), np.empty((cap, n_envs, d_u)), np.empty((cap, n_envs))
         self.TE, self.TR = np.empty((cap, n_envs), dtype=bool), np.empty((cap, n_envs), dtype=bool)
         self.real = np.ones((cap, n_envs), dtype=bool)  # NEXT_STEP writes its reset steps False
+        self._design()
+
+    def _design(self):
+        if self._bias:
+            self.Phi[:, :, 0] = 1.0
+        self.X = self.Phi[:, :, self._bias:]
 
     def reserve(self, steps):
-        cap = self.X.shape[0]
+        cap = self.Phi.shape[0]
         if steps > cap:
             grow = max(steps, 2 * cap) - cap
             for name in self._FIELDS:
                 a = getattr(self, name)
                 more = (np.ones if name == "real" else np.empty)((grow,) + a.shape[1:], a.dtype)
                 setattr(self, name, np.concatenate([a, more]))
+            self._design()
 
     def segments(self, t, H):
         """Each sub-env's first ``H`` real rows, concatenated sub-env after sub-env: (N H, ...)."""
@@ -767,6 +785,7 @@ class _BatchActor:
     """
 
     def __init__(self, model, params, action_noise: bool):
+        from .features.maps import Identity
         from .policies.linear_gaussian import LinearGaussianPolicy
         from .policies.softmax import SoftmaxPolicy
 
@@ -792,6 +811,10 @@ class _BatchActor:
         elif self.kind == "other":
             self._act = ((lambda X, rng: np.concatenate([model.sample(p, X[i:i + 1], rng) for i, p in enumerate(params)]))
                          if table else (lambda X, rng: model.sample(params, X, rng)))
+        #: a linear policy of Identity features acts on the record's design rows ((1, x), or
+        #: x without bias), so that ``step`` skips the transform
+        self.design = self.kind not in ("other", "other-mean") and type(model.features) is Identity
+        self.bias = self.design and model.features.bias
         #: the actions come as the env takes them, (n_envs,) int64 (a softmax's argmax)
         self.flat = self.kind in ("softmax", "softmax-mean")
         self.step = self._stepper()
@@ -812,26 +835,29 @@ class _BatchActor:
 
     def _stepper(self):
         """``step(X, z, rng) -> actions`` of this kind, its attributes bound once: the per-step
-        work is the features, one matmul, the noise added in place and (softmax) one argmax."""
+        work is the features (none with ``design``: ``X`` is then phi(x)), one matmul, the noise
+        added in place and (softmax) one argmax."""
         kind, transform, Theta = self.kind, self.transform, getattr(self, "Theta", None)
         # ndarray.dot: the product of Phi @ Theta bit for bit, at half its call cost on (16, 5)
         lin = self._lin if self._table else (lambda Phi: Phi.dot(Theta))
+        # phi(x)' Theta; with `design` the input already is phi(x): the record's design rows
+        mean = lin if self.design else (lambda X: lin(transform(X)))
         if kind == "gaussian":  # LinearGaussianPolicy.sample: mean + sd * N(0, 1), sd * z by noise()
             def step(X, z, rng):
-                u = lin(transform(X))
+                u = mean(X)
                 u += z
                 return u
         elif kind == "softmax":  # Gumbel-max: the softmax law
             def step(X, z, rng):
-                eta = lin(transform(X))
+                eta = mean(X)
                 eta += z
                 return eta.argmax(axis=1)
         elif kind == "gaussian-mean":
             def step(X, z, rng):
-                return lin(transform(X))
+                return mean(X)
         elif kind == "softmax-mean":  # the most probable action
             def step(X, z, rng):
-                return lin(transform(X)).argmax(axis=1)
+                return mean(X).argmax(axis=1)
         elif kind == "other-mean":
             def step(X, z, rng):
                 return np.asarray(self._act(X), dtype=float).reshape(X.shape[0], -1)
