@@ -574,7 +574,7 @@ def train_parameter(cfg: GymRunConfig, progress=None) -> GymRunResult:
                              variance=_option(cfg, "param_variance"),
                              variance_floor=_option(cfg, "param_variance_floor"), learner=cfg.learner,
                              weighting=_weighting(cfg) if paper else None, beta=cfg.beta, kl=kl,
-                             kl_end=(_option(cfg, "kl_end") or None) if kl else None,
+                             kl_end=_option(cfg, "kl_end") or None,  # the config refuses it without kl
                              kappa=_option(cfg, "kappa"), average_from=_option(cfg, "average_from"),
                              max_iter=max(cfg.iterations - 1, 1))
 

@@ -44,8 +44,7 @@ from ..features.maps import Polynomial
 from ..policies.linear_gaussian import LinearGaussianPolicy
 from ..rollout import Batch
 from .base import SearchResult
-from .baselines.protocol import check_rng, episode_returns
-from .weightings import segment_ends
+from .baselines.protocol import check_rng, episode_ends, episode_returns
 
 __all__ = ["ParameterWLPS", "search_distribution"]
 
@@ -182,7 +181,7 @@ class ParameterWLPS:
         if batch.n % M:
             raise ShapeError(f"batch must hold {M} equal segments (one per episode of ask()); got {batch.n} rows.")
         shape = (M, batch.n // M)
-        ended = segment_ends(batch.n, batch.terminated, batch.truncated).reshape(shape)
+        ended = episode_ends(batch.n, M, batch.terminated, batch.truncated)
         R = episode_returns(np.asarray(batch.rewards, dtype=float).reshape(shape), self.beta, ended)
         hb = Batch(X=self._X, U=self._pending, rewards=R, terminated=np.ones(M, dtype=bool),
                    truncated=np.zeros(M, dtype=bool), next_state=np.zeros(1))
