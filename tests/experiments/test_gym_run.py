@@ -390,6 +390,19 @@ def test_a_parameter_space_run_is_reproducible_counts_every_step_and_saves_its_c
     assert not np.array_equal(c.params, a.params)
 
 
+def test_mirrored_controllers_need_an_even_number_of_sub_environments():
+    """param_mirrored pairs the sub-environments' controllers: an odd n_envs is refused by name
+    before any env is made, and an even one reaches ParameterWLPS."""
+    kw = dict(features="poly:1", exploration="parameter", options={"param_mirrored": True})
+    with pytest.raises(ParameterError, match="n_envs.*even"):
+        gr.GymRunConfig.for_task("Pendulum-v1", n_envs=3, samples=600, **kw)
+    run = dict(n_envs=4, samples=800, iterations=2, eval_episodes=1, features="poly:1", exploration="parameter")
+    a = gr.train(gr.GymRunConfig.for_task("Pendulum-v1", options={"param_mirrored": True}, **run))
+    b = gr.train(gr.GymRunConfig.for_task("Pendulum-v1", **run))
+    assert a.samples == b.samples == 2 * 800
+    assert not np.array_equal(a.params, b.params)  # the option reached the draws
+
+
 def test_a_parameter_space_run_may_take_undiscounted_returns():
     """beta is the discount of each episode's return there, so 1 (undiscounted) is allowed; an
     action-space run's Q^beta needs beta < 1."""
@@ -397,3 +410,25 @@ def test_a_parameter_space_run_may_take_undiscounted_returns():
     assert cfg.beta == 1.0
     with pytest.raises(ParameterError, match="beta"):
         gr.GymRunConfig.for_task("Pendulum-v1", features="poly:1", beta=1.0)
+
+
+@pytest.mark.parametrize("env, given, match", [
+    ("Pendulum-v1", {"options": {"param_mirrored": True}}, "param_mirrored.*--exploration parameter"),
+    ("Pendulum-v1", {"exploration": "parameter", "features": "poly:1", "options": {"weighting": "rank"}},
+     "weighting.*--learner paper"),
+    ("Swimmer-v5", {"options": {"lam": 0.5}}, "lam: unused"),
+    ("Swimmer-v5", {"options": {"param_variance": 1e-5}}, "param_variance.*at least its floor"),
+    ("Pendulum-v1", {"options": {"learn_variance": True, "variance": 0.01, "variance_floor": 0.2}},
+     "variance: the start"),
+])
+def test_an_option_the_run_would_ignore_or_lift_is_refused_by_name(env, given, match):
+    with pytest.raises(ParameterError, match=match):
+        gr.GymRunConfig.for_task(env, **given)
+
+
+def test_a_task_default_option_of_another_mode_is_not_refused():
+    """CartPole's defaults carry the paper learner's weighting; a parameter-space recommended run
+    of it does not read it, and is not refused for it (only the user's own options are)."""
+    cfg = gr.GymRunConfig.for_task("CartPole-v1", exploration="parameter", learner="recommended",
+                                   features="poly:1")
+    assert cfg.options["weighting"] == "exp"

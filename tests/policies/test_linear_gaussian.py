@@ -341,3 +341,11 @@ def test_complex_input_is_refused_at_every_entry_point_not_cut_to_its_real_part(
         for name, call in calls.items():
             with pytest.raises(ParameterTypeError, match=f"{name} must be real"):
                 call()
+
+
+def test_a_learned_variance_may_not_start_below_its_floor():
+    """Not a start the first fit would silently lift to the floor."""
+    with pytest.raises(ParameterError, match="variance_floor"):
+        LinearGaussianPolicy(Polynomial(1), variance=0.01, learn_variance=True, variance_floor=0.1)
+    LinearGaussianPolicy(Polynomial(1), variance=0.01, variance_floor=0.1)  # a fixed variance has no floor
+    LinearGaussianPolicy(Polynomial(1), variance=0.1, learn_variance=True, variance_floor=0.1)

@@ -205,3 +205,47 @@ def test_a_bad_start_or_weighting_is_refused_by_name_at_construction():
         ParameterWLPS(CTRL, ["a", "b", "c"], episodes=4, rng=rng)
     with pytest.raises(ParameterTypeError, match="weighting.*RankReturns"):
         ParameterWLPS(CTRL, episodes=4, rng=rng, learner="paper", weighting="rank")
+
+
+def test_mirrored_draws_are_antithetic_pairs_of_the_search_distribution():
+    """mirrored=True: rows 2j and 2j+1 sum to 2 mu, and each half is a draw of N(mu, diag s^2)
+    (means and variances within 4 SE)."""
+    M, mu = 4000, np.array([1.0, 0.0, -2.0])
+    s = ParameterWLPS(CTRL, mu, episodes=M, rng=np.random.default_rng(12), variance=0.25, mirrored=True)
+    T = s.ask()
+    np.testing.assert_array_equal(T, s.ask())  # the same table until tell()
+    np.testing.assert_allclose(T[0::2] + T[1::2], np.broadcast_to(2 * mu, (M // 2, 3)), rtol=0, atol=1e-14)
+    se_mean, se_var = np.sqrt(0.25 / (M // 2)), 0.25 * np.sqrt(2.0 / (M // 2 - 1))
+    for half in (T[0::2], T[1::2]):
+        assert np.all(np.abs(half.mean(axis=0) - mu) < 4 * se_mean)
+        assert np.all(np.abs(half.var(axis=0, ddof=1) - 0.25) < 4 * se_var)
+
+
+@pytest.mark.parametrize("mirrored", [True, False])
+def test_mirrored_draws_cancel_the_even_part_of_the_returns_from_the_mean_step(mirrored):
+    """The recommended learner's mean step is along sum_e A_e (theta_e - mu), A_e = R_e - mean(R).
+    On mirrored pairs the returns' even part in (theta - mu) cancels from it, so a quadratic
+    return steps the mean in the same direction as its linear part g (theta - mu) alone; with
+    independent draws the curvature term changes the direction (the check can fail)."""
+    mu, g = np.array([0.2, 0.1, -0.3]), np.array([1.0, -2.0, 0.5])
+    H = np.array([[-3.0, 0.5, 0.0], [0.5, -1.0, 0.2], [0.0, 0.2, -2.0]])
+    steps = []
+    for quadratic in (True, False):
+        s = ParameterWLPS(CTRL, mu, episodes=10, rng=np.random.default_rng(13), variance=0.5, kl=0.05,
+                          mirrored=mirrored)
+        D = s.ask() - mu
+        R = D @ g + (0.5 * np.einsum("ei,ij,ej->e", D, H, D) if quadratic else 0.0)
+        s.tell(_batch(R))
+        steps.append(s.mean_ - mu)
+    cos = steps[0] @ steps[1] / np.linalg.norm(steps[0]) / np.linalg.norm(steps[1])
+    if mirrored:
+        assert cos == pytest.approx(1.0, abs=1e-12)
+    else:
+        assert cos < 0.999
+
+
+def test_mirrored_needs_an_even_number_of_episodes():
+    with pytest.raises(ParameterError, match="even"):
+        ParameterWLPS(CTRL, episodes=5, rng=np.random.default_rng(0), mirrored=True)
+    with pytest.raises(ParameterError, match="mirrored"):
+        ParameterWLPS(CTRL, episodes=4, rng=np.random.default_rng(0), mirrored="yes")

@@ -359,3 +359,9 @@ def test_softmax_update_with_signed_weights_keeps_the_uniform_start():
     start = np.full(model.n_params, 0.1)
     new, _ = WLPS(model, start).update(start, batch)
     np.testing.assert_array_equal(new, weighted_mle(model, batch.X, batch.U, q, negative_weights="allow").params)
+
+
+def test_a_weighting_that_is_not_callable_is_refused_at_construction():
+    """Not "'str' object is not callable" from inside the first update."""
+    with pytest.raises(ParameterTypeError, match="weighting.*RankReturns"):
+        WLPS(LinearGaussianPolicy(Polynomial(1)), np.zeros(2), weighting="rank")

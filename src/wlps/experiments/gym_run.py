@@ -95,6 +95,8 @@ OPTIONS = {
                        "exploration 'parameter': the search distribution's initial variance of every parameter"),
     "param_variance_floor": (Interval(0.0, None, closed="neither"), 1e-4,
                              "exploration 'parameter': lower bound of the search distribution's variances"),
+    "param_mirrored": (OneOf((False, True)), False,
+                       "exploration 'parameter': draw the controllers in antithetic pairs mu +- s eps (n_envs even)"),
 }
 
 #: The stream of the evaluation episodes (apart from any training stream).
@@ -103,6 +105,25 @@ _EVAL_STREAM = 0x6576616C
 
 def _option(cfg, name):
     return cfg.options.get(name, OPTIONS[name][1])
+
+
+def _refuse_unused_options(cfg, given) -> None:
+    """A ParameterError for an option the user gave that ``cfg``'s exploration and learner never
+    read (a task's own defaults may carry options of its default mode, and are not checked)."""
+    param = cfg.exploration == "parameter"
+    for key in given:
+        if key.startswith("param_") and not param:
+            why = "it sets the parameter-space search; add --exploration parameter"
+        elif param and cfg.learner == "recommended" and key in ("weighting", "ess_target"):
+            why = ("the parameter-space recommended learner weighs by the returns minus their mean; "
+                   "use --learner paper to choose the weighting")
+        elif param and key in ("select_every", "value_order", "value_features", "horizon_terms", "lam",
+                               "learn_variance", "variance_floor"):
+            why = ("a parameter-space run searches one model with a constant-state value and no action "
+                   "noise after its first batch; use the param_ options")
+        else:
+            continue
+        raise ParameterError(f"option {key}: unused here, since {why}.")
 
 
 @dataclass(frozen=True)
@@ -160,6 +181,13 @@ class GymRunConfig:
         if _option(self, "kl_end") and not _option(self, "kl"):
             raise ParameterError("option kl_end needs a kl target to decrease from; add kl=0.02 (say) "
                                  "or drop kl_end.")
+        for start, floor in (("param_variance", "param_variance_floor"), ("variance", "variance_floor")):
+            if floor == "variance_floor" and not _option(self, "learn_variance"):
+                continue  # a fixed variance has no floor
+            if not _option(self, start) >= _option(self, floor):
+                raise ParameterError(f"option {start}: the start of a learned variance must be at least its "
+                                     f"floor {floor} = {_option(self, floor):g}; got {_option(self, start):g}. "
+                                     f"Raise {start} or lower {floor}.")
         n_candidates = _check_features(self.features)
         if self.exploration == "parameter":
             if self.baseline is not None:
@@ -170,6 +198,10 @@ class GymRunConfig:
                                      f"sizes have search distributions on other spaces, so the IC cannot "
                                      f"compare them); name one family:size such as --features poly:1, "
                                      f"not {self.features!r}.")
+            if _option(self, "param_mirrored") and self.n_envs % 2:
+                raise ParameterError(f"n_envs: mirrored controllers come in pairs, one per sub-environment, so "
+                                     f"n_envs must be even; got {self.n_envs}. Use --n-envs {self.n_envs + 1} "
+                                     f"or --option param_mirrored=false.")
         if self.baseline is not None:
             from ..search.baselines.registry import METHODS
 
@@ -194,7 +226,9 @@ class GymRunConfig:
             base["exploration"] = "action"  # a baseline explores by its own rule, not by the task's
         base.update({k: v for k, v in given.items() if v is not None})
         base["options"] = {**base["options"], **opts}
-        return cls(env=env, **base)
+        cfg = cls(env=env, **base)
+        _refuse_unused_options(cfg, opts)
+        return cfg
 
     def with_seed(self, seed: int) -> "GymRunConfig":
         return dataclasses.replace(self, seed=int(seed))
@@ -576,7 +610,7 @@ def train_parameter(cfg: GymRunConfig, progress=None) -> GymRunResult:
                              weighting=_weighting(cfg) if paper else None, beta=cfg.beta, kl=kl,
                              kl_end=_option(cfg, "kl_end") or None,  # the config refuses it without kl
                              kappa=_option(cfg, "kappa"), average_from=_option(cfg, "average_from"),
-                             max_iter=max(cfg.iterations - 1, 1))
+                             mirrored=_option(cfg, "param_mirrored"), max_iter=max(cfg.iterations - 1, 1))
 
     return _train_one_model(cfg, kind, obs, act, cfg.n_envs, H, False, make_search, progress, first_noise=True,
                             episodic=True)

@@ -86,6 +86,10 @@ class LinearGaussianPolicy:
               "The action noise variance must be positive.")
         check("d_u", self.d_u, Interval(1, None, integer=True))
         check("variance_floor", self.variance_floor, Interval(0.0, None, closed="neither"))
+        if self.learn_variance and not self.variance >= self.variance_floor:
+            raise ParameterError(f"variance: the start of a learned variance must be at least its floor "
+                                 f"variance_floor = {self.variance_floor:g}; got {self.variance:g}. Raise "
+                                 f"variance or lower variance_floor.")
 
     # ----------------------------------------------------------------- layout
     @property

@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._validation import (Interval, OneOf, ParameterError, ParameterTypeError, ShapeError, as_real, check,
+from .._validation import (Interval, OneOf, ParameterError, ShapeError, as_real, check,
                            check_finite)
 from ..features.maps import Polynomial
 from ..policies.linear_gaussian import LinearGaussianPolicy
@@ -93,6 +93,12 @@ class ParameterWLPS:
     kl, kl_end, kappa, average_from :
         ``learner="recommended"``: of :class:`~wlps.search.proximal.ProximalWLPS` (``kl`` the
         mean KL of each step between successive search distributions, nats).
+    mirrored : bool
+        Draw the controllers in antithetic pairs ``mu + s * eps`` and ``mu - s * eps`` (rows
+        ``2j`` and ``2j + 1``; ``episodes`` must be even), as PGPE's symmetric sampling
+        (Sehnke et al. 2010) and ARS (Mania et al. 2018) do: each controller is still a draw of
+        ``N(mu, diag s^2)``, and within a pair the returns' common part cancels from the mean's
+        update. False (default): independent draws.
     max_iter : int >= 1
 
     Attributes
@@ -108,7 +114,7 @@ class ParameterWLPS:
     def __init__(self, model, start=None, *, episodes: int, rng: np.random.Generator, variance: float = 0.01,
                  variance_floor: float = 1e-4, learner: str = "recommended", weighting=None, beta: float = 1.0,
                  kl: float | None = 0.2, kl_end: float | None = None, kappa: float = 3.5,
-                 average_from: float = 0.9, max_iter: int = 200):
+                 average_from: float = 0.9, mirrored: bool = False, max_iter: int = 200):
         from .proximal import ProximalWLPS
         from .weightings import Advantages
         from .wlps import WLPS, DiscountedReturns
@@ -119,14 +125,15 @@ class ParameterWLPS:
         check("episodes", episodes, Interval(2, None, integer=True),
               "The weights need at least 2 episodes per iteration.")
         check("learner", learner, OneOf(("recommended", "paper")))
+        check("mirrored", mirrored, OneOf((False, True)))
+        if mirrored and episodes % 2:
+            raise ParameterError(f"episodes: mirrored draws come in pairs, so episodes must be even; got "
+                                 f"{episodes}. Use {episodes + 1} episodes or mirrored=False.")
         check("beta", beta, Interval(0.0, 1.0), "Use 0 <= beta <= 1 (1: undiscounted returns).")
         self.rng = check_rng(rng)
         self.model, self.episodes, self.beta = model, int(episodes), float(beta)
         mu = model.initial_params() if start is None else check_finite("start", as_real("start", start))
         model.split(mu)  # a typed error for a wrong shape
-        if weighting is not None and not callable(weighting):
-            raise ParameterTypeError(f"weighting must be a callable(batch) -> weights such as "
-                                     f"wlps.search.weightings.RankReturns(0.0); got {weighting!r}.")
         self.hyper = search_distribution(mu.size, variance, variance_floor)
         h0 = self.hyper.initial_params(mu)
         if learner == "paper":
@@ -140,7 +147,7 @@ class ParameterWLPS:
             adv = Advantages(beta=0.0, lam=1.0, value_order=0, horizon_terms=False)
             self.search = ProximalWLPS(self.hyper, h0, weighting=adv, kappa=kappa, kl=kl, kl_end=kl_end,
                                        average_from=average_from, max_iter=max_iter)
-        self.learner = learner
+        self.learner, self.mirrored = learner, bool(mirrored)
         self._X = np.zeros((self.episodes, 1))  # the constant state of the search distribution
         self._pending = None
         #: the episode returns of the last ``tell`` (M,)
@@ -165,7 +172,15 @@ class ParameterWLPS:
     def ask(self) -> np.ndarray:
         """The controllers of this iteration's episodes, ``(episodes, P)`` (the same until ``tell``)."""
         if self._pending is None:
-            self._pending = self.hyper.sample(self.search.ask(), self._X, self.rng)
+            h = self.search.ask()
+            if self.mirrored:  # rows 2j and 2j + 1: mu + s eps_j and mu - s eps_j
+                half = self.hyper.sample(h, self._X[: self.episodes // 2], self.rng)
+                table = np.empty((self.episodes, half.shape[1]))
+                table[0::2] = half
+                table[1::2] = 2.0 * self._split(h)[0] - half
+                self._pending = table
+            else:
+                self._pending = self.hyper.sample(h, self._X, self.rng)
         return self._pending.copy()
 
     def tell(self, batch: Batch):

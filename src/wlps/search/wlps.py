@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._validation import Interval, NonFiniteError, OneOf, check, check_kwargs
+from .._validation import Interval, NonFiniteError, OneOf, ParameterTypeError, check, check_kwargs
 from ..estimation.mle import weighted_mle
 from ..returns import discounted_returns
 from ..rollout import Batch
@@ -67,6 +67,9 @@ class WLPS(PolicySearch):
                                       "max_iter", "tol"])
         super().__init__(model, start, max_iter=max_iter, tol=tol)
         check("negative_weights", negative_weights, OneOf(("allow", "raise")))
+        if weighting is not None and not callable(weighting):
+            raise ParameterTypeError(f"weighting must be a callable(batch) -> weights such as "
+                                     f"wlps.search.weightings.RankReturns(0.0); got {weighting!r}.")
         self.weighting = weighting if weighting is not None else DiscountedReturns(beta, reward_offset)
         self.negative_weights = negative_weights
         self._warm_start = "start" in inspect.signature(model.fit_weighted).parameters
