@@ -136,7 +136,8 @@ TASK_DEFAULTS: dict = {
     "Swimmer-v5": TaskDefaults(
         policy="gaussian", features="poly:1", learner="recommended", exploration="parameter",
         iterations=50, samples=20000, n_envs=20, beta=0.9999,
-        options={"variance": 0.3, "param_variance": 0.04, "kl": 0.4, "average_from": 0.9, "param_mirrored": True},
+        options={"variance": 0.3, "param_variance": 0.04, "kl": 0.4, "average_from": 0.9,
+                 "param_mirrored": True},
         tuning_seeds=tuple(range(100, 175)),
         note="parameter-space WLPS (ours), 50 x 20 episodes of 1000 steps, 100 evaluation episodes, "
              "seeds 115-118: kl .2 with a zero-action first batch 308.4/320.0/317.7/315.7; then the "
@@ -149,9 +150,9 @@ TASK_DEFAULTS: dict = {
              "the lowest is no more than 5 below and the mean training return at 500 000 steps "
              "higher), independent | mirrored draws on fresh seeds 147-154: lowest 47.3 (seed 152) "
              "| 350.5, mean 317.1 | 354.8, training at 500 000 steps 228.7 | 265.2: param_mirrored, "
-             "confirmed on fresh seeds 155-174 (344.3-357.7, 20 of 20 above 325). Action-space exploration, tuned on 100-113 (the "
-             "former default, mean 23.4 on the evaluation seeds: docs/gymnasium.md): --exploration "
-             "action --iterations 125 --samples 8000 --n-envs 8 --option learn_variance=true "
+             "confirmed on fresh seeds 155-174 (344.3-357.7, 20 of 20 above 325). Action-space "
+             "exploration, tuned on 100-113 (the former default, mean 23.4 on the evaluation "
+             "seeds: docs/gymnasium.md): --exploration action --iterations 125 --samples 8000 --n-envs 8 --option learn_variance=true "
              "--option variance_floor=0.2 --option kl=0.05 --option lam=0.95 --option average_from=1"),
 }
 

@@ -114,6 +114,13 @@ def _refuse_unused_options(cfg, given) -> None:
     for key in given:
         if key.startswith("param_") and not param:
             why = "it sets the parameter-space search; add --exploration parameter"
+        elif (cfg.baseline is None and cfg.learner == "paper"
+              and key in ("kappa", "kl", "kl_end", "average_from", "lam", "value_order", "value_features",
+                          "horizon_terms")):
+            why = "it sets the recommended learner, and the paper's refits by the weighted MLE alone; " \
+                  "add --learner recommended"
+        elif key == "ess_target" and _option(cfg, "weighting") != "exp":
+            why = "it sets the temperature of weighting=exp; add --option weighting=exp"
         elif param and cfg.learner == "recommended" and key in ("weighting", "ess_target"):
             why = ("the parameter-space recommended learner weighs by the returns minus their mean; "
                    "use --learner paper to choose the weighting")
