@@ -435,3 +435,27 @@ def test_a_task_default_option_of_another_mode_is_not_refused():
     cfg = gr.GymRunConfig.for_task("CartPole-v1", exploration="parameter", learner="recommended",
                                    features="poly:1")
     assert cfg.options["weighting"] == "exp"
+
+
+def test_a_run_keeps_blas_on_one_thread_and_restores_the_callers_limit(monkeypatch):
+    """Library callers get what the CLI's OPENBLAS_NUM_THREADS=1 gives: BLAS on one thread while
+    the run works (its thread pool only spins beside the env: twice the CPU time on Pendulum-v1,
+    docs/gymnasium.md), and their own limit back afterwards."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    def blas_threads():
+        return {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
+
+    seen, real = [], gr.evaluate
+    monkeypatch.setattr(gr, "evaluate", lambda *a, **k: seen.append(blas_threads()) or real(*a, **k))
+    cfg = gr.GymRunConfig.for_task("Pendulum-v1", features="poly:1", iterations=2, samples=400, n_envs=2,
+                                   eval_episodes=1)
+    with threadpool_limits(limits=2, user_api="blas"):
+        before = blas_threads()
+        if not before or max(before) < 2:
+            pytest.skip(f"this BLAS cannot run 2 threads here ({before}), so the limit is not observable")
+        gr.train(cfg)
+        gr.train(dataclasses.replace(cfg, exploration="parameter"))
+        after = blas_threads()
+    assert seen == [{1}, {1}]
+    assert after == before

@@ -484,12 +484,32 @@ class GymRunResult:
         return self.model.bind(self.params)
 
 
+def _single_blas(fn):
+    """Run ``fn`` with BLAS limited to one thread (``threadpoolctl``; the caller's limits are
+    restored after). A run's matrices are tiny (at most a few thousand rows by tens of columns),
+    so a BLAS thread pool only spins beside the env: a library call of :func:`train` on
+    Pendulum-v1 took 24-26 s of CPU for 12-14 s of wall time with OpenBLAS's default pool on 2
+    cores, and 12-14 s of CPU with one thread (docs/gymnasium.md). The CLI sets
+    ``OPENBLAS_NUM_THREADS=1`` before numpy loads; this gives library callers the same."""
+
+    @functools.wraps(fn)
+    def run(*args, **kwargs):
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1, user_api="blas"):
+            return fn(*args, **kwargs)
+
+    return run
+
+
+@_single_blas
 def train(cfg: GymRunConfig, progress=None) -> GymRunResult:
     """Train on ``cfg.env`` with SelectingWLPS and evaluate the final policy (module docstring).
 
     ``progress(1)`` is called after every iteration. Bit-identical for a given ``cfg``: the
     sampling stream is ``default_rng(cfg.seed)``, the features' draws are seeded by ``cfg.seed``
-    and the evaluation episodes by ``cfg.eval_seed``.
+    and the evaluation episodes by ``cfg.eval_seed``. BLAS runs on one thread meanwhile
+    (:func:`_single_blas`).
     """
     from ..rollout import VectorEnvSampler, make_vector_env
     from ..search.selecting import SelectingWLPS
@@ -551,6 +571,7 @@ def episode_length(env_id: str) -> int:
     return int(H)
 
 
+@_single_blas
 def train_baseline(cfg: GymRunConfig, progress=None) -> GymRunResult:
     """A method of ``wlps bench learning`` (:data:`~wlps.search.baselines.registry.METHODS`) on
     ``cfg.env`` through the driver: the same zero-policy first batch, the first candidate of
@@ -588,6 +609,7 @@ def train_baseline(cfg: GymRunConfig, progress=None) -> GymRunResult:
                             episodic=method.episodic)
 
 
+@_single_blas
 def train_parameter(cfg: GymRunConfig, progress=None) -> GymRunResult:
     """``exploration="parameter"``: :class:`~wlps.search.parameter.ParameterWLPS` on ``cfg.env``.
 
