@@ -188,13 +188,12 @@ class GymRunConfig:
         if _option(self, "kl_end") and not _option(self, "kl"):
             raise ParameterError("option kl_end needs a kl target to decrease from; add kl=0.02 (say) "
                                  "or drop kl_end.")
+        from ..policies.linear_gaussian import check_variance_start  # before any env is made
+
         for start, floor in (("param_variance", "param_variance_floor"), ("variance", "variance_floor")):
             if floor == "variance_floor" and not _option(self, "learn_variance"):
                 continue  # a fixed variance has no floor
-            if not _option(self, start) >= _option(self, floor):
-                raise ParameterError(f"option {start}: the start of a learned variance must be at least its "
-                                     f"floor {floor} = {_option(self, floor):g}; got {_option(self, start):g}. "
-                                     f"Raise {start} or lower {floor}.")
+            check_variance_start(_option(self, start), _option(self, floor), start, floor, prefix="option ")
         n_candidates = _check_features(self.features)
         if self.exploration == "parameter":
             if self.baseline is not None:

@@ -32,6 +32,15 @@ __all__ = ["LinearGaussianPolicy", "BoundPolicy", "gaussian_log_prob"]
 _LOG_2PI = float(np.log(2.0 * np.pi))
 
 
+def check_variance_start(variance, floor, name: str = "variance", floor_name: str = "variance_floor",
+                         prefix: str = "") -> None:
+    """A ParameterError, naming both, if a learned variance would start below its floor (the
+    first fit would lift it there silently); ``prefix`` goes before the name (e.g. "option ")."""
+    if not variance >= floor:
+        raise ParameterError(f"{prefix}{name}: the start of a learned variance must be at least its floor "
+                             f"{floor_name} = {floor:g}; got {variance:g}. Raise {name} or lower {floor_name}.")
+
+
 def gaussian_log_prob(E, var) -> np.ndarray:
     """``ln N(e; 0, diag(var))`` of residuals ``E`` (..., n, d_u), summed over actions: (..., n)."""
     return -0.5 * np.sum(_LOG_2PI + np.log(var) + E**2 / var, axis=-1)
@@ -86,10 +95,8 @@ class LinearGaussianPolicy:
               "The action noise variance must be positive.")
         check("d_u", self.d_u, Interval(1, None, integer=True))
         check("variance_floor", self.variance_floor, Interval(0.0, None, closed="neither"))
-        if self.learn_variance and not self.variance >= self.variance_floor:
-            raise ParameterError(f"variance: the start of a learned variance must be at least its floor "
-                                 f"variance_floor = {self.variance_floor:g}; got {self.variance:g}. Raise "
-                                 f"variance or lower variance_floor.")
+        if self.learn_variance:
+            check_variance_start(self.variance, self.variance_floor)
 
     # ----------------------------------------------------------------- layout
     @property
