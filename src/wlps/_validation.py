@@ -29,6 +29,10 @@ __all__ = [
     "check_finite",
     "check_kwargs",
     "as_real",
+    "check_beta",
+    "parse_int_list",
+    "BETA",
+    "EPISODE_BETA",
 ]
 
 
@@ -167,6 +171,46 @@ def check(name: str, value: Any, constraint: Interval | OneOf, fix: str = "") ->
     elif isinstance(constraint, OneOf):
         tail = _suggest(value, constraint.options) + tail
     raise ParameterError(f"{name} must be {constraint.describe()}; got {_fmt(value)}.{tail}")
+
+
+#: The discount of ``Q^beta`` (eq. 7), and of an episode's return where 1 (undiscounted) is allowed:
+#: one constraint and one fix text each, for every ``beta`` of the library.
+BETA = Interval(0.0, 1.0, closed="left")
+BETA_FIX = "Use 0 <= beta < 1 (paper: 0.99)."
+EPISODE_BETA = Interval(0.0, 1.0)
+EPISODE_BETA_FIX = "Use 0 <= beta <= 1 (1: undiscounted returns)."
+
+
+def check_beta(value, *, episodic: bool = False, name: str = "beta"):
+    """``value`` if it is a valid discount (:data:`BETA`; with ``episodic`` the discount of a
+    whole episode's return, where 1 is allowed: :data:`EPISODE_BETA`), else the one-line error
+    of :func:`check` with the one fix text."""
+    if episodic:
+        return check(name, value, EPISODE_BETA, EPISODE_BETA_FIX)
+    return check(name, value, BETA, BETA_FIX)
+
+
+def parse_int_list(name: str, text: str, *, example: str, list_example: str, limit: int | None = None,
+                   limit_why: str = "") -> tuple:
+    """The one parser of integer-list flags (``--seeds``, ``--orders``): ``"a-b"`` ->
+    ``(a, ..., b)``, ``"a,b,c"`` -> ``(a, b, c)``. A one-line ParameterError for anything else, an
+    empty range, or more than ``limit`` values (checked before the tuple is built)."""
+    try:
+        body = text.strip()
+        if "-" in body.lstrip("-"):
+            lo, hi = (int(v) for v in body.split("-", 1))
+            values = range(lo, hi + 1)
+        else:
+            values = [int(v) for v in body.split(",")]
+    except ValueError:
+        raise ParameterError(f"{name} must be a range such as {example} or a list such as "
+                             f"{list_example}; got {text!r}.") from None
+    if limit is not None and len(values) > limit:
+        raise ParameterError(f"{name}: {text} lists {len(values):,} values, more than the limit of {limit:,}"
+                             f"{limit_why}; use e.g. {example}.")
+    if not len(values):
+        raise ParameterError(f"{name}: the range {text!r} is empty; write it low-high, e.g. {example}.")
+    return tuple(values)
 
 
 def as_real(name: str, value, fix: str = "") -> np.ndarray:

@@ -8,7 +8,7 @@ computed backwards in O(n) with the recursion Q_i = r_i + beta Q_{i+1}.
 from __future__ import annotations
 
 import numpy as np
-from ._validation import Interval, ShapeError, as_real, check, check_finite
+from ._validation import Interval, ShapeError, as_real, check, check_finite, check_beta
 
 __all__ = ["discounted_returns"]
 
@@ -55,7 +55,7 @@ def discounted_returns(
     vectorised backward sweep over time does (from 32 on), O(n) for the whole batch; both give
     the plain recursion's numbers to the last bit.
     """
-    check("beta", beta, Interval(0.0, 1.0, closed="left"))
+    check_beta(beta)
     r = as_real("rewards", rewards)  # complex rewards are refused, not cut to their real part
     if r.ndim == 0:
         raise ShapeError("rewards must have at least one axis (time); got a scalar.")

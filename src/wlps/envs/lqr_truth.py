@@ -32,7 +32,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .._validation import Interval, ParameterError, ShapeError, check
+from .._validation import Interval, ParameterError, ShapeError, check, check_beta
 
 __all__ = [
     "QuadraticValue",
@@ -90,7 +90,7 @@ def _psd(name: str, M: np.ndarray, *, definite: bool = False) -> np.ndarray:
 
 
 def _beta(beta) -> float:
-    return float(check("beta", beta, Interval(0.0, 1.0, closed="left")))
+    return float(check_beta(beta))
 
 
 def _system(A, B):
@@ -206,7 +206,7 @@ def riccati_residual(P, A, B, Q, R, beta) -> np.ndarray:
     A, B = _system(A, B)
     Q, R = _costs(A, B, Q, R)
     P = _matrix("P", P, A.shape)
-    beta = float(check("beta", beta, Interval(0.0, 1.0)))
+    beta = float(check_beta(beta, episodic=True))
     G = R + beta * B.T @ P @ B
     return Q + beta * A.T @ P @ A - beta**2 * A.T @ P @ B @ np.linalg.solve(G, B.T @ P @ A) - P
 

@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from .._validation import Interval, OneOf, ParameterError, check
+from .._validation import Interval, OneOf, ParameterError, check, check_beta
 from ..envs.lqg import STATUS, LQGTask
 from ..search.batched import ChainSpec, run_lqg_chains
 from ..search.selecting import chain_scores, chain_winner
@@ -82,7 +82,7 @@ class Figure1Config:
         check("trials", self.trials, Interval(1, None, integer=True))
         check("iterations", self.iterations, Interval(1, None, integer=True))
         check("samples", self.samples, Interval(2, None, integer=True))
-        check("beta", self.beta, Interval(0.0, 1.0, closed="left"))
+        check_beta(self.beta)
         check("reading", self.reading, OneOf(("a", "b")))
         check("weights", self.weights, OneOf(("raw", "normalized")))
         check("seed", self.seed, Interval(0, None, integer=True))

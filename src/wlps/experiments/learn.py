@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .._validation import Interval, check
+from .._validation import Interval, check, check_beta
 from ..envs import lqg_truth
 from ..envs.lqg import STATUS, LQGTask
 from ..search.batched import ChainSpec, run_lqg_chains
@@ -38,7 +38,7 @@ class LearnConfig:
         check("trials", self.trials, Interval(1, None, integer=True))
         check("iterations", self.iterations, Interval(1, None, integer=True))
         check("samples", self.samples, Interval(2, None, integer=True))
-        check("beta", self.beta, Interval(0.0, 1.0, closed="left"))
+        check_beta(self.beta)
         check("order", self.order, Interval(1, 10, integer=True))
         check("seed", self.seed, Interval(0, None, integer=True))
 

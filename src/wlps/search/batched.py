@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._validation import Interval, OneOf, ParameterError, check
+from .._validation import Interval, OneOf, ParameterError, check, check_beta
 from ..envs.lqg import LQGTask
 from . import _fused
 
@@ -167,7 +167,7 @@ def run_lqg_chains(
         raise ParameterError(f"trials must hold at least one trial; got {trials!r}.")
     check("n_iter", n_iter, Interval(1, None, integer=True))
     check("n_samples", n_samples, Interval(1, None, integer=True))
-    check("beta", beta, Interval(0.0, 1.0, closed="left"))
+    check_beta(beta)
     check("variance", variance, Interval(0.0, None, closed="neither"))
     check("chunk_size", chunk_size, Interval(1, None, integer=True))
     check("negative_weights", negative_weights, OneOf(tuple(NEGATIVE_WEIGHTS)))

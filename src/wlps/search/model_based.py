@@ -49,7 +49,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._validation import (
+from .._validation import (check_beta, 
     Interval,
     NonFiniteError,
     OneOf,
@@ -170,7 +170,7 @@ def model_q(fit: DynamicsFitResult, reward: QuadraticReward, policy, params, bet
     """
     from ..envs import lqr_truth
 
-    check("beta", beta, Interval(0.0, 1.0, closed="left"))
+    check_beta(beta)
     A, B, b = fit.linear_system()
     K, k, S = linear_policy(policy, params)
     d_x, d_u = B.shape
@@ -217,7 +217,7 @@ def simulated_q(fit: DynamicsFitResult, reward, policy, params, beta: float, X, 
     -------
     q : (n,) the Monte Carlo means, se : (n,) their standard errors.
     """
-    check("beta", beta, Interval(0.0, 1.0, closed="left"))
+    check_beta(beta)
     check("horizon", horizon, Interval(1, None, integer=True))
     check("n_rollouts", n_rollouts, Interval(2, None, integer=True))
     X = as_states(X, fit.model.d_x)
@@ -285,7 +285,7 @@ class ModelCritic:
     n_rollouts: int = 32
 
     def __post_init__(self):
-        check("beta", self.beta, Interval(0.0, 1.0, closed="left"))
+        check_beta(self.beta)
         check("method", self.method, OneOf(("closed_form", "simulated")))
         if self.memory is not None:
             check("memory", self.memory, Interval(1, None, integer=True), "Use None for all batches.")

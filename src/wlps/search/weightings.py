@@ -32,7 +32,7 @@ import numpy as np
 from scipy import optimize
 from scipy.stats import rankdata
 
-from .._validation import Interval, OneOf, ParameterError, ParameterTypeError, ShapeError, check, check_finite
+from .._validation import Interval, OneOf, ParameterError, ParameterTypeError, ShapeError, check, check_finite, check_beta
 from ..features.maps import FeatureMap, Polynomial, as_states
 from ..returns import discounted_returns
 from ..rollout import Batch
@@ -114,7 +114,7 @@ class ShiftedReturns:
     beta: float = 0.99
 
     def __post_init__(self):
-        check("beta", self.beta, Interval(0.0, 1.0, closed="left"), "Use 0 <= beta < 1 (paper: 0.99).")
+        check_beta(self.beta)
 
     def transform(self, q) -> np.ndarray:
         """Weights from ``Q`` of shape (..., n), shifted along the last axis."""
@@ -153,7 +153,7 @@ class ExponentialReturns:
     target: float = 0.5
 
     def __post_init__(self):
-        check("beta", self.beta, Interval(0.0, 1.0, closed="left"), "Use 0 <= beta < 1 (paper: 0.99).")
+        check_beta(self.beta)
         check("rule", self.rule, OneOf(("ess", "kl")))
         if self.rule == "ess":
             check("target", self.target, Interval(0.0, 1.0, closed="right"),
@@ -232,7 +232,7 @@ class RankReturns:
     kind: str = "linear"
 
     def __post_init__(self):
-        check("beta", self.beta, Interval(0.0, 1.0, closed="left"), "Use 0 <= beta < 1 (paper: 0.99).")
+        check_beta(self.beta)
         check("kind", self.kind, OneOf(("linear", "log")))
 
     def transform(self, q) -> np.ndarray:
@@ -322,7 +322,7 @@ class Advantages:
     value_map: object = None
 
     def __post_init__(self):
-        check("beta", self.beta, Interval(0.0, 1.0, closed="left"), "Use 0 <= beta < 1 (paper: 0.99).")
+        check_beta(self.beta)
         check("lam", self.lam, Interval(0.0, 1.0), "Use 1 for Q - V or e.g. 0.9 for a GAE.")
         check("value_order", self.value_order, Interval(0, 10, integer=True))
         if self.value_map is not None and not isinstance(self.value_map, FeatureMap):

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._validation import Interval, NonFiniteError, OneOf, ParameterTypeError, check, check_kwargs
+from .._validation import Interval, NonFiniteError, OneOf, ParameterTypeError, check, check_kwargs, check_beta
 from ..estimation.mle import weighted_mle
 from ..returns import discounted_returns
 from ..rollout import Batch
@@ -28,8 +28,7 @@ class DiscountedReturns:
     offset: float = 0.0
 
     def __post_init__(self):
-        check("beta", self.beta, Interval(0.0, 1.0, closed="left"),
-              "The discount must satisfy 0 <= beta < 1 (paper: 0.99).")
+        check_beta(self.beta)
         check("offset", self.offset, Interval(None, None))
 
     def __call__(self, batch: Batch) -> np.ndarray:

@@ -15,7 +15,7 @@ from types import MappingProxyType
 
 import numpy as np
 
-from ..._validation import Interval, ParameterError, check
+from ..._validation import Interval, ParameterError, check, check_beta
 from ...envs import lqg_truth
 from ...envs.lqg import LQGTask
 from ...linalg import weighted_solve
@@ -108,7 +108,7 @@ class Setting:
         check("seed", self.seed, Interval(0, None, integer=True))
         check("reward_offset", self.reward_offset, Interval(0.0, None, closed="neither"),
               "The weights must be positive; the paper's LQG needs c > 0 (e.g. 10).")
-        check("beta", self.beta, Interval(0.0, 1.0, closed="left"))
+        check_beta(self.beta)
         object.__setattr__(self, "behaviour", check_stable("behaviour", self.behaviour, " (a stable policy)"))
         check("z", self.z, Interval(0.0, None, closed="neither"))
         check("chunk_elements", self.chunk_elements, Interval(1000, None, integer=True))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..._validation import Interval, WlpsError, check, check_kwargs
+from ..._validation import Interval, WlpsError, check, check_kwargs, check_beta
 from .protocol import BatchedSearch, IterateState, check_rng, episode_ends, episode_returns
 
 __all__ = ["CMAES", "MissingDependencyError", "import_cma", "BatchedCMAES"]
@@ -60,7 +60,7 @@ class BatchedCMAES(IterateState):
     def __init__(self, start, rngs, *, popsize: int = 10, sigma0: float = 0.1, beta: float = 0.99):
         check("popsize", popsize, Interval(2, None, integer=True))
         check("sigma0", sigma0, Interval(0.0, None, closed="neither"))
-        check("beta", beta, Interval(0.0, 1.0, closed="left"))
+        check_beta(beta)
         self._init_state(start)
         self.es = [_strategy(s, sigma0, popsize, check_rng(g)) for s, g in zip(self.theta, rngs)]
         self.episodes, self.beta = int(popsize), float(beta)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..._validation import Interval, check, check_kwargs
+from ..._validation import Interval, check, check_kwargs, check_beta
 from ...returns import discounted_returns
 from ...rollout import episode_shape
 from ..weightings import _lstsq_rows, segment_ends
@@ -115,7 +115,7 @@ class BatchedGPOMDP(IterateState):
     action_noise = True
 
     def __init__(self, model, start, *, beta: float = 0.99, learning_rate: float = 0.05):
-        check("beta", beta, Interval(0.0, 1.0, closed="left"))
+        check_beta(beta)
         check("learning_rate", learning_rate, Interval(0.0, None, closed="neither"))
         self.model, self.beta, self.learning_rate = model, float(beta), float(learning_rate)
         self._init_state(start)

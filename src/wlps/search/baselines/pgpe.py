@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..._validation import Interval, check, check_kwargs
+from ..._validation import Interval, check, check_kwargs, check_beta
 from .protocol import BatchedSearch, IterateState, check_rng, episode_ends, episode_returns
 
 __all__ = ["PGPE", "pgpe_update", "BatchedPGPE"]
@@ -65,7 +65,7 @@ class BatchedPGPE(IterateState):
         check("sigma0", sigma0, Interval(0.0, None, closed="neither"))
         check("lr_mu", lr_mu, Interval(0.0, None, closed="neither"))
         check("lr_sigma", lr_sigma, Interval(0.0, None))
-        check("beta", beta, Interval(0.0, 1.0, closed="left"))
+        check_beta(beta)
         self._init_state(start)
         self.sigma = np.full(self.theta.shape, float(sigma0))
         self.rngs = [check_rng(g) for g in rngs]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..._validation import Interval, check, check_kwargs
+from ..._validation import Interval, check, check_kwargs, check_beta
 from ...returns import discounted_returns
 from .protocol import BatchedSearch, IterateState, check_rng
 
@@ -70,7 +70,7 @@ class BatchedPoWER(IterateState):
         check("episodes", episodes, Interval(1, None, integer=True))
         check("sigma", sigma, Interval(0.0, None, closed="neither"))
         check("keep", keep, Interval(1, None, integer=True))
-        check("beta", beta, Interval(0.0, 1.0, closed="left"))
+        check_beta(beta)
         self._init_state(start)
         self.rngs = [check_rng(g) for g in rngs]
         self.episodes, self.sigma, self.keep, self.beta = int(episodes), float(sigma), int(keep), float(beta)
