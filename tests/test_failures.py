@@ -15,6 +15,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -44,7 +45,7 @@ def X(previous, tmp_path):
     return dst
 
 
-def _record(case, argv, code, err, untouched, names=()):
+def _record(case, argv, code, err, untouched, names=(), seconds=None):
     """Append the outcome to $WLPS_FAILURE_TABLE, with each (path, name) of ``names`` shortened."""
     path = os.environ.get("WLPS_FAILURE_TABLE")
     if path:
@@ -53,18 +54,23 @@ def _record(case, argv, code, err, untouched, names=()):
             command, err = command.replace(str(long), short), err.replace(str(long), short)
         with open(path, "a") as f:
             f.write(json.dumps({"case": case, "command": command, "code": code, "stderr": err,
-                                "untouched": untouched}) + "\n")
+                                "untouched": untouched, "seconds": seconds}) + "\n")
 
 
-def _run_case(case, argv, X, capsys, code, needle):
+def _run_case(case, argv, X, capsys, code, needle, *, names=()):
+    """Run ``argv``: one line on stderr holding ``needle``, exit ``code``, ``X`` byte for byte as
+    it was. Returns (the line, seconds)."""
     before = _snapshot(X)
+    t0 = time.perf_counter()
     got, _, err = run(argv, capsys)
+    seconds = time.perf_counter() - t0
     lines = err.strip().splitlines()
     untouched = _snapshot(X) == before
-    _record(case, argv, got, err, untouched, [(X, "X"), (X.parent, "TMP")])
+    _record(case, argv, got, err, untouched, [(X, "X"), (X.parent, "TMP"), *names], seconds)
     assert (got, len(lines)) == (code, 1), err
-    assert needle in lines[0] and "Traceback" not in err
+    assert needle in lines[0] and "Traceback" not in err, lines[0]
     assert untouched
+    return lines[0], seconds
 
 
 # ------------------------------------------------------------------ the environment, faked or real
@@ -176,7 +182,8 @@ def test_figure1_failure_is_one_line_and_leaves_the_previous_results_untouched(
 
 @pytest.mark.parametrize("case, argv, code, needle", [
     ("learn --beta 0 (refused before running)", LEARN_SMALL + ["--beta", "0", "--overwrite"], 2, "beta"),
-    ("bench figure1 --trials", ["bench", "figure1", "--trials", "5"], 2, "does not take --trials"),
+    ("bench figure1 --samples", ["bench", "figure1", "--samples", "5"], 2, "does not take --samples"),
+    ("bench figure1 --repeats 0", ["bench", "figure1", "--repeats", "0"], 2, "repeats must be an integer >= 1"),
 ])
 def test_bad_input_elsewhere_is_one_line_before_any_write(case, argv, code, needle, X, capsys):
     _run_case(case, argv + (["--out", str(X)] if argv[0] == "learn" else []), X, capsys, code, needle)
@@ -264,7 +271,8 @@ def test_a_full_disk_while_writing_the_png_is_one_line_and_leaves_no_partial_fil
     assert (code, len(lines)) == (1, 1), err
     assert "No space left on device" in lines[0] and "Traceback" not in err
     assert _snapshot(X) == before
-    left = sorted(p.name for p in new.iterdir())
+    assert not new.exists()  # the folder appears whole or not at all
+    left = sorted(p.name for p in (tmpfs / ".new.partial").iterdir())  # kept: it holds the chunks
     assert "figure1.png" not in left and not [n for n in left if n.endswith(".tmp")], left
     (tmpfs / "filler").unlink()
     monkeypatch.setattr(wlps.plotting.PlotHelper, "draw", draw)
@@ -348,12 +356,13 @@ def test_a_tampered_chunk_is_redone_and_reported_by_the_cli(case, change, fix_sh
 
 def _table(path) -> str:
     rows = [json.loads(line) for line in open(path)]
-    out = ["| case | command | exit code | stderr line | folder untouched |", "|---|---|---|---|---|"]
+    out = ["| case | command | exit code | stderr line | folder untouched | s |", "|---|---|---|---|---|---|"]
     for r in rows:
         cell = lambda s: str(s).replace("|", "\\|")  # noqa: E731
         untouched = {True: "yes", False: "NO", None: "n/a"}.get(r["untouched"], r["untouched"])
+        sec = "" if r.get("seconds") is None else f"{r['seconds']:.2f}"
         out.append(f"| {cell(r['case'])} | `{cell(r['command'])}` | {r['code']} | "
-                   f"{cell(r['stderr']) or '(none)'} | {untouched} |")
+                   f"{cell(r['stderr']) or '(none)'} | {untouched} | {sec} |")
     return "\n".join(out)
 
 

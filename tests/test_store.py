@@ -91,14 +91,15 @@ def test_kill_9_then_resume_equals_an_uninterrupted_run(tmp_path):
     p = _cli(args + ["--out", str(full)])
     assert p.wait(timeout=300) == 0, p.stderr.read()
     p = _cli(args + ["--out", str(cut)])
+    work = tmp_path / ".cut.partial"  # the run writes there; cut appears whole, at the end
     deadline = time.time() + 120
-    while time.time() < deadline and len(list((cut / "chunks").glob("chunk-*.npz"))) < 3 \
-            if (cut / "chunks").exists() else time.time() < deadline:
+    while time.time() < deadline and len(list((work / "chunks").glob("chunk-*.npz"))) < 3 \
+            if (work / "chunks").exists() else time.time() < deadline:
         time.sleep(0.005)
     os.kill(p.pid, signal.SIGKILL)
     p.wait()
-    assert not (cut / "figure1.json").exists(), "the run finished before it could be killed"
-    n_before = len(list((cut / "chunks").glob("chunk-*.npz")))
+    assert not cut.exists(), "the run finished before it could be killed, or left a partial folder"
+    n_before = len(list((work / "chunks").glob("chunk-*.npz")))
     assert 3 <= n_before < 60
     p = _cli(args + ["--out", str(cut), "--resume"])
     assert p.wait(timeout=300) == 0, p.stderr.read()

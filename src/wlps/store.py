@@ -18,6 +18,7 @@ import numpy as np
 from ._validation import ParameterError
 
 __all__ = ["write_json", "write_text", "write_bytes", "read_json", "manifest", "to_jsonable", "ChunkStore",
+           "ResultsFolder", "FolderLockedError",
            "ConfigMismatchError", "config_hash", "concat_chunks"]
 
 
@@ -63,14 +64,7 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
         if isinstance(e, OSError) and e.filename is None:  # ENOSPC from write(): say which file
             raise OSError(e.errno, e.strerror, str(path)) from e
         raise
-    try:  # make the rename itself durable
-        dfd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    except OSError:
-        pass
+    _fsync_dir(path.parent)  # make the rename itself durable
 
 
 def write_json(path, obj) -> Path:
@@ -99,6 +93,15 @@ def _check_writable(folder: Path) -> None:
             pass
     except OSError as e:
         raise OSError(e.errno, f"cannot write into the results folder ({e.strerror})", str(folder)) from e
+
+
+def _shown(folder: Path) -> Path:
+    """The results folder a user named, for the work folder ``.NAME.partial`` of
+    :class:`ResultsFolder` that a run writes into."""
+    name = Path(folder).name
+    if name.startswith(".") and name.endswith(".partial") and len(name) > len("..partial"):
+        return Path(folder).parent / name[1:-len(".partial")]
+    return Path(folder)
 
 
 def read_json(path):
@@ -285,6 +288,10 @@ class ChunkStore:
             return  # unreadable: treat as absent, the chunks are checked one by one
         if not isinstance(old, dict):
             return
+        if "config_hash" not in old and "evaluation" in old:  # the run.json of a single wlps run
+            raise ConfigMismatchError(
+                f"--resume found a single run in {_shown(self.dir)} (wlps run without --seeds), which is "
+                f"not chunked and cannot be resumed; pass --overwrite to replace it, or a new --out.")
         # run.json of a wlps that hashed the number of trials too: the same run if only that differs
         cfg = old.get("config") if isinstance(old.get("config"), dict) else {}
         legacy = {k: v for k, v in cfg.items() if k != "trials"}
@@ -295,7 +302,7 @@ class ChunkStore:
                 diffs.append(f"chunk_size: {old.get('chunk_size')} vs {self.chunk_size}")
             what = "; ".join(diffs[:3]) or "config hash differs"
             raise ConfigMismatchError(
-                f"--resume found a different run in {self.dir} ({what}); use a new --out or drop --resume."
+                f"--resume found a different run in {_shown(self.dir)} ({what}); use a new --out or drop --resume."
             )
 
     def check_start(self, resume: bool, overwrite: bool = False) -> None:
@@ -477,3 +484,220 @@ def concat_chunks(parts: list[dict]) -> dict:
     """Concatenate per-trial arrays of chunks given in index order."""
     keys = parts[0].keys()
     return {k: np.concatenate([p[k] for p in parts]) for k in keys}
+
+
+# ----------------------------------------------------------------------------- results folders
+#: Files only wlps writes: a folder holding one of them is a results folder that --overwrite may
+#: replace whole; a non-empty folder holding none of them is refused (``--out ~`` must not be).
+RESULT_MARKS = ("manifest.json", "run.json", "chunks.json", "summary.json", "learning.json",
+                "model_based.json", "verify.json", "mutations.json")
+
+
+class FolderLockedError(ParameterError):
+    """Another process is writing the same results folder."""
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap the directory entries ``a`` and ``b`` in one step (Linux ``renameat2`` with
+    ``RENAME_EXCHANGE``); False where the system or file system has no such call."""
+    if not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+    import errno as _errno
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    AT_FDCWD, RENAME_EXCHANGE = -100, 2
+    if renameat2(AT_FDCWD, os.fsencode(a), AT_FDCWD, os.fsencode(b), RENAME_EXCHANGE) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (_errno.ENOSYS, _errno.EINVAL, _errno.ENOTSUP):
+        return False
+    raise OSError(err, os.strerror(err), str(b))
+
+
+def _fsync_dir(folder: Path) -> None:
+    """fsync a folder, so the renames in it are durable (where the system allows it)."""
+    try:
+        dfd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+    except OSError:
+        pass
+
+
+class ResultsFolder:
+    """A results folder that is written by one process at a time and replaced whole.
+
+    ``with ResultsFolder(out, ...) as work:`` takes an advisory lock (``fcntl.flock`` on
+    ``.<name>.lock`` beside ``out``, held until the block ends and released by the kernel when
+    the process dies, so a dead writer's lock is simply taken over), makes a fresh sibling folder
+    ``work`` (``.<name>.partial``) and yields it: every file of the run is written there. Only
+    when the block ends without an error is ``work`` swapped with ``out`` in one step
+    (``renameat2(RENAME_EXCHANGE)`` on Linux; elsewhere two renames) and the old folder removed.
+    A failure, a full disk or a kill at any point therefore leaves ``out`` as it was, byte for
+    byte; a reader never sees a mix of an old and a new run.
+
+    ``resume`` continues in the ``work`` folder of an interrupted run if there is one (its
+    chunks), else in a copy of ``out`` made of hard links (the old files are replaced by new
+    ones, never written in place, so the links leave ``out`` unchanged). Without ``resume`` or
+    ``overwrite``, a folder that holds results (or an interrupted run) is refused, as is a
+    non-empty folder that holds no wlps results at all. After a failure, ``work`` is kept only
+    if it holds chunks to resume from (``resumable``).
+
+    Every check (and the lock) happens in ``__enter__``, before any work: a folder that cannot
+    be written, a mount point, a folder held by another writer.
+    """
+
+    def __init__(self, out, *, resume: bool = False, overwrite: bool = False, resumable: bool = True,
+                 command: str = "wlps", own=None):
+        self.out = Path(out)
+        self.resume, self.overwrite, self.resumable, self.command = resume, overwrite, resumable, command
+        self.own = tuple(own) if own else None  # files of the command itself: without them, not replaced
+        # a symlinked --out: the folder it points to is the one replaced; messages name --out
+        self.target = self.out.resolve()
+        parent, name = self.target.parent, self.target.name
+        self.parent = parent
+        self.lock_path = parent / f".{name}.lock"
+        self.work = parent / f".{name}.partial"
+        self.trash = parent / f".{name}.old"
+        self._fd = None
+        self._inherited = False
+        self._map0 = None
+
+    # -- the lock
+    def _lock(self) -> None:
+        import fcntl
+
+        self.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o666 & ~_umask())
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            try:
+                holder = os.pread(fd, 512, 0).decode(errors="replace").strip()
+            finally:
+                os.close(fd)
+            raise FolderLockedError(
+                f"out {self.out} is being written by another process ({holder or 'pid unknown'}); "
+                f"wait for it to end, or pass another --out.") from None
+        except BaseException:
+            os.close(fd)
+            raise
+        import datetime
+
+        since = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"pid {os.getpid()}, {self.command}, since {since}\n".encode(), 0)
+        self._fd = fd
+
+    def _unlock(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # releases the flock; the file stays (unlinking it would race)
+            self._fd = None
+
+    # -- the checks
+    def _check(self) -> None:
+        out = self.target
+        if out.exists() and not out.is_dir():
+            raise ParameterError(f"out must be a folder; {self.out} is a file. Pass another --out.")
+        if out.is_dir() and os.path.ismount(out):
+            raise ParameterError(f"out {self.out} is a mount point, which wlps cannot replace whole; pass a "
+                                 f"folder inside it as --out.")
+        names = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
+        partial = (self.work / "chunks").is_dir() and any((self.work / "chunks").iterdir())
+        if names and not any(n in RESULT_MARKS for n in names) and not (out / "chunks").is_dir():
+            shown = ", ".join(names[:3]) + (", ..." if len(names) > 3 else "")
+            raise ParameterError(f"out {self.out} holds files wlps did not write ({shown}); wlps replaces a "
+                                 f"results folder whole, so pass a new or empty --out.")
+        if names and self.own and not any(n in self.own for n in names):  # a command with no --overwrite
+            theirs = next((n for n in names if n in RESULT_MARKS), names[0])
+            raise ParameterError(f"out {self.out} holds the results of another command ({theirs}), which "
+                                 f"{self.command} would replace whole; pass another --out.")
+        if not self.resume and not self.overwrite and (names or partial):
+            what = "already holds results" if names else "holds an interrupted run"
+            raise ParameterError(f"{self.out} {what}; pass --resume to continue that run, "
+                                 f"--overwrite to replace it, or a new --out.")
+        _check_writable(self.parent)
+        if out.is_dir():
+            _check_writable(out)  # the swap renames it and removes its files
+
+    # -- the work folder
+    def _prepare(self) -> None:
+        import shutil
+
+        if self.trash.exists():
+            if self.target.exists():
+                shutil.rmtree(self.trash)  # a swap that was killed while removing the old folder
+            else:
+                os.replace(self.trash, self.target)  # killed between the two renames of the fallback
+        if self.resume and self.work.is_dir() and any(self.work.iterdir()):
+            self._inherited = True  # the chunks of an interrupted run
+        else:
+            if self.work.exists():
+                shutil.rmtree(self.work)
+            if self.resume and self.target.is_dir():
+                def link(src, dst):
+                    try:
+                        os.link(src, dst)
+                    except OSError:
+                        shutil.copy2(src, dst)
+
+                shutil.copytree(self.target, self.work, copy_function=link, symlinks=True)
+            else:
+                self.work.mkdir()
+        m = self.work / "chunks.json"
+        self._map0 = (m.stat().st_ino, m.stat().st_mtime_ns) if m.exists() else None
+
+    def _worth_keeping(self) -> bool:
+        if not self.resumable or not (self.work / "chunks").is_dir():
+            return False
+        m = self.work / "chunks.json"
+        wrote = m.exists() and (m.stat().st_ino, m.stat().st_mtime_ns) != self._map0
+        return self._inherited or wrote
+
+    def commit(self) -> None:
+        """Swap the work folder in (the old folder is removed only after the swap)."""
+        import shutil
+
+        if self.target.exists():
+            if _exchange(self.work, self.target):
+                os.replace(self.work, self.trash)
+            else:
+                os.replace(self.target, self.trash)
+                os.replace(self.work, self.target)
+            _fsync_dir(self.parent)
+            shutil.rmtree(self.trash, ignore_errors=True)
+        else:
+            os.replace(self.work, self.target)
+        _fsync_dir(self.parent)
+
+    def __enter__(self) -> Path:
+        if self.target == self.target.parent:  # before the lock, which lives beside --out
+            raise ParameterError(f"out {self.out} is the root of the file system, which wlps cannot replace "
+                                 f"whole; pass a folder inside it as --out.")
+        self._lock()
+        try:
+            self._check()
+            self._prepare()
+        except BaseException:
+            self._unlock()
+            raise
+        return self.work
+
+    def __exit__(self, kind, exc, tb) -> bool:
+        import shutil
+
+        try:
+            if kind is None:
+                self.commit()
+            elif self.work.exists() and not self._worth_keeping():
+                shutil.rmtree(self.work, ignore_errors=True)
+        finally:
+            self._unlock()
+        return False

@@ -22,7 +22,8 @@ from __future__ import annotations
 
 from .._validation import ParameterError
 
-__all__ = ["UnsupportedSpaceError", "env_spaces", "check_observation_space", "check_action_space"]
+__all__ = ["UnsupportedSpaceError", "env_spaces", "check_observation_space", "check_action_space",
+           "discrete_start"]
 
 _MAX_REPR = 80
 
@@ -143,3 +144,11 @@ def check_action_space(space, *, gaussian: bool | None, where: str = "rollout") 
         f"gymnasium.wrappers.TransformAction(env, func, action_space=Box(...)) with func mapping "
         f"a Box action to a {kind} action."
     )
+
+
+def discrete_start(space) -> int:
+    """The first action of a ``Discrete(n, start)`` space (0 for any other space): a softmax
+    policy draws an index ``a`` in ``[0, n)`` and the env is sent ``start + a``."""
+    from gymnasium import spaces
+
+    return int(space.start) if isinstance(space, spaces.Discrete) else 0

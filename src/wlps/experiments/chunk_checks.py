@@ -8,8 +8,11 @@ outside the candidates, counts that do not add up to the trials, a stop code tha
 exist, NaN where a trial that did not stop has a policy. An edit that keeps every value
 possible (moving trials from k=1 to k=3) is not detectable without recomputing the trials.
 
-The rules mirror the arrays built by :func:`wlps.experiments.figure1.figure1_trials` and
-:func:`wlps.experiments.learn.learn_trials`; tests/test_store.py runs both on their real output.
+The rules mirror the arrays built by :func:`wlps.experiments.figure1.figure1_trials`,
+:func:`wlps.experiments.learn.learn_trials` and :func:`wlps.experiments.gym_run.gym_trials` (a
+seed of ``wlps run --seeds``: its model index, winners and stop code in range, its parameters
+finite for exactly the final model's size); tests/test_store.py and tests/test_failures.py run
+them on real output.
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ def chunk_rules(fn, config):
     if rules is None:
         return None, None
     schema, values = rules
-    return schema(config), (lambda arrays: values(config, arrays))
+    return (None if schema is None else schema(config)), (lambda arrays: values(config, arrays))
 
 
 def _figure1_schema(cfg) -> dict:
@@ -106,7 +109,55 @@ def _learn_values(cfg, a) -> str | None:
     return None
 
 
+def _gym_values(sweep, a) -> str | None:
+    """The values no seed of :func:`~wlps.experiments.gym_run.gym_trials` can hold (its
+    shapes depend on the first batch, so the recorded schema is checked, not one derived)."""
+    from ..features.maps import family_sizes
+    from . import gym_run as gr
+
+    run = sweep.run
+    n_cand = len(family_sizes(run.features, None))
+    I = run.iterations
+    for name in ("trial", "seed", "model_index", "stop", "winners", "env_steps", "params", "returns",
+                 "first_states", "eval_returns", "eval_steps", "wall_s"):
+        if name not in a:
+            return f"it lacks the array {name!r}"
+    for j, t in enumerate(a["trial"]):
+        i, k = int(t), int(a["model_index"][j])
+        if not 0 <= i < len(sweep.seeds) or int(a["seed"][j]) != sweep.seeds[i]:
+            return f"seed holds {int(a['seed'][j])}, not the seed {sweep.seeds[i] if 0 <= i < len(sweep.seeds) else '?'} of trial {i}"
+        if not 0 <= k < n_cand:
+            return f"model_index holds {k}, not one of the {n_cand} candidates"
+        if not 0 <= int(a["stop"][j]) < len(gr._STOPS):
+            return f"stop holds {int(a['stop'][j])}, not a stop code in [0, {len(gr._STOPS)})"
+        w, steps = np.asarray(a["winners"][j]), np.asarray(a["env_steps"][j])
+        if w.shape != (I,) or np.any((w < -1) | (w >= n_cand)):
+            return f"winners holds a model outside [-1, {n_cand})"
+        done = steps >= 0
+        n = int(done.sum())
+        if n < 1 or not done[:n].all() or np.any(steps[n:] != -1) or np.any(np.diff(steps[:n]) < 0):
+            return "env_steps is not a non-decreasing count followed by the -1 padding"
+        if np.any(np.isinf(a["returns"][j])) or not np.all(np.isnan(a["returns"][j][n:])):
+            return "returns holds inf, or a number in the padding"
+        if not np.all(np.isfinite(a["first_states"][j])):
+            return "first_states holds NaN or inf"
+        if not np.all(np.isfinite(a["eval_returns"][j])) or int(a["eval_steps"][j]) < a["eval_returns"][j].size:
+            return "eval_returns holds NaN or inf, or eval_steps is fewer than the episodes"
+        if not (np.isfinite(a["wall_s"][j]) and a["wall_s"][j] >= 0):
+            return "wall_s is not a finite time"
+        p = np.asarray(a["params"][j], dtype=float)
+        if j == 0:
+            kind, _, act = gr.check_task(run)  # builds one env to read its spaces
+        cfg = run.with_seed(sweep.seeds[i])
+        m = gr.candidate_models(cfg, a["first_states"][j], kind, act)[1][k].n_params
+        if p.size < m or not np.all(np.isfinite(p[:m])) or not np.all(np.isnan(p[m:])):
+            return (f"params is not {m} finite values (the final model's) followed by the NaN padding; "
+                    f"{int(np.sum(~np.isfinite(p[:m])))} of the {m} are NaN or inf")
+    return None
+
+
 _RULES = {
+    "wlps.experiments.gym_run.gym_trials": (None, _gym_values),
     "wlps.experiments.figure1.figure1_trials": (_figure1_schema, _figure1_values),
     "wlps.experiments.learn.learn_trials": (_learn_schema, _learn_values),
 }

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from .._validation import Interval, OneOf, ParameterError, check
 
-__all__ = ["run_trials", "chunk_store", "BACKENDS"]
+__all__ = ["run_trials", "chunk_store", "check_options", "BACKENDS"]
 
 BACKENDS = ("sequential", "loky", "dask", "ray")
 
@@ -148,7 +148,9 @@ def run_trials(fn, config, n_trials: int, *, chunk_size: int = 250, out_dir: Pat
     overwrite : bool
         Replace the run in a non-empty ``out_dir``; without it (or ``resume``) such a folder is
         refused. Every check, and the connection to a cluster, happens before the folder is
-        touched, so a failed or refused run leaves the previous results intact.
+        touched, so a refused run leaves the previous results intact; a run that fails later has
+        replaced its chunks in place, unless ``out_dir`` is the work folder of a
+        :class:`wlps.store.ResultsFolder` (as in the CLI: the old folder stays until the swap).
     n_jobs, backend, address
         joblib parallelism; ``n_jobs=-1`` means all cores. A local backend gets at most one job
         per core and per chunk (more is capped, with a line to ``report``). With more than one
@@ -166,16 +168,8 @@ def run_trials(fn, config, n_trials: int, *, chunk_size: int = 250, out_dir: Pat
     -------
     dict of per-trial arrays for trials ``0..n_trials-1``, in order.
     """
-    check("n_trials", n_trials, Interval(1, None, integer=True))
-    check("chunk_size", chunk_size, Interval(1, None, integer=True))
-    if n_jobs != -1 and not Interval(1, None, integer=True).accepts(n_jobs):
-        raise ParameterError(f"n_jobs must be -1 (all cores) or an integer >= 1; got {n_jobs!r}.")
-    check("backend", backend, OneOf(BACKENDS))
-    if address and backend not in ("dask", "ray"):
-        raise ParameterError(f"address is only for the dask or ray backends; got backend {backend!r}.")
-    if resume and out_dir is None:
-        raise ParameterError("resume needs an output folder (--out) holding the earlier chunks.")
-    _check_backend(backend, address)
+    check_options(n_trials, chunk_size=chunk_size, n_jobs=n_jobs, backend=backend, address=address,
+                  resume=resume, out_dir=out_dir)
     n_jobs = _bounded_jobs(n_jobs, backend, address, -(-n_trials // chunk_size), report)
     store = None
     if out_dir is not None:
@@ -186,6 +180,22 @@ def run_trials(fn, config, n_trials: int, *, chunk_size: int = 250, out_dir: Pat
             stack.enter_context(_backend(backend, n_jobs, address))
         return _run_chunks(store, fn, config, n_trials, chunk_size, resume, n_jobs, backend, progress,
                            report)
+
+
+def check_options(n_trials: int, *, chunk_size: int = 250, n_jobs: int = 1, backend: str = "sequential",
+                  address: str | None = None, resume: bool = False, out_dir=None) -> None:
+    """The checks :func:`run_trials` makes of its options, before anything runs or any folder
+    is touched (a missing backend package, an address that is not one)."""
+    check("n_trials", n_trials, Interval(1, None, integer=True))
+    check("chunk_size", chunk_size, Interval(1, None, integer=True))
+    if n_jobs != -1 and not Interval(1, None, integer=True).accepts(n_jobs):
+        raise ParameterError(f"n_jobs must be -1 (all cores) or an integer >= 1; got {n_jobs!r}.")
+    check("backend", backend, OneOf(BACKENDS))
+    if address and backend not in ("dask", "ray"):
+        raise ParameterError(f"address is only for the dask or ray backends; got backend {backend!r}.")
+    if resume and out_dir is None:
+        raise ParameterError("resume needs an output folder (--out) holding the earlier chunks.")
+    _check_backend(backend, address)
 
 
 def chunk_store(fn, config, out_dir, n_trials: int, chunk_size: int):

@@ -27,7 +27,8 @@ from .._validation import (Interval, OneOf, ParameterError, ParameterTypeError, 
 __all__ = ["FeatureMap", "Polynomial", "Identity", "TotalDegreePolynomial", "RBF", "Fourier",
            "Standardized", "poly_features", "monomial_exponents", "total_degree_features",
            "rbf_features", "fourier_features", "median_distance", "feature_families", "Columns",
-           "independent_columns", "drop_dependent_columns", "DEPENDENCE_RTOL"]
+           "independent_columns", "drop_dependent_columns", "DEPENDENCE_RTOL", "family_sizes",
+           "MAX_FEATURES", "MAX_TOTAL_FEATURES"]
 
 
 def poly_features(X, order: int) -> np.ndarray:
@@ -220,7 +221,7 @@ def median_distance(X, max_rows: int = 1000) -> float:
 # ------------------------------------------------------------------------- helpers
 def _matrix(name, value, d_x=None) -> tuple:
     """A finite (m, d) array as a hashable tuple of tuples (the frozen field of a map)."""
-    A = np.asarray(value, dtype=float)
+    A = _floats(name, value, "an (m, d_x) array")
     if A.ndim == 1 and d_x == 1:
         A = A[:, None]
     if A.ndim != 2 or A.shape[0] < 1 or A.shape[1] < 1:
@@ -229,8 +230,18 @@ def _matrix(name, value, d_x=None) -> tuple:
     return tuple(tuple(float(v) for v in row) for row in A)
 
 
+def _floats(name, value, what) -> np.ndarray:
+    """``value`` as a float array, or a one-line error for ragged rows or values that are not
+    numbers (a hand-edited policy.json), instead of numpy's."""
+    try:
+        return np.asarray(value, dtype=float)
+    except (ValueError, TypeError):
+        raise ShapeError(f"{name} must be {what} of numbers; got ragged rows or a value that is not a "
+                         f"number ({type(value).__name__}).") from None
+
+
 def _vector(name, value, size=None) -> tuple:
-    a = np.asarray(value, dtype=float).ravel()
+    a = _floats(name, value, "a vector").ravel()
     if size is not None and a.size != size:
         raise ShapeError(f"{name} must have {size} entries; got {a.size}.")
     check_finite(name, a)
@@ -499,13 +510,12 @@ class Standardized(FeatureMap):
         if not isinstance(self.base, FeatureMap):
             raise ParameterError(f"base must be a FeatureMap such as RBF.grid(2, 5); got "
                                  f"{type(self.base).__name__}.")
-        object.__setattr__(self, "mean", _vector("mean", self.mean))
+        d = getattr(self.base, "d_x", None)
+        # each against the base map's d_x, so a short mean is named as the mean, not the scale
+        object.__setattr__(self, "mean", _vector("mean", self.mean, d))
         object.__setattr__(self, "scale", _vector("scale", self.scale, len(self.mean)))
         if any(not s > 0 for s in self.scale):
             raise ParameterError(f"scale must be > 0 in every state dimension; got {self.scale}.")
-        d = getattr(self.base, "d_x", None)
-        if d is not None and d != len(self.mean):
-            raise ShapeError(f"mean and scale must have the base map's d_x = {d} entries; got {len(self.mean)}.")
 
     @classmethod
     def fit(cls, base: FeatureMap, X) -> "Standardized":
@@ -691,6 +701,65 @@ class Columns(FeatureMap):
 FAMILY_CODES = {"poly": 0, "rbf": 1, "fourier": 2}
 
 
+#: The most features one candidate of :func:`feature_families` may have, and all candidates
+#: together: a design matrix of ``samples x features`` floats per candidate is fitted on every
+#: batch, so a spec such as ``fourier:1000000000`` (24 GB before the kernel killed it) or
+#: ``poly:200`` on 4 state dimensions (70 million monomials) is refused before anything is built.
+MAX_FEATURES = 10_000
+MAX_TOTAL_FEATURES = 50_000
+
+
+def _family_features(family: str, m: int, d_x: int) -> int:
+    """The number of features of ``family:m`` on ``d_x`` state dimensions (before any column
+    is dropped): ``C(d_x + m, m)`` monomials, or ``m`` centres / frequencies and the bias."""
+    return math.comb(d_x + m, m) if family == "poly" else m + 1
+
+
+def family_sizes(spec: str, d_x: int | None) -> tuple:
+    """``((name, n_features), ...)`` of ``spec`` (see :func:`feature_families`) on ``d_x`` state
+    dimensions, parsed without building anything; raises a one-line ParameterError for a
+    malformed spec or one above :data:`MAX_FEATURES` per candidate or :data:`MAX_TOTAL_FEATURES`
+    in all. ``d_x=None`` (not known yet) counts the polynomials at one dimension, the fewest."""
+    known = d_x is not None
+    d_x = d_x if known else 1
+    check("d_x", d_x, Interval(1, None, integer=True))
+    items = [t.strip() for t in str(spec).split(",") if t.strip()]
+    if not items:
+        raise ParameterError(f"spec must list at least one family:sizes item; got {spec!r}.")
+    out = []
+    for item in items:
+        family, sep, sizes = item.partition(":")
+        family = family.strip()
+        if family not in FAMILY_CODES and family.lower() in FAMILY_CODES:
+            raise ParameterError(f"family names are lower case: write {family.lower()!r}, not {family!r}.")
+        check("family", family, OneOf(tuple(FAMILY_CODES)), "Write e.g. 'poly:1-3,rbf:10-50,fourier:8-64'.")
+        if not sep:
+            raise ParameterError(f"each item must be family:sizes, e.g. 'rbf:10-50'; got {item!r}.")
+        for m in _sizes(family, sizes.strip()):
+            n = _family_features(family, m, d_x) if family != "poly" or m <= MAX_FEATURES else math.inf
+            if n > MAX_FEATURES:
+                shown = f"{n:,}" if n < 10**15 else "more than 10^15"
+                largest = min(m, MAX_FEATURES)
+                while largest > 0 and _family_features(family, largest, d_x) > MAX_FEATURES:
+                    largest = largest - 1 if family == "poly" else min(largest - 1, MAX_FEATURES - 1)
+                on = (f" on {d_x} state dimension{'s' if d_x > 1 else ''}" if known and family == "poly"
+                      else "")
+                at_least = "" if known or family != "poly" else "at least "
+                raise ParameterError(
+                    f"{family}:{m} has {at_least}{shown} features{on}, more than the limit of "
+                    f"{MAX_FEATURES:,} per candidate; use at most {family}:{largest}.")
+            out.append((f"{family}:{m}", int(n)))
+    total = sum(n for _, n in out)
+    if total > MAX_TOTAL_FEATURES:
+        raise ParameterError(f"spec lists {total:,} features in all, more than the limit of "
+                             f"{MAX_TOTAL_FEATURES:,} across the candidates; list fewer or smaller sizes.")
+    names = [nm for nm, _ in out]
+    if len(set(names)) != len(names):
+        dup = next(nm for nm in names if names.count(nm) > 1)
+        raise ParameterError(f"spec lists {dup!r} twice; give each family:size once.")
+    return tuple(out)
+
+
 def _sizes(family: str, text: str) -> list[int]:
     """``"3"``, ``"1-3"`` or ``"10/25/50"`` as a list of sizes (see :func:`feature_families`)."""
     try:
@@ -701,7 +770,8 @@ def _sizes(family: str, text: str) -> list[int]:
             if hi < lo:
                 raise ValueError
             if family == "poly":
-                sizes = list(range(lo, hi + 1))
+                # each degree is a candidate: past the limit on features in all, never listed
+                sizes = list(range(lo, hi + 1)) if hi - lo < MAX_FEATURES else None
             else:
                 sizes, k = [], lo
                 while k < hi:
@@ -714,6 +784,9 @@ def _sizes(family: str, text: str) -> list[int]:
         raise ParameterError(
             f"sizes of {family!r} must be 'k', 'a-b' (a <= b) or 'a/b/c' with integers; got {text!r}."
         ) from None
+    if sizes is None:
+        raise ParameterError(f"poly:{text} lists {hi - lo + 1:,} degrees, more candidates than the limit "
+                             f"of {MAX_TOTAL_FEATURES:,} features in all allows; use e.g. poly:1-3.")
     low = 0 if family == "poly" else 1
     if min(sizes) < low:
         raise ParameterError(f"sizes of {family!r} must be >= {low}; got {text!r}.")
@@ -758,28 +831,16 @@ def feature_families(spec: str, X, seed: int = 0, rtol: float | None = DEPENDENC
     X = as_states(X)
     check_finite("X", X)
     d_x = X.shape[1]
-    items = [t.strip() for t in str(spec).split(",") if t.strip()]
-    if not items:
-        raise ParameterError(f"spec must list at least one family:sizes item; got {spec!r}.")
     out = []
-    for item in items:
-        family, sep, sizes = item.partition(":")
-        family = family.strip()
-        check("family", family, OneOf(tuple(FAMILY_CODES)), "Write e.g. 'poly:1-3,rbf:10-50,fourier:8-64'.")
-        if not sep:
-            raise ParameterError(f"each item must be family:sizes, e.g. 'rbf:10-50'; got {item!r}.")
-        for m in _sizes(family, sizes.strip()):
-            rng = np.random.default_rng([seed, FAMILY_CODES[family], m])
-            if family == "poly":
-                base = TotalDegreePolynomial(m, d_x=d_x)
-            elif family == "rbf":
-                base = RBF.random(d_x, m, rng, low=-2.0, high=2.0)
-            else:
-                base = Fourier.random(d_x, m, rng)
-            fmap = Standardized.fit(base, X)
-            out.append((f"{family}:{m}", fmap if rtol is None else drop_dependent_columns(fmap, X, rtol)))
-    names = [nm for nm, _ in out]
-    if len(set(names)) != len(names):
-        dup = next(nm for nm in names if names.count(nm) > 1)
-        raise ParameterError(f"spec lists {dup!r} twice; give each family:size once.")
+    for name, _ in family_sizes(spec, d_x):  # the spec parsed and its sizes bounded first
+        family, m = name.split(":")[0], int(name.split(":")[1])
+        rng = np.random.default_rng([seed, FAMILY_CODES[family], m])
+        if family == "poly":
+            base = TotalDegreePolynomial(m, d_x=d_x)
+        elif family == "rbf":
+            base = RBF.random(d_x, m, rng, low=-2.0, high=2.0)
+        else:
+            base = Fourier.random(d_x, m, rng)
+        fmap = Standardized.fit(base, X)
+        out.append((name, fmap if rtol is None else drop_dependent_columns(fmap, X, rtol)))
     return tuple(out)

@@ -534,6 +534,10 @@ class SoftmaxPolicy:
         """A policy that acts with fixed parameters."""
         p = np.array(as_real("params", params))  # a copy: the bound policy owns it
         self.split(p)
+        if not np.isfinite(p).all():  # nan scores would act on no number, silently (as Gaussian's)
+            bad = np.flatnonzero(~np.isfinite(p))
+            raise NonFiniteError(f"params must be finite; {bad.size} of {p.size} are nan or inf "
+                                 f"(first at index {bad[0]}).")
         p.setflags(write=False)
         return BoundSoftmaxPolicy(self, p)
 
