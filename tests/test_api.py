@@ -2,6 +2,7 @@
 
 import importlib
 import json
+import os
 import subprocess
 import sys
 
@@ -32,6 +33,40 @@ def test_import_loads_no_heavy_dependency(package):
 def test_cli_import_loads_no_heavy_dependency():
     # what `wlps --help` pays for
     assert _fresh_import("import wlps.cli; wlps.cli.build_parser()")["loaded"] == []
+
+
+@pytest.mark.parametrize("module", ["wlps", "wlps.cli", "wlps.__main__"])
+def test_import_changes_neither_the_environment_nor_the_import_system(module):
+    code = (f"import os\nfinders, env = list(sys.meta_path), dict(os.environ)\nimport {module}\n"
+            "assert sys.meta_path == finders, 'the import added a finder'\n"
+            "assert dict(os.environ) == env, 'the import wrote the environment'\n")
+    _fresh_import(code)
+
+
+def test_the_command_limits_blas_before_numpy_loads_and_an_explicit_setting_wins():
+    # the wlps command (console script / python -m wlps), not an import, sets the variable
+    code = ("import os\nfrom wlps.__main__ import main\n"
+            "loaded_before = 'numpy' in sys.modules\n"
+            "main(['bench', 'figure1', '--repeats', '0'])\n"
+            "print(json.dumps([loaded_before, os.environ.get('OPENBLAS_NUM_THREADS')]))\n")
+    for preset, want in ((None, "1"), ("3", "3")):
+        env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+        if preset is not None:
+            env["OPENBLAS_NUM_THREADS"] = preset
+        out = subprocess.run([sys.executable, "-c", "import json, sys\n" + code], capture_output=True,
+                             text=True, env=env, check=True)
+        assert json.loads(out.stdout.strip().splitlines()[-1]) == [False, want]
+
+
+def test_the_console_script_runs_the_exit_handlers_flushes_and_keeps_the_exit_code():
+    # wlps.__main__.run skips only the interpreter's teardown (os._exit after atexit)
+    code = ("import atexit\natexit.register(lambda: print('handler ran'))\n"
+            "sys.argv = ['wlps', 'bench', 'figure1', '--repeats', '0']\n"
+            "print('buffered', end='')\nfrom wlps.__main__ import run\nrun()\nprint('not reached')\n")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}  # stdout a buffered pipe
+    out = subprocess.run([sys.executable, "-c", "import sys\n" + code], capture_output=True, text=True, env=env)
+    assert out.returncode == 2 and out.stdout == "bufferedhandler ran\n"
+    assert out.stderr == "wlps bench: error: repeats must be an integer >= 1; got 0.\n"
 
 
 def test_plotting_import_sets_no_backend():

@@ -11,24 +11,43 @@ from wlps.rollout import VectorEnvSampler, make_vector_env, rollout
 from wlps.search.wlps import WLPS
 
 
-def test_wlps_on_pendulum_runs_and_records():
+def _segment_q(rewards, stops, beta):
+    """Q^beta as the closed-form sum over each segment that ends at a stop (and at the batch's end):
+    Q_i = sum_{j >= i in the segment} beta^(j - i) r_j."""
+    out = []
+    for seg in np.split(rewards, np.flatnonzero(stops[:-1]) + 1):
+        k = np.arange(seg.size)
+        out.append(np.triu(beta ** (k[None, :] - k[:, None].astype(float))) @ seg)
+    return np.concatenate(out)
+
+
+def test_wlps_on_pendulum_records_eq7_weights_and_solves_eq7():
+    """Each iteration records the weights of eq. 7 on Pendulum's rewards plus the offset, with the
+    sum restarting at every truncation (episodes of 100 steps in batches of 250), and its update
+    is the weighted MLE on them: sum_i Q_i psi(x_i, u_i) = 0 at the new parameters."""
     env = gym.make("Pendulum-v1", max_episode_steps=100)
     model = LinearGaussianPolicy(Identity(d_x=3), variance=1.0)
     # Pendulum rewards lie in [-16.3, 0]: the offset makes every weight positive
     search = WLPS(model, model.initial_params(), beta=0.95, reward_offset=17.0, max_iter=4)
     rng = np.random.default_rng(0)
-    state = None
+    state, seen = None, []
 
     def sample(params):
         nonlocal state
         batch, state = rollout(env, model.bind(params), 250, rng, state=state)
+        seen.append(batch)
         return batch
 
     res = search.run(sample)
     assert res.stop_reason == "max_iter" and res.n_iter == 4
-    assert np.all(np.isfinite(res.params_path()))
-    # episodes of 100 steps: the weights restart at every truncation
-    assert all(h.n_negative == 0 and h.q_min > 0 for h in res.history)
+    path = res.params_path()
+    for t, (b, h) in enumerate(zip(seen, res.history)):
+        assert b.truncated.any() and not b.terminated.any()
+        Q = _segment_q(b.rewards + 17.0, b.truncated, 0.95)
+        assert (h.q_min, h.q_mean, h.n_negative) == (pytest.approx(Q.min(), rel=1e-12),
+                                                      pytest.approx(Q.mean(), rel=1e-12), 0)
+        terms = Q[:, None] * model.score(path[t + 1], b.X, b.U)
+        assert np.linalg.norm(terms.sum(axis=0)) <= 1e-9 * np.abs(terms).sum(), (t, terms.sum(axis=0))
     env.close()
 
 

@@ -4,20 +4,24 @@ Ueno, Hayashi, Washio and Kawahara, "Weighted Likelihood Policy Search with Mode
 NIPS 2012. Data flows one way: env -> rollout -> returns -> estimation -> selection -> search.
 
 The public names below are imported on first use (PEP 562): ``import wlps`` imports neither
-gymnasium, scipy, matplotlib, numba nor joblib. Its one global effect: once gymnasium is imported
-(or at once, if it already is), the ids ``wlps/LQG-v0`` and ``wlps/LQR-v0`` are registered
+gymnasium, scipy, matplotlib, numba nor joblib, and changes nothing outside its own namespace
+(no import hook, no environment variable). The Gymnasium ids ``wlps/LQG-v0`` and ``wlps/LQR-v0``
+are registered by an explicit call, ``wlps.register_envs()``, or by importing ``wlps.envs``
 (:mod:`wlps.envs.registration`).
 
->>> from wlps import WLPS, SelectingWLPS, LQGEnv, LinearGaussianPolicy, Polynomial
+>>> from wlps import Agent, WLPS, SelectingWLPS, LQGEnv, LinearGaussianPolicy, Polynomial
+>>> agent = Agent("CartPole-v1").learn(48_000)  # doctest: +SKIP
 """
 
 from typing import TYPE_CHECKING
 
-from ._lazy import attach, on_import
+from ._lazy import attach
 
 __version__ = "0.1.0"
 
 _EXPORTS = {
+    # the estimator: an env in, learn / predict / save / load / evaluate
+    ".agent": ("Agent", "NotTrainedError", "register_feature_map"),
     # search: Algorithms 1 and 2 and their relatives, on one ask/tell loop
     ".search.base": ("PolicySearch", "SearchResult", "IterationRecord"),
     ".search.wlps": ("WLPS", "DiscountedReturns"),
@@ -38,6 +42,7 @@ _EXPORTS = {
     ".envs.lqg": ("LQGEnv", "LQGTask"),
     ".envs.lqr": ("LQREnv", "LQRTask"),
     ".envs.spaces": ("UnsupportedSpaceError",),
+    ".envs.registration": ("register_envs",),
     # (the function wlps.rollout.rollout is not re-exported: its name is that of the submodule,
     # which the import system binds on the package and would shadow it)
     ".rollout": ("Batch", "EnvSampler", "LQGSampler", "VectorEnvSampler", "make_vector_env"),
@@ -49,18 +54,8 @@ _EXPORTS = {
 __getattr__, __dir__, _names = attach(__name__, _EXPORTS)
 __all__ = ["__version__", *_names]
 
-
-def _register_gymnasium_ids():
-    from .envs.registration import register_envs
-
-    register_envs()
-
-
-# gym.make("wlps/LQG-v0") after `import wlps`: the ids are registered when gymnasium is imported
-# (now if it is already), so that importing wlps alone imports no gymnasium
-on_import("gymnasium", _register_gymnasium_ids)
-
 if TYPE_CHECKING:  # what static tools and IDEs see; at run time __getattr__ imports on demand
+    from .agent import Agent, NotTrainedError, register_feature_map
     from ._validation import (
         InvalidWeightsError,
         NonFiniteError,
@@ -73,6 +68,7 @@ if TYPE_CHECKING:  # what static tools and IDEs see; at run time __getattr__ imp
     from .envs.lqg import LQGEnv, LQGTask
     from .estimation.mle import WeightedFitResult, weighted_mle
     from .envs.lqr import LQREnv, LQRTask
+    from .envs.registration import register_envs
     from .envs.spaces import UnsupportedSpaceError
     from .features.maps import (
         RBF,

@@ -78,7 +78,8 @@ DECIDING = {
     "lemma2_rate": ("far.on_theta_bar", "far.off_theta_prime"),
     "lemma3_coverage": ("by_n.0.by_cov_type.sandwich.coverage_ok", "lag.by_cov_type.sandwich.coverage_ok", "lag.sd_ok"),
     "theorem1_emps": ("by_beta.*.wlps_sample_vs_truth_ok",),
-    "theorem2_laplace": ("quadrature_ok", "predictions_ok", "bounded_ok", "llf_growth_ok", "learned_variance.laplace_ok"),
+    "theorem2_laplace": ("quadrature_ok", "predictions_ok", "bounded_ok", "llf_growth_ok", "returns_ok",
+                         "learned_variance.laplace_ok", "learned_variance.ic_ok"),
     "monotone_improvement": ("by_n.*.first_step_ok", "kernel.step_ok", "kernel.ic_ok"),
 }
 
@@ -135,6 +136,11 @@ def _headline(name: str, chk: dict) -> str:
             v = o["variants"]
             parts.append(f"m={o['m']}: raw {_f(v['raw']['difference'][0], 3)} -> {_f(v['raw']['difference'][-1], 3)}, "
                          f"ln sumQ {_f(v['sum_q']['difference'][-1], 3)}, normalized {_f(v['normalized']['difference'][-1], 3)}")
+        if chk.get("returns_residual_max") is not None:
+            parts.append(f"eq. 7 residual of Q {_f(chk['returns_residual_max'], 2)}")
+        lv = chk.get("learned_variance")
+        if lv and lv.get("ic_error_max") is not None:
+            parts.append(f"ic vs eq. 12 {_f(lv['ic_error_max'], 2)} (relative)")
         return "; ".join(parts)
     if name == "monotone_improvement":
         parts = [f"n={r['n']}: kernel's first step {_f(r.get('first_step'), 3)} vs closed form "

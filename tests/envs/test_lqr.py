@@ -295,57 +295,41 @@ _CHECK = (
 )
 
 
-def test_registration_without_gymnasium_at_import_wlps():
-    """``import wlps`` imports no gymnasium, and once gymnasium is imported ``gym.make('wlps/LQG-v0')``
-    works and passes check_env (1-D LQG, 1-D and 3-D LQR); the hook leaves gymnasium its own
-    loader and removes itself; a find_spec probe before the import does not disarm it."""
+def test_import_wlps_changes_no_global_state_and_register_envs_makes_both_ids():
+    """``import wlps`` imports no gymnasium, leaves ``sys.meta_path`` and the environment as they
+    were and registers nothing; ``wlps.register_envs()`` then makes both ids, which pass check_env
+    (1-D LQG, 1-D and 3-D LQR)."""
     code = (
-        "import importlib.util\n"
+        "import os\n"
+        "finders, env = list(sys.meta_path), dict(os.environ)\n"
         "import wlps\n"
+        "untouched = sys.meta_path == finders and dict(os.environ) == env\n"
         "before = 'gymnasium' in sys.modules\n"
-        "importlib.util.find_spec('gymnasium')\n"
         "import gymnasium as gym\n"
         + _CHECK +
-        "ids = [i for i in ('wlps/LQG-v0', 'wlps/LQR-v0') if i in gym.registry]\n"
+        "unregistered = [i for i in ('wlps/LQG-v0', 'wlps/LQR-v0') if i not in gym.registry]\n"
+        "ids = wlps.register_envs()\n"
         "lqg = gym.make('wlps/LQG-v0')\n"
         "lqr3 = gym.make('wlps/LQR-v0', A=[[1.05, 0.1, 0], [0, 0.9, 0.2], [0, 0, 0.8]],\n"
         "                B=[[1.0, 0], [0.5, 0.2], [0, 1.0]], Q=[[1, 0, 0], [0, 0.5, 0], [0, 0, 2]],\n"
         "                R=[[0.1, 0], [0, 0.3]], noise_cov=[[0.25, 0, 0], [0, 0.09, 0], [0, 0, 0.16]])\n"
         "bad = checked(lqg) + checked(gym.make('wlps/LQR-v0')) + checked(lqr3)\n"
-        "hooks = [type(f).__name__ for f in sys.meta_path if type(f).__module__ == 'wlps._lazy']\n"
-        "own = type(gym.__loader__).__name__ == type(gym.__spec__.loader).__name__ == 'SourceFileLoader'\n"
-        "print(json.dumps([before, ids, type(lqg.unwrapped).__name__, lqg.spec.max_episode_steps,\n"
-        "                  lqr3.observation_space.shape, bad, hooks, own]))\n"
+        "print(json.dumps([untouched, before, unregistered, ids, type(lqg.unwrapped).__name__,\n"
+        "                  lqg.spec.max_episode_steps, lqr3.observation_space.shape, bad]))\n"
     )
-    before, ids, name, steps, shape, bad, hooks, own = _fresh(code)
-    assert before is False and ids == ["wlps/LQG-v0", "wlps/LQR-v0"]
+    untouched, before, unregistered, ids, name, steps, shape, bad = _fresh(code)
+    assert untouched is True and before is False
+    assert unregistered == ids == ["wlps/LQG-v0", "wlps/LQR-v0"]
     assert (name, steps, shape) == ("LQGEnv", 200, [3])
-    assert bad == [] and hooks == [] and own
+    assert bad == []
 
 
 @pytest.mark.parametrize("order", [
-    "import gymnasium as gym\nimport wlps\n",              # gymnasium first: registered at once
-    "import wlps\nimport gymnasium.spaces\nimport gymnasium as gym\n",  # through a submodule
-    "import wlps.envs\nimport gymnasium as gym\n",         # wlps.envs imports gymnasium itself
-    "import gymnasium as gym\n",                            # the module-prefix form, cold
-], ids=["gymnasium-first", "submodule", "wlps.envs", "prefix"])
+    "import gymnasium as gym\nimport wlps\nwlps.register_envs()\n",  # the explicit call
+    "import wlps.envs\nimport gymnasium as gym\n",          # the env package registers its ids
+    "import gymnasium as gym\n",                             # the module-prefix form, cold
+], ids=["register_envs", "wlps.envs", "prefix"])
 def test_registration_in_any_import_order(order):
     make = "'wlps.envs:wlps/LQG-v0'" if "wlps" not in order else "'wlps/LQG-v0'"
     bad = _fresh(order + _CHECK + f"print(json.dumps(checked(gym.make({make}))))\n")
     assert bad == []
-
-
-def test_on_import_calls_back_once_after_the_import_and_never_breaks_it(tmp_path, monkeypatch):
-    from wlps._lazy import _AfterImport, on_import
-
-    (tmp_path / "wlps_probe_pkg.py").write_text("VALUE = 1\n")
-    monkeypatch.syspath_prepend(str(tmp_path))
-    seen = []
-    on_import("wlps_probe_pkg", lambda: seen.append(sys.modules["wlps_probe_pkg"].VALUE))
-    assert seen == [] and "wlps_probe_pkg" not in sys.modules
-    import wlps_probe_pkg  # noqa: F401
-
-    assert seen == [1] and not any(isinstance(f, _AfterImport) for f in sys.meta_path)
-    del sys.modules["wlps_probe_pkg"]
-    with pytest.warns(RuntimeWarning, match="after importing json failed: ZeroDivisionError"):
-        on_import("json", lambda: 1 / 0)  # imported already: called at once; its error a warning

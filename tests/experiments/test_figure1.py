@@ -125,16 +125,29 @@ def test_the_batched_path_with_the_paper_learner_is_the_kernel_path(reading):
 
 
 def test_recommended_learner_is_recorded_and_scored():
-    cfg = Figure1Config(trials=6, iterations=40, learner="recommended", select_every=10)
-    d = run_figure1(cfg)
+    """The recommended learner's IC arm ends within 1 % of the optimal cost far more often than
+    the paper's learner at the same budget (by more than 3 binomial SEs of the difference), and
+    its score is the share of trials whose final linear policy is within 1 % by the closed form."""
+    from wlps.envs import lqg_truth
+    from wlps.experiments.figure1 import figure1_trials, summarize_figure1
+
+    T = 12
+    cfg = Figure1Config(trials=T, iterations=40, learner="recommended", select_every=10)
+    per_trial = figure1_trials(cfg, range(T))
+    d = summarize_figure1(cfg, per_trial, 1.0)
     assert d["config"]["learner"] == "recommended" and d["config"]["select_every"] == 10
-    for arm in ("ic", "wll"):
-        assert 0.0 <= d["arms"][arm]["frac_within_1pct"] <= 1.0
-    # the WLL arm ends on order 5 (nested fits on one sample), whose cost is then estimated by
-    # Monte Carlo; the paper's learner at the same budget is far from the optimum
-    assert d["arms"]["wll"]["counts"]["5"] == 6
-    paper = run_figure1(Figure1Config(trials=6, iterations=40))
-    assert paper["arms"]["ic"]["frac_within_1pct"] <= d["arms"]["ic"]["frac_within_1pct"]
+    rec = d["arms"]["ic"]["frac_within_1pct"]
+    # the score, recomputed from the final policies (every IC trial ends on order 1 here)
+    final = per_trial["final_ic"]
+    assert d["arms"]["ic"]["counts"]["1"] == T and np.all(final[:, 2:] == 0.0)
+    opt = lqg_truth.optimal_params(cfg.beta)
+    excess = lqg_truth.excess_mean_policy_cost(final[:, 0], final[:, 1], cfg.beta)
+    assert rec == np.mean(excess <= 0.01 * lqg_truth.mean_policy_cost(opt[0], opt[1]))
+    paper = run_figure1(Figure1Config(trials=T, iterations=40))["arms"]["ic"]["frac_within_1pct"]
+    se = np.sqrt(rec * (1 - rec) / T + paper * (1 - paper) / T)
+    assert rec - paper > 3 * se, (rec, paper, se)
+    # the WLL arm ends on order 5 (nested fits on one sample), whose cost is estimated by Monte Carlo
+    assert d["arms"]["wll"]["counts"]["5"] == T
 
 
 @pytest.mark.parametrize("kw,err", [({"learner": "proximal"}, "ParameterError"),

@@ -170,16 +170,34 @@ def test_verdicts_follow_the_figures(tiny):
     assert L3._lag_claim(setting, cfg3, lag_with(replace(good, sd_ratio=(0.95,)), bad)).verdict == "refuted"
 
 
+def _fit_inverse(y, se, x):
+    """Weighted least squares of ``y = b / x`` (weights 1 / se^2): ``b`` and the residuals in SEs."""
+    w = 1.0 / np.asarray(se) ** 2
+    b = float(np.sum(w * y / x) / np.sum(w / x**2))
+    return b, (y - b / x) / se
+
+
+def _mean_q(ns):
+    """E_n[Q], the mean of Q^beta over n steps from the behaviour policy (closed form)."""
+    from wlps.envs import lqg_truth
+
+    return np.array([lqg_truth.expected_moments((0.0, -0.5), BETA, C, horizon=int(n),
+                                                sigma_u2=lqg_truth.SIGMA_U2).q_phi_phi[0, 0] for n in ns])
+
+
 # ----------------------------------------------------------------------- lemma2_rate
 def test_lemma2_rmse_decays_at_rate_one_half(checks):
     c = checks["lemma2_rate"]
     rows = c["by_n"]
     assert -0.6 <= c["slope"] <= -0.4
-    # asymptotically exactly -1/2: over n >= 1000 the slope is within 4 SEs of it
-    assert abs(c["slope_n_ge_1000"] + 0.5) <= 4 * c["slope_n_ge_1000_se"] + 0.02
+    # asymptotically exactly -1/2: over n >= 1000 the slope is within 3 SEs of it
+    assert abs(c["slope_n_ge_1000"] + 0.5) <= 3 * c["slope_n_ge_1000_se"]
     assert np.all(np.diff([r["rmse"] for r in rows]) < 0)
-    for r in rows:  # consistency: the bias is O(1/n), not O(1)
-        assert np.all(np.abs(r["bias"]) <= 4 * np.asarray(r["bias_se"]) + 3.0 / r["n"]), r
+    # consistency: the bias is b / n (fitted; the rest within 3 SEs), not O(1)
+    ns = np.array([r["n"] for r in rows], dtype=float)
+    for j in range(2):
+        b, z = _fit_inverse(np.array([r["bias"][j] for r in rows]), np.array([r["bias_se"][j] for r in rows]), ns)
+        assert np.all(np.abs(z) <= 3) and abs(b) <= 3.0, (j, b, z)
 
 
 def test_lemma2_tells_theta_bar_from_theta_prime(checks):
@@ -189,10 +207,10 @@ def test_lemma2_tells_theta_bar_from_theta_prime(checks):
     assert (far["beta"], tuple(far["behaviour"])) == (0.9, (0.0, -1.5))
     step, se = np.asarray(far["step"]), np.asarray(far["bias_se"])
     assert step[1] > 30 * se[1]  # theta_bar_1 - theta'_1 = 0.063
-    assert np.all(np.abs(far["bias_vs_theta_bar"]) <= 3 * se + 3.0 / far["n"])
+    assert np.all(np.abs(far["bias_vs_theta_bar"]) <= 3 * se)
     assert far["on_theta_bar"] and far["off_theta_prime"]
     assert not far["unit_weights_on_theta_bar"]
-    assert np.all(np.abs(far["unit_weights_bias_vs_theta_prime"]) <= 3 * se + 3.0 / far["n"])
+    assert np.all(np.abs(far["unit_weights_bias_vs_theta_prime"]) <= 3 * se)
 
 
 # ------------------------------------------------------------------- lemma3_coverage
@@ -202,7 +220,7 @@ def test_lemma3_sandwich_coverage_and_sd(checks):
     assert c["coverage_tolerance"] == pytest.approx(2.576 * math.sqrt(0.95 * 0.05 / R))
     assert np.all(np.abs(np.asarray(c["coverage"]) - 0.95) <= c["coverage_tolerance"])
     ratio, se = np.asarray(c["sd_ratio"]), np.asarray(c["sd_ratio_se"])
-    assert np.all(np.abs(ratio - 1.0) <= 4 * se + 0.02), (ratio, se)
+    assert np.all(np.abs(ratio - 1.0) <= 3 * se), (ratio, se)
     main = c["by_n"][0]
     assert main["maxlags"] == math.floor(4 * (1000 / 100) ** (2 / 9)) == 6
     assert main["by_cov_type"]["hc0"]["sd_ratio"] != main["by_cov_type"]["sandwich"]["sd_ratio"]
@@ -365,8 +383,11 @@ def test_theorem2_differences_follow_the_closed_form(checks):
         assert sc["100"]["raw"] - sc["10"]["raw"] == pytest.approx(-0.5 * m * math.log((100 - 1.75) / ETA), abs=0.02)
         assert abs(sc["100"]["sum_q"] - sc["10"]["sum_q"]) < 0.01
         for name in c["variants"]:
+            # the prediction is the limit; at finite n the expansion adds b / n: fitted, the rest is
+            # noise within 3 SEs, and b within the check's allowance 5 m
             d, se, pred = (np.asarray(v[name][k]) for k in ("difference", "difference_se", "prediction"))
-            assert np.all(np.abs(d - pred) <= 3 * se + 5.0 * m / ns), (m, name, d, pred)
+            b, z = _fit_inverse(d - pred, se, ns)
+            assert np.all(np.abs(z) <= 3) and abs(b) <= 5 * m, (m, name, b, z)
         # bounded in n: the paper's difference moves with the truncated mean of Q, the variants do not
         assert v["raw"]["range"] > 10 * v["sum_q"]["range"]
         assert abs(v["raw"]["change_last_decade"]) < 0.1 * 0.5 * m * math.log(10)
@@ -382,11 +403,17 @@ def test_theorem2_learned_variance_through_the_library(checks):
     assert lv["m"] == 3 and lv["llf_error_max"] < 1e-10 and lv["laplace_ok"]
     ns = np.asarray(c["ns"], dtype=float)
     err, se = np.asarray(lv["laplace_error"]), np.asarray(lv["laplace_error_se"])
-    assert np.all(np.abs(err) <= 3 * se + 15.0 / ns)
+    # Laplace in ln v is exact but for a term b / W, W = sum Q = n E_n[Q] (the shape of the
+    # gamma integral): fitted, the rest is within 3 SEs; ln Z lies above its Laplace form
+    EQ = _mean_q(ns)
+    b, z = _fit_inverse(err, se, ns * EQ)
+    assert np.all(np.abs(z) <= 3) and 0 < b <= 5 * lv["m"], (b, z)
     assert abs(lv["change_last_decade_raw"]) < 0.1 * 1.5 * math.log(10)
     assert abs(lv["change_last_decade_normalized"]) < 0.1 * 1.5 * math.log(10)
     gap = lv["ic_raw_difference"][-1] - lv["ic_normalized_difference"][-1]
-    assert gap == pytest.approx(-1.5 * math.log(ETA / (1 - BETA)), abs=0.1 + 150.0 / ns[-1])
+    gap_se = math.hypot(lv["ic_raw_difference_se"][-1], lv["ic_normalized_difference_se"][-1])
+    assert gap == pytest.approx(-1.5 * math.log(EQ[-1]), abs=3 * gap_se)  # E_n[Q] -> eta / (1 - beta)
+    assert EQ[-1] == pytest.approx(ETA / (1 - BETA), rel=0.02)
     claim = [k for k in c["claims"] if k["claim"] == "theorem2_ic_learned_variance"][0]
     assert claim["verdict"] == "holds in part" and claim["value"] == lv["change_last_decade_raw"]
 
@@ -465,7 +492,7 @@ def test_monotone_improvement_share_and_population_map(checks):
         assert r["eta_end_mean"] < c["eta_optimum"]
         # the library's part: the kernel's mean first update is the closed-form expected update
         d, se, t = (np.asarray(r[k]) for k in ("first_step", "first_step_se", "first_step_truth"))
-        assert r["first_step_ok"] and np.all(np.abs(d - t) <= 3 * se + 3.0 / r["n"])
+        assert r["first_step_ok"] and np.all(np.abs(d - t) <= 3 * se)
         assert t[1] < 0  # from theta_1 = -0.3 the expected update moves toward -K_beta
     # more samples per iteration, more improving steps (the noise shrinks, the step does not)
     assert c["share_gain_with_n"] > 2 * c["share_gain_with_n_se"]
@@ -483,7 +510,7 @@ def test_monotone_kernel_against_the_library(checks):
     k = checks["monotone_improvement"]["kernel"]
     d, se, t = (np.asarray(k[key]) for key in ("step", "step_se", "step_truth"))
     assert t[1] > 30 * se[1]  # 0.063: a kernel with unit weights (step ~0) cannot pass
-    assert k["step_ok"] and np.all(np.abs(d - t) <= 3 * se + 3.0 / k["n"])
+    assert k["step_ok"] and np.all(np.abs(d - t) <= 3 * se)
     assert k["ic_ok"] and k["ic_disagreements"] == 0 and k["ic_decisions"] == 10 * k["trials"]
     assert k["ic_share_order"][2] > 0  # some choices of order 2: a doubled penalty would change them
 

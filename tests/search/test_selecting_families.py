@@ -72,50 +72,87 @@ def test_the_ic_selects_the_family_of_the_target(truth):
 
 
 def test_without_the_penalty_a_larger_family_wins_a_linear_target():
-    """The contrast: the weighted log-likelihood alone (wll) rarely keeps the linear family,
-    which the IC chooses, because the larger families fit the sampling noise too."""
-    winners = _final_winners(TARGETS["poly1"], "wll")
-    assert not _beats_chance(int(np.sum(winners == NAMES.index("poly1"))))
+    """The contrast: the weighted log-likelihood alone (wll) never keeps the linear family, which
+    the IC chooses: poly2 nests poly1, so on every sample its fit's likelihood is at least as
+    large (ties have probability zero). The IC keeps poly1 more often by 3 SEs of the difference."""
+    wll = _final_winners(TARGETS["poly1"], "wll")
+    ic = _final_winners(TARGETS["poly1"], "ic")
+    k = NAMES.index("poly1")
+    assert np.sum(wll == k) == 0, np.bincount(wll, minlength=len(MODELS))
+    p_ic = np.mean(ic == k)
+    assert p_ic > 3 * np.sqrt(p_ic * (1 - p_ic) / REPLICATES), np.bincount(ic, minlength=len(MODELS))
 
 
 # ----------------------------------------------------------------------------- CartPole-v1
-def _cartpole_sampler(env, n, rng):
+def _cartpole_sampler(env, n, rng, seen):
+    """A sampler on one CartPole-v1 run that keeps each batch in ``seen``."""
     state = None
 
     def sample(policy):
         nonlocal state
         batch, state = rollout(env, policy, n, rng, state=state)
+        seen.append(batch)
         return batch
     return sample
 
 
-def test_softmax_wlps_runs_on_cartpole():
-    """Rewards are +1 at every step, so Q^beta > 0 without an offset (the paper's weights)."""
+def _q_reference(batch, beta):
+    """Q_i = r_i + beta Q_{i+1} within an episode, Q_i = r_i at an episode's (or the batch's) last
+    step: eq. 7 written as the plain recursion, independent of wlps.returns."""
+    r, stop = batch.rewards, batch.terminated | batch.truncated
+    q = np.empty_like(r)
+    nxt = 0.0
+    for i in range(r.size - 1, -1, -1):
+        nxt = r[i] + (0.0 if (stop[i] or i == r.size - 1) else beta * nxt)
+        q[i] = nxt
+    return q
+
+
+def test_softmax_wlps_solves_eq7_on_each_cartpole_batch():
+    """Every update is the root of the estimating equation (7), sum_i Q_i psi(x_i, u_i) = 0, on the
+    batch that the previous policy generated, with Q from episode boundaries; rewards are +1 at
+    every step, so Q^beta > 0 without an offset (the paper's weights)."""
     env = gym.make("CartPole-v1")
     model = SoftmaxPolicy(Identity(d_x=4), n_actions=2)
-    rng = np.random.default_rng(0)
-    sample = _cartpole_sampler(env, 300, rng)
+    seen = []
+    sample = _cartpole_sampler(env, 300, np.random.default_rng(0), seen)
     res = WLPS(model, model.initial_params(), beta=0.95, max_iter=3).run(lambda p: sample(model.bind(p)))
-    assert res.stop_reason == "max_iter" and res.n_iter == 3
-    assert np.all(np.isfinite(res.params_path()))
-    for h in res.history:
-        assert h.n_negative == 0 and h.q_min > 0 and np.isfinite(h.n_eff) and h.n_eff > 1
-        assert np.isfinite(h.info["llf"]) and np.isfinite(h.info["cond"])
-        assert h.mean_reward == 1.0
+    assert res.stop_reason == "max_iter" and res.n_iter == 3 == len(seen)
+    path = res.params_path()
+    assert any(b.terminated.any() for b in seen)  # the boundaries matter on these batches
+    for t, (b, h) in enumerate(zip(seen, res.history)):
+        assert h.n_negative == 0 and h.q_min > 0
+        Q = _q_reference(b, 0.95)
+        terms = Q[:, None] * model.score(path[t + 1], b.X, b.U)
+        # at the root the terms cancel to the Newton tolerance; off it, to nowhere near
+        assert np.linalg.norm(terms.sum(axis=0)) <= 1e-6 * np.abs(terms).sum(), (t, terms.sum(axis=0))
+        assert not np.allclose(path[t + 1], path[t])
     env.close()
 
 
 def test_selecting_wlps_chooses_among_softmax_families_on_cartpole():
+    """At every iteration each family's score is eq. 12 (normalised weights) of its weighted fit
+    on the batch, and the winner, whose parameters the next batch is sampled with, is the argmax."""
+    from wlps.estimation import weighted_mle
+    from wlps.selection import ic
+
     env = gym.make("CartPole-v1")
     rng = np.random.default_rng(1)
     first, _ = rollout(env, SoftmaxPolicy(Identity(d_x=4), 2).bind(np.zeros(5)), 300, rng)
     # families and sizes from one spec, standardized and fitted on a first batch
-    fams = feature_families("poly:1-2,rbf:10,fourier:8", first.X, seed=3)
+    # the smallest family last: a search that kept its first candidate would fail below
+    fams = feature_families("fourier:8,rbf:10,poly:1-2", first.X, seed=3)
     models = [SoftmaxPolicy(f, 2) for _, f in fams]
     search = SelectingWLPS(models, models[0].initial_params(), beta=0.95, max_iter=2,
                            names=[nm for nm, _ in fams])
-    res = search.run(_cartpole_sampler(env, 300, rng))
+    seen = []
+    res = search.run(_cartpole_sampler(env, 300, rng, seen))
     assert res.stop_reason == "max_iter" and res.scores.shape == (2, 4)
-    assert np.all(np.isfinite(res.scores)) and np.all(res.winners >= 0)
-    assert np.all(np.isfinite(res.params)) and res.params.shape == (res.model.n_params,)
+    for t, b in enumerate(seen):
+        Q = _q_reference(b, 0.95)
+        fits = [weighted_mle(m, b.X, b.U, Q) for m in models]
+        np.testing.assert_allclose(res.scores[t], [ic(f, weights="normalized") for f in fits], rtol=1e-6)
+        assert res.winners[t] == np.argmax(res.scores[t]) != 0
+    best = fits[res.winners[-1]]
+    np.testing.assert_allclose(res.params, best.params, rtol=1e-5, atol=1e-6)
     env.close()

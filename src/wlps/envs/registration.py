@@ -1,18 +1,20 @@
 """Gymnasium ids of the wlps environments: ``wlps/LQG-v0`` and ``wlps/LQR-v0``.
 
 Gymnasium >= 1.0 has no plugin entry points (it dropped them at 1.0), so an id becomes known
-when the module that registers it is imported. ``import wlps`` does not import gymnasium (it
-costs ~0.3 s, numpy included, against ~20 ms for wlps); it registers a hook
-(:func:`wlps._lazy.on_import`) that calls :func:`register_envs` right after gymnasium is
-imported, or at once if it already is. So from a fresh interpreter::
+when something registers it. ``import wlps`` does not: it imports no gymnasium (it costs ~0.3 s,
+numpy included, against ~20 ms for wlps) and changes no global state. Register the ids with an
+explicit call, or import :mod:`wlps.envs` (the environment package registers them, as
+gymnasium's own packages do), or let gymnasium import it through the id's module prefix::
 
     import wlps
     import gymnasium as gym
+    wlps.register_envs()
     env = gym.make("wlps/LQG-v0")
     env = gym.make("wlps/LQR-v0", A=..., B=..., Q=..., R=..., noise_cov=...)
 
-and without ``import wlps``, ``gym.make("wlps.envs:wlps/LQG-v0")`` (gymnasium imports
-wlps.envs first). :func:`register_envs` is idempotent.
+    env = gym.make("wlps.envs:wlps/LQG-v0")  # the same, with no call first
+
+:func:`register_envs` is idempotent; the wlps commands that make environments call it.
 
 Episodes: ``wlps/LQG-v0`` is the paper's task (:class:`~wlps.envs.lqg.LQGEnv`, c = 10), cut
 by a ``TimeLimit`` into episodes of 200 steps (the paper's samples per iteration); a truncated

@@ -157,18 +157,27 @@ figure1_trials(Figure1Config(trials=2, iterations=2), range(2))
 print(json.dumps({"import_s": t1 - t0, "first_call_s": time.perf_counter() - t1}))
 """
 
+#: The phases ``wlps figure1`` times itself (``phases_s`` of its manifest.json), in order.
+PHASES = ("imports", "trials", "summary", "json", "plots")
 
-def _fresh(argv, repeats):
-    """Median wall and CPU time of ``repeats`` fresh processes running ``argv``; last stdout."""
+
+def _fresh(argv_of, repeats):
+    """Wall and CPU times of ``repeats`` fresh processes, the i-th running ``argv_of(i)``, and
+    the last one's completed process. A process that fails raises ``RuntimeError`` with its
+    last line of stderr (the benchmark measures working runs only)."""
     walls, cpus = [], []
-    for _ in range(repeats):
+    for i in range(repeats):
+        argv = argv_of(i)
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t = time.perf_counter()
-        done = subprocess.run(argv, check=True, capture_output=True, text=True)
+        done = subprocess.run(argv, capture_output=True, text=True)
         walls.append(time.perf_counter() - t)
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        if done.returncode != 0:
+            last = (done.stderr.strip().splitlines() or ["no output"])[-1]
+            raise RuntimeError(f"the benchmarked command {' '.join(argv[1:])} exited with {done.returncode}: {last}")
         cpus.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
-    return statistics.median(walls), statistics.median(cpus), done
+    return walls, cpus, done
 
 
 def import_breakdown(stderr: str) -> dict:
@@ -183,32 +192,47 @@ def import_breakdown(stderr: str) -> dict:
     return out
 
 
-def figure1_process_costs(repeats: int = 5) -> dict:
-    """Where the time of a whole ``wlps figure1`` process goes (each a median of fresh runs).
+def figure1_process_costs(repeats: int = 5, trials: int | None = None, iterations: int | None = None) -> dict:
+    """Where the time of a whole ``wlps figure1`` process goes (medians of fresh runs, each
+    into its own folder).
 
-    - ``whole``: the default command, interpreter start to exit;
-    - ``fixed``: the same command at 2 trials x 2 iterations: every cost that does not scale
-      with the work (interpreter, imports, loading the kernel's cached code, summary, plots,
-      files); ``whole - fixed`` is the kernel's share;
-    - ``imports``: self import time per package group of the fixed run (``-X importtime``);
+    - ``whole_s``: the command (``python -m wlps figure1``, as the console script runs it),
+      interpreter start to exit; ``phases_s``: the phases the command times itself (imports of
+      its code, the trials, summary, figure1.json, waiting for the plots), and ``startup_s``
+      the rest of the wall time (interpreter start, ``import wlps.cli``, parsing, exit);
+    - ``fixed_s``: the same command at 2 trials x 2 iterations: every cost that does not scale
+      with the work; ``whole - fixed`` is the kernel's share;
+    - ``imports_s``: self import time per package group of the fixed run (``-X importtime``);
     - ``figure1_import_s`` / ``first_call_s``: importing the figure-1 code, then its first
-      kernel call (the cached machine code is loaded there), in a fresh interpreter.
+      kernel call (the cached machine code is loaded there), in a fresh interpreter: the
+      kernel load of the split.
     """
     import os
     import sys
     import tempfile
 
-    cli = [sys.executable, "-m", "wlps.cli", "figure1"]
+    from ..store import read_json
+
+    cli = [sys.executable, "-m", "wlps", "figure1"]
+    scale = [*([] if trials is None else ["--trials", str(trials)]),
+             *([] if iterations is None else ["--iterations", str(iterations)])]
     load = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="wlps-bench-") as tmp:
-        whole, whole_cpu, _ = _fresh(cli + ["--out", f"{tmp}/whole"], repeats)
-        tiny = ["--trials", "2", "--iterations", "2", "--out", f"{tmp}/tiny"]
-        fixed, fixed_cpu, _ = _fresh(cli + tiny, repeats)
-        _, _, traced = _fresh([sys.executable, "-X", "importtime", *cli[1:], *tiny], 1)
-        _, _, first = _fresh([sys.executable, "-c", _FIRST_CALL], repeats)
+        walls, cpus, _ = _fresh(lambda i: [*cli, *scale, "--out", f"{tmp}/whole-{i}"], repeats)
+        phases = [read_json(f"{tmp}/whole-{i}/manifest.json")["phases_s"] for i in range(repeats)]
+        tiny = ["--trials", "2", "--iterations", "2"]
+        fixed, fixed_cpu, _ = _fresh(lambda i: [*cli, *tiny, "--out", f"{tmp}/tiny-{i}"], repeats)
+        _, _, traced = _fresh(lambda i: [sys.executable, "-X", "importtime", *cli[1:], *tiny, "--out",
+                                         f"{tmp}/traced"], 1)
+        _, _, first = _fresh(lambda i: [sys.executable, "-c", _FIRST_CALL], 1)
+    med = statistics.median
+    by_phase = {k: med(p[k] for p in phases) for k in PHASES}
+    startup = med(w - sum(p[k] for k in PHASES if k != "imports") - p["imports"] for w, p in zip(walls, phases))
     return {"repeats": repeats, "load_average_before": load,
-            "whole_s": whole, "whole_cpu_s": whole_cpu, "fixed_s": fixed, "fixed_cpu_s": fixed_cpu,
-            "kernel_s": whole - fixed, "imports_s": import_breakdown(traced.stderr),
+            "whole_s": med(walls), "whole_cpu_s": med(cpus), "whole_runs_s": walls,
+            "phases_s": by_phase, "startup_s": startup,
+            "fixed_s": med(fixed), "fixed_cpu_s": med(fixed_cpu), "kernel_share_s": med(walls) - med(fixed),
+            "imports_s": import_breakdown(traced.stderr),
             **{k: v for k, v in json.loads(first.stdout.strip().splitlines()[-1]).items()},
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0}
 
@@ -234,18 +258,25 @@ def _noise_only(cfg, workers: int) -> float:
     return time.perf_counter() - t
 
 
-def run_figure1_benchmark(baseline_trials=50, repeats=5, out=print) -> dict:
-    """Benchmark the default ``wlps figure1``: the whole process split into fixed cost and
-    kernel, then the kernel against plain numpy doing the same work in this process."""
+def run_figure1_benchmark(baseline_trials=50, repeats=5, trials=None, iterations=None, out=print) -> dict:
+    """Benchmark ``wlps figure1`` (at its defaults, or at ``trials`` x ``iterations``): the whole
+    process split into its phases, then the kernel against plain numpy doing the same work on
+    ``baseline_trials`` trials in this process (the ratio is of env steps per second)."""
+    import dataclasses
     import os
     import tempfile
 
+    from .._validation import Interval, check
     from ..plotting import plot_figure1, plot_selection
     from ..store import write_json
     from .figure1 import Figure1Config, _chains, figure1_trials, summarize_figure1
 
+    check("repeats", repeats, Interval(1, None, integer=True))
+    check("baseline_trials", baseline_trials, Interval(1, None, integer=True))
     cfg = Figure1Config()
-    proc = figure1_process_costs(repeats)
+    cfg = dataclasses.replace(cfg, trials=cfg.trials if trials is None else trials,
+                              iterations=cfg.iterations if iterations is None else iterations)  # checked there
+    proc = figure1_process_costs(repeats, trials, iterations)
 
     figure1_trials(Figure1Config(trials=2, iterations=2), range(2))  # load the kernel first
     c0 = time.process_time()
@@ -258,7 +289,7 @@ def run_figure1_benchmark(baseline_trials=50, repeats=5, out=print) -> dict:
         _, dtw = _time(lambda: write_json(f"{tmp}/figure1.json", data))
     steps = data["timings"]["env_steps"]
     rss = peak_rss_mb()
-    bt = baseline_trials
+    bt = min(baseline_trials, cfg.trials)
 
     def baseline():
         for ch in _chains(cfg):
@@ -269,22 +300,30 @@ def run_figure1_benchmark(baseline_trials=50, repeats=5, out=print) -> dict:
     nsteps = bt * cfg.iterations * cfg.samples * len(_chains(cfg))
     rows = [("fused kernel, both arms", cfg.trials, dt, steps / dt, rss),
             ("numpy, vectorised over trials", bt, dtn, nsteps / dtn, peak_rss_mb())]
-    out(f"wlps figure1 at its defaults: {cfg.trials} trials x {cfg.iterations} iterations x "
+    ratio = rows[0][3] / rows[1][3]
+    numpy_full = dtn * cfg.trials / bt
+    ph = proc["phases_s"]
+    load_s = min(proc["first_call_s"], ph["trials"])
+    split = {"start-up (interpreter, import wlps.cli, parsing, exit)": proc["startup_s"],
+             "imports of the figure-1 code": ph["imports"], "kernel load (first call, cached code)": load_s,
+             "kernel (trials - kernel load)": ph["trials"] - load_s, "summary": ph["summary"],
+             "writing figure1.json": ph["json"], "plotting (waiting for the plot helper)": ph["plots"]}
+    out(f"wlps figure1: {cfg.trials} trials x {cfg.iterations} iterations x "
         f"{cfg.samples} samples, orders {cfg.orders}, both arms (fits of every candidate included)")
     out(f"whole process, median of {repeats} fresh runs (1-min load average before: "
-        f"{proc['load_average_before']:.2f}; {os.cpu_count()} cores):")
-    out(f"  {'whole command':44s} {proc['whole_s']:6.2f} s wall  {proc['whole_cpu_s']:6.2f} s cpu  "
-        f"peak RSS {proc['peak_rss_mb']:.0f} MiB")
-    out(f"  {'fixed cost (the command at 2 x 2)':44s} {proc['fixed_s']:6.2f} s wall  "
-        f"{proc['fixed_cpu_s']:6.2f} s cpu")
-    out(f"  {'kernel share (whole - fixed)':44s} {proc['kernel_s']:6.2f} s wall")
+        f"{proc['load_average_before']:.2f}; {os.cpu_count()} cores): {proc['whole_s']:.2f} s wall, "
+        f"{proc['whole_cpu_s']:.2f} s cpu, peak RSS {proc['peak_rss_mb']:.0f} MiB; runs "
+        + ", ".join(f"{w:.2f}" for w in proc["whole_runs_s"]) + " s")
+    out("split of the wall time (medians of the phases the command times itself):")
+    for name, v in split.items():
+        out(f"  {name:56s} {v:6.2f} s")
+    out(f"  {'fixed cost (the command at 2 x 2)':56s} {proc['fixed_s']:6.2f} s wall, "
+        f"{proc['fixed_cpu_s']:.2f} s cpu")
     imp = proc["imports_s"]
-    out("  fixed cost, imports of the main process (self time, -X importtime; matplotlib is "
-        "imported by the plot helper process, in parallel): "
+    out("  imports of the fixed run (self time, -X importtime; matplotlib is imported by the plot "
+        "helper process, in parallel): "
         + ", ".join(f"{k} {v:.2f}" for k, v in sorted(imp.items(), key=lambda kv: -kv[1]))
         + f" (total {sum(imp.values()):.2f} s)")
-    out(f"  fixed cost, importing the figure-1 code {proc['import_s']:.2f} s, then its first kernel "
-        f"call (loads the cached code) {proc['first_call_s']:.2f} s")
     out(f"in this process (warm): kernel {dt:.2f} s wall, {cpu:.2f} s cpu, of which drawing the "
         f"{cfg.trials * cfg.iterations * (2 * cfg.samples + 1):.2g} normals alone takes {noise:.2f} s "
         f"wall; summary {dts:.2f} s, two PNGs {dtp:.2f} s (with this process's matplotlib import), "
@@ -292,8 +331,11 @@ def run_figure1_benchmark(baseline_trials=50, repeats=5, out=print) -> dict:
     out(f"{'path':34s} {'trials':>7s} {'wall s':>8s} {'M steps/s':>10s} {'x slower':>9s} {'peak RSS MiB':>13s}")
     for name, tr, w, sps, r in rows:
         out(f"{name:34s} {tr:7d} {w:8.2f} {sps / 1e6:10.2f} {rows[0][3] / sps:9.1f} {r:13.0f}")
-    out(f"numpy at full scale would take ~{dtn * cfg.trials / bt:.0f} s")
-    return {"process": proc,
+    out(f"ratio: the whole wlps figure1 process takes {proc['whole_s']:.2f} s against ~{numpy_full:.1f} s for "
+        f"the numpy reference's kernel alone at {cfg.trials} trials ({numpy_full / proc['whole_s']:.1f}x); "
+        f"kernel against kernel {ratio:.1f}x")
+    return {"process": proc, "split_s": split, "numpy_full_scale_s": numpy_full,
+            "whole_vs_numpy": numpy_full / proc["whole_s"], "kernel_vs_numpy": ratio,
             "in_process": {"kernel_s": dt, "kernel_cpu_s": cpu, "noise_s": noise, "summary_s": dts,
                            "plots_s": dtp, "json_s": dtw},
             "rows": [dict(zip(("path", "trials", "wall_s", "steps_per_s", "peak_rss_mb"), r)) for r in rows]}

@@ -34,8 +34,8 @@ from pathlib import Path
 
 from .shared import Record
 
-__all__ = ["MUTATIONS", "Mutation", "MutationResult", "apply_mutation", "mutation_rows", "mutations_markdown",
-           "run_all", "run_mutation"]
+__all__ = ["MUTATIONS", "PYTEST_EXIT", "Mutation", "MutationResult", "apply_mutation", "mutation_rows",
+           "mutations_markdown", "require_checkout", "run_all", "run_mutation", "tests_outcome", "verify_outcome"]
 
 #: The package folder (src/wlps) and the repository root (for the tests).
 PACKAGE = Path(__file__).resolve().parents[2]
@@ -124,6 +124,26 @@ MUTATIONS = (
              "envs/lqg_truth.py",
              "return np.linalg.solve(A, m.q_u_phi)", "return np.asarray(behaviour, dtype=float)",
              targets=("lemma2_rate", "monotone_improvement"), tests=("tests/envs/test_lqg_truth.py",)),
+    # the information criterion and its weights: a penalty off by one parameter shifts every
+    # candidate alike (no ranking can see it), so verify checks eq. 12's value, not a choice
+    Mutation("ic_penalty_plus_one", "the IC penalty counts one parameter more: (m + 1)/2 ln n",
+             "selection/criteria.py",
+             "out = fit - 0.5 * m * math.log(n)", "out = fit - 0.5 * (m + 1) * math.log(n)",
+             targets=("theorem2_laplace",), tests=("tests/selection/test_criteria.py",)),
+    Mutation("ic_weights_sum_to_one", "the normalised IC weights sum to 1 instead of n (mean 1)",
+             "selection/criteria.py",
+             "return np.asarray(n, dtype=float) / ws", "return 1.0 / ws",
+             targets=("theorem2_laplace",), tests=("tests/selection/test_criteria.py",)),
+    Mutation("q_discount_squared", "Q^beta is discounted by beta^2 per step instead of beta",
+             "returns.py",
+             "q = lfilter([1.0], [1.0, -beta], r[..., ::-1], axis=-1)[..., ::-1]",
+             "q = lfilter([1.0], [1.0, -beta * beta], r[..., ::-1], axis=-1)[..., ::-1]",
+             targets=("theorem2_laplace",), tests=("tests/test_returns.py",)),
+    Mutation("q_discount_off_by_one", "Q^beta weights r_j by beta^(j-i+1) instead of beta^(j-i)",
+             "returns.py",
+             "q = lfilter([1.0], [1.0, -beta], r[..., ::-1], axis=-1)[..., ::-1]",
+             "q = beta * lfilter([1.0], [1.0, -beta], r[..., ::-1], axis=-1)[..., ::-1]",
+             targets=("theorem2_laplace",), tests=("tests/test_returns.py",)),
 )
 
 
@@ -134,16 +154,17 @@ class MutationResult(Record):
     name: str
     what: str
     targets: tuple
-    failed_checks: tuple  #: checks whose library part stopped passing (or "error: ..." if verify crashed)
+    failed_checks: tuple  #: checks whose library part stopped passing
     failed_figures: tuple  #: "check: the figures that decide it" for each failed check
     moved_verdicts: tuple  #: "claim: before -> after"
     caught_by_verify: bool
     caught_by_targets: bool  #: every target check failed (True if there are none)
     tests: tuple
-    tests_failed: bool | None  #: None if the tests were not run
+    tests_failed: bool | None  #: pytest exited 1; None if the tests were not run or pytest erred
     tests_summary: str
-    caught: bool  #: by verify or by the tests
+    caught: bool  #: a check of verify failed, or pytest exited 1 (tests failed)
     seconds: float
+    errors: tuple = ()  #: the harness's own failures (verify crashed, pytest exited 2-5): never a catch
 
 
 def apply_mutation(root: Path, mutation: Mutation) -> None:
@@ -163,20 +184,70 @@ from wlps.experiments.verify import VerifyConfig, run_verify
 from wlps.store import to_jsonable
 import wlps
 assert wlps.__file__.startswith(sys.argv[1]), wlps.__file__
-try:
-    r = run_verify(VerifyConfig.quick(seed=int(sys.argv[2])))
-    d = r.to_dict()["checks"]
-    print(json.dumps({"passed": {k: v.passed for k, v in r.checks.items()}, "verdicts": dict(r.verdicts),
-                      "failed": to_jsonable({k: v for k, v in d.items() if not v["passed"]})}))
-except Exception as e:  # a crash is a catch too
-    print(json.dumps({"error": f"{type(e).__name__}: {e}"[:300]}))
+r = run_verify(VerifyConfig.quick(seed=int(sys.argv[2])))  # a crash exits 1: the harness reports it
+d = r.to_dict()["checks"]
+print(json.dumps({"passed": {k: v.passed for k, v in r.checks.items()}, "verdicts": dict(r.verdicts),
+                  "failed": to_jsonable({k: v for k, v in d.items() if not v["passed"]})}))
 """
+
+#: pytest's exit codes: only 1 says that tests ran and failed.
+PYTEST_EXIT = {0: "all passed", 1: "tests failed", 2: "interrupted", 3: "internal error", 4: "usage error",
+               5: "no tests collected"}
+
+
+def require_checkout(mutations=MUTATIONS) -> None:
+    """Raise :class:`~wlps.ParameterError` unless the test files of ``mutations`` and pytest are
+    there: a mutation is caught by a test only in a source checkout, where ``tests/`` stands
+    next to ``src/wlps`` (an installed wheel has no tests, and pytest would exit 4, not 1)."""
+    import importlib.util
+
+    from ..._validation import ParameterError
+
+    missing = sorted({t for m in mutations for t in m.tests if not (REPO / t).is_file()})
+    if missing or importlib.util.find_spec("pytest") is None:
+        what = f"its test files ({missing[0]} is not in {REPO})" if missing else "pytest"
+        raise ParameterError(f"--mutations needs a source checkout with {what}: run it from a git clone "
+                             f"installed with pip install -e '.[test]'.")
+
+
+def verify_outcome(done) -> tuple[dict, str | None]:
+    """``(check name -> passed, None)`` from the quick verify's completed process, or ``({}, error)``
+    when it crashed: a crash is the harness's error, never a failed check."""
+    lines = done.stdout.strip().splitlines()
+    if done.returncode != 0 or not lines:
+        return {}, f"verify crashed (exit {done.returncode}): {_last_line(done.stderr)}"
+    return json.loads(lines[-1])["passed"], None
+
+
+def tests_outcome(done) -> tuple[bool | None, str, str | None]:
+    """``(tests_failed, summary, error)`` from pytest's completed process: exit 1 is a failed
+    test (a catch), exit 0 none; any other exit (2 interrupted, 3 internal error, 4 usage error
+    such as a missing test path, 5 nothing collected) is the harness's error, not a verdict."""
+    counts = [ln.strip(" =") for ln in done.stdout.splitlines() if re.search(r"\b\d+ (failed|passed|errors?)\b", ln)]
+    summary = counts[-1] if counts else (done.stdout.strip() or done.stderr.strip())[-200:]
+    if done.returncode in (0, 1):
+        return done.returncode == 1, summary, None
+    return None, summary, (f"pytest exited {done.returncode} ({PYTEST_EXIT.get(done.returncode, 'unknown')}): "
+                           f"{_last_line(done.stdout + done.stderr)}")
+
+
+def _last_line(text: str) -> str:
+    return (text.strip().splitlines() or ["no output"])[-1][:300]
 
 
 def _baseline_verdicts(env, seed: int = 0) -> dict:
+    """The verdicts of the unmutated library; it must pass every check (else a failed check
+    would say nothing about a mutation)."""
     out = subprocess.run([sys.executable, "-c", _VERIFY, str(PACKAGE.parent), str(seed)], capture_output=True,
-                         text=True, env=env, check=True)
-    return json.loads(out.stdout.strip().splitlines()[-1])["verdicts"]
+                         text=True, env=env)
+    if out.returncode != 0:
+        raise RuntimeError(f"verify crashed on the unmutated library: {_last_line(out.stderr)}")
+    data = json.loads(out.stdout.strip().splitlines()[-1])
+    failing = sorted(k for k, ok in data["passed"].items() if not ok)
+    if failing:
+        raise RuntimeError(f"the unmutated library fails the checks {failing} at seed {seed}; a mutation "
+                           f"could not be told apart from that.")
+    return data["verdicts"]
 
 
 def run_mutation(mutation: Mutation, workdir: Path, *, baseline: dict | None = None, run_tests: bool = True,
@@ -200,35 +271,32 @@ def run_mutation(mutation: Mutation, workdir: Path, *, baseline: dict | None = N
            "OPENBLAS_NUM_THREADS": "1"}
     out = subprocess.run([sys.executable, "-c", _VERIFY, str(src), str(seed)], capture_output=True, text=True,
                          env=env, timeout=timeout)
-    lines = out.stdout.strip().splitlines()
-    data = json.loads(lines[-1]) if lines else {"error": (out.stderr.strip().splitlines() or ["no output"])[-1]}
-    figures = ()
-    if "error" in data:
-        failed = (f"error: {data['error']}",)
-        moved = ()
-        by_check = {}
+    errors, failed, figures, moved = [], (), (), ()
+    by_check, error = verify_outcome(out)
+    if error:
+        errors.append(error)
     else:
-        by_check = data["passed"]
+        data = json.loads(out.stdout.strip().splitlines()[-1])
         failed = tuple(k for k, ok in by_check.items() if not ok)
         figures = tuple(f"{k}: {check_headline(k, v)}" for k, v in data["failed"].items())
         base = baseline or {}
         moved = tuple(f"{k}: {base[k]} -> {v}" for k, v in data["verdicts"].items() if k in base and base[k] != v)
     caught_verify = bool(failed)
-    caught_targets = all((not by_check.get(t, False)) if by_check else caught_verify for t in mutation.targets)
+    caught_targets = bool(by_check) and all(not by_check.get(t, False) for t in mutation.targets)
     tests_failed, summary = None, ""
     if run_tests and mutation.tests:
         # -o addopts=: the project's own -q would make this -qq, which drops the pass/fail counts
         res = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-o", "addopts=", "-p", "no:cacheprovider",
                               *[str(REPO / t) for t in mutation.tests]],
                              capture_output=True, text=True, env=env, cwd=str(workdir), timeout=timeout)
-        tests_failed = res.returncode != 0
-        counts = [ln.strip(" =") for ln in res.stdout.splitlines() if re.search(r"\b\d+ (failed|passed|errors?)\b", ln)]
-        summary = counts[-1] if counts else (res.stdout.strip() or res.stderr.strip())[-200:]
+        tests_failed, summary, error = tests_outcome(res)
+        if error:
+            errors.append(error)
     return MutationResult(
         name=mutation.name, what=mutation.what, targets=mutation.targets, failed_checks=failed,
         failed_figures=figures, moved_verdicts=moved, caught_by_verify=caught_verify, caught_by_targets=caught_targets,
         tests=mutation.tests, tests_failed=tests_failed, tests_summary=summary,
-        caught=bool(caught_verify or tests_failed), seconds=time.perf_counter() - t0,
+        caught=bool(caught_verify or tests_failed is True), seconds=time.perf_counter() - t0, errors=tuple(errors),
     )
 
 
@@ -240,9 +308,11 @@ def mutations_markdown(results) -> str:
         tgt = ", ".join(r.targets) if r.targets else "(none claim it)"
         tests = ("not run" if r.tests_failed is None else ("**fail**" if r.tests_failed else "pass")) + \
             f" ({', '.join(Path(t).name for t in r.tests)})"
+        caught = "yes" if r.caught else "**NO**"
+        if r.errors:
+            caught += " (harness error: " + "; ".join(r.errors).replace("|", "\\|") + ")"
         lines.append(f"| {r.name} | {r.what} | {', '.join(r.failed_checks) or 'none'} | "
-                     f"{tgt}: {'yes' if r.caught_by_targets else '**no**'} | {tests} | "
-                     f"{'yes' if r.caught else '**NO**'} |")
+                     f"{tgt}: {'yes' if r.caught_by_targets else '**no**'} | {tests} | {caught} |")
     return "\n".join(lines) + "\n"
 
 
@@ -253,15 +323,13 @@ def mutation_rows(results) -> list[tuple[str, str, str]]:
     for r in results:
         by, how = [], []
         if r.caught_by_verify:
-            if r.failed_figures:
-                by.append("verify: " + ", ".join(r.failed_checks))
-                how.extend(r.failed_figures)
-            else:
-                by.append("verify (it stopped)")
-                how.append(r.failed_checks[0].removeprefix("error: "))
+            by.append("verify: " + ", ".join(r.failed_checks))
+            how.extend(r.failed_figures)
         if r.tests_failed:
             by.append("tests: " + ", ".join(Path(t).name for t in r.tests))
             how.append(f"pytest: {r.tests_summary}")
+        for e in r.errors:  # the harness's failure: reported, never counted as a catch
+            how.append(f"HARNESS ERROR: {e}")
         rows.append((r.name, "; ".join(by) or "NOTHING", "; ".join(how) or "-"))
     return rows
 
@@ -273,6 +341,8 @@ def run_all(names=(), *, seed: int = 0, progress=None, run_tests: bool = True) -
     if unknown:
         raise ValueError(f"unknown mutation(s) {unknown}; the list is {[m.name for m in MUTATIONS]}.")
     chosen = [m for m in MUTATIONS if not names or m.name in names]
+    if run_tests:
+        require_checkout(chosen)
     results = []
     with tempfile.TemporaryDirectory(prefix="wlps-mutations-") as tmp:
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
@@ -290,7 +360,7 @@ def main(argv=None) -> int:
         print(f"{r.name}: verify {'caught' if r.caught_by_verify else 'missed'} {list(r.failed_checks)}, "
               f"tests {'failed' if r.tests_failed else 'passed'} ({r.seconds:.0f} s)")
     print(mutations_markdown(results))
-    return 0 if all(r.caught for r in results) else 1
+    return 0 if all(r.caught and not r.errors for r in results) else 1
 
 
 if __name__ == "__main__":

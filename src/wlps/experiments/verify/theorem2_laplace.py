@@ -28,6 +28,10 @@ NAME = "theorem2_laplace"
 #: Theorem 2's conclusion, quoted.
 STATEMENT = (r"the log marginal weighted likelihood can be calculated as $\ln \hat{p}_{\theta'}(x_{2:n}, u_{1:n}|x_1) "
              r"= L_n^{\theta'}(\hat{\theta}_n) - \frac{1}{2} m \ln n + O_p(1)$")
+#: Rounding bounds (relative) of the two exact identities: eq. 7's recursion by the library's Q
+#: (measured 1e-16), and eq. 12 by ``wlps.selection.ic`` (measured 4e-15); the bugs they guard
+#: against move them by 1e-3 or more.
+RETURNS_TOL, IC_TOL = 1e-10, 1e-9
 #: The three differences: the paper's (``raw``), ln(sum Q) in the penalty, normalised weights.
 VARIANTS = ("raw", "sum_q", "normalized")
 
@@ -128,6 +132,8 @@ class Theorem2Result(Record):
     claims: tuple  #: of Claim
     quadrature_max_error: float
     quadrature_ok: bool  #: (a)
+    returns_residual_max: float  #: of eq. 7's recursion by the library's Q (:func:`returns_residual`)
+    returns_ok: bool  #: (f)
     predictions_ok: bool  #: (b)
     bounded_ok: bool  #: (c)
     llf_growth_ok: bool  #: (d)
@@ -151,6 +157,8 @@ class LearnedVarianceFigures(Record):
 
     m: int
     llf_error_max: float  #: max relative |fit.llf - the weighted log-likelihood at fit.params|
+    ic_error_max: float  #: max relative |ic(fit, w) - [L_w(fit.params) - (m/2) ln n]|, w raw and normalised
+    ic_ok: bool  #: ic_error_max < IC_TOL (eq. 12 by wlps.selection.ic)
     laplace_error: tuple  #: mean of ln Z - Laplace(fit), per n
     laplace_error_se: tuple
     laplace_ok: bool  #: at the largest n within z SEs + 5 m / n of 0
@@ -274,26 +282,31 @@ def _learned_variance_stats(X, U, Q, config):
 
     model = LinearGaussianPolicy(Polynomial(order=1), variance=lqg_truth.SIGMA_U2, learn_variance=True)
     n = U.shape[1]
-    out = {k: [] for k in ("llf_err", "laplace", "ic_raw", "ic_norm")}
+    out = {k: [] for k in ("llf_err", "ic_err", "laplace", "ic_raw", "ic_norm")}
     Phi = poly_features(X, 1)
+    penalty = 0.5 * 3 * math.log(n)  # (m/2) ln n of eq. 12, m = 3 (two coefficients and the variance)
+    fits = [weighted_mle(model, x, u, q, negative_weights="allow") for x, u, q in zip(X, U, Q)]
+    params = np.array([f.params for f in fits])
+    th, v = params[:, :-1], params[:, -1]
     for weights, kind in ((Q, "raw"), (n * Q / Q.sum(axis=1, keepdims=True), "normalized")):
         G, h = weighted_moments(Phi, U, weights)
         suu, W = np.sum(weights * U**2, axis=1), weights.sum(axis=1)
         lnZ = log_evidence_learned_variance(G, h, suu, W, config.laplace_prior_sd, config.laplace_variance_grid)
+        # the weighted log-likelihood at the library's estimate, from these weights' sufficient
+        # statistics (the estimate does not change when the weights are rescaled)
+        quad = suu - 2 * np.einsum("bi,bi->b", th, h) + np.einsum("bi,bij,bj->b", th, G, th)
+        mine = -0.5 * W * np.log(2 * math.pi * v) - 0.5 * quad / v
+        crit = np.array([ic(f, weights=kind) for f in fits])
+        # eq. 12 on these weights: a wrong penalty (by one parameter: 0.5 ln n) or weight
+        # normalisation moves it far beyond rounding
+        out["ic_err"].append(np.abs(crit - (mine - penalty)) / np.maximum(1.0, np.abs(mine)))
         if kind == "raw":
-            fits = [weighted_mle(model, x, u, q, negative_weights="allow") for x, u, q in zip(X, U, Q)]
-            params = np.array([f.params for f in fits])
             llf = np.array([f.llf for f in fits])
-            # the weighted log-likelihood at the library's estimate, from the sufficient statistics
-            th, v = params[:, :-1], params[:, -1]
-            quad = suu - 2 * np.einsum("bi,bi->b", th, h) + np.einsum("bi,bij,bj->b", th, G, th)
-            mine = -0.5 * W * np.log(2 * math.pi * v) - 0.5 * quad / v
             out["llf_err"].append(np.abs(llf - mine) / np.maximum(1.0, np.abs(mine)))
             out["laplace"].append(lnZ - laplace_learned_variance(params, llf, G, W, config.laplace_prior_sd))
-            out["ic_raw"].append(lnZ - np.array([ic(f, weights="raw") for f in fits]))
-            out["ic_norm_fits"] = fits
+            out["ic_raw"].append(lnZ - crit)
         else:
-            out["ic_norm"].append(lnZ - np.array([ic(f, weights="normalized") for f in out.pop("ic_norm_fits")]))
+            out["ic_norm"].append(lnZ - crit)
     return out
 
 
@@ -309,6 +322,8 @@ def _learned_variance_figures(setting, ns, per_n, i_dec, i_last) -> LearnedVaria
     return LearnedVarianceFigures(
         m=m,
         llf_error_max=float(max(np.max(np.concatenate(p["llf_err"])) for p in per_n)),
+        ic_error_max=(ic_err := float(max(np.max(np.concatenate(p["ic_err"])) for p in per_n))),
+        ic_ok=bool(ic_err < IC_TOL),
         laplace_error=lap,
         laplace_error_se=lap_se,
         laplace_ok=bool(abs(lap[-1]) <= setting.z * lap_se[-1] + 5.0 * m / ns[-1]),
@@ -329,9 +344,11 @@ def _differences(setting: Setting, config: Theorem2Config, j: int, n: int):
     diff = {k: {v: [] for v in VARIANTS} for k in config.laplace_orders}
     llf = {k: [] for k in config.laplace_orders}
     quad_err = 0.0
-    lv = {"llf_err": [], "laplace": [], "ic_raw": [], "ic_norm": []}
+    lv = {"llf_err": [], "ic_err": [], "laplace": [], "ic_raw": [], "ic_norm": []}
+    q_err = 0.0
     for X, U, R in sequences(setting, NAME, j, n, config.laplace_replications):
         Q = discounted_returns(R, beta)
+        q_err = max(q_err, returns_residual(Q, R, beta))
         sumQ = Q.sum(axis=1)
         if config.laplace_variance:
             for key, vals in _learned_variance_stats(X, U, Q, config).items():
@@ -355,7 +372,15 @@ def _differences(setting: Setting, config: Theorem2Config, j: int, n: int):
                 else:
                     diff[k]["normalized"].append(log_int + 0.5 * m * math.log(n))
     cat = {k: {v: np.concatenate(d) for v, d in by_v.items()} for k, by_v in diff.items()}
-    return cat, {k: np.concatenate(v) for k, v in llf.items()}, quad_err, lv
+    return cat, {k: np.concatenate(v) for k, v in llf.items()}, quad_err, lv, q_err
+
+
+def returns_residual(Q, R, beta) -> float:
+    r"""Largest residual of eq. 7's recursion :math:`Q_i = r_i + \beta Q_{i+1}`, :math:`Q_n = r_n`,
+    relative to max(1, max |Q|): the weights of the marginal likelihood (eq. 10) are the
+    discounted future rewards, so another discount, a shifted or a past sum fails it."""
+    res = np.concatenate([Q[..., :-1] - beta * Q[..., 1:] - R[..., :-1], Q[..., -1:] - R[..., -1:]], axis=-1)
+    return float(np.max(np.abs(res)) / max(1.0, float(np.max(np.abs(Q)))))
 
 
 def _mean_se_sd(d) -> tuple[float, float, float]:
@@ -451,9 +476,12 @@ def run(setting: Setting, config: Theorem2Config) -> Theorem2Result:
     Theorem2Result
         ``passed`` iff (a) the grid matches the closed-form Gaussian integral (max error <
         1e-6); (e) for the learned-variance model, ``fit.llf`` of ``weighted_mle`` is the
-        weighted log-likelihood at ``fit.params`` (relative 1e-10) and the numerical ln Z is
+        weighted log-likelihood at ``fit.params`` (relative 1e-10), ``wlps.selection.ic`` is eq.
+        12 on it with raw and with normalised weights (relative :data:`IC_TOL`: a penalty off by
+        one parameter or another normalisation fails it), and the numerical ln Z is
         its Laplace form at the fit within ``z`` SEs + 5 m / n (a wrong estimate or curvature
-        moves it by O(sum Q)); (b) every variant's mean difference matches its prediction within ``z`` SEs +
+        moves it by O(sum Q)); (f) the library's Q satisfies eq. 7's recursion (relative
+        :data:`RETURNS_TOL`: another discount fails it); (b) every variant's mean difference matches its prediction within ``z`` SEs +
         an allowance 5 m / n for the O(1/n) terms of the expansion (Jensen gaps of
         ln|H| and ln p(theta_hat), measured at about 3.5/n for m = 2); (c) every variant changes
         over the last decade of n by less than 10 % of the penalty change (m/2) ln 10, i.e. it
@@ -471,12 +499,12 @@ def run(setting: Setting, config: Theorem2Config) -> Theorem2Result:
     orders = config.laplace_orders
     res = {k: {v: [] for v in VARIANTS} for k in orders}
     llf = {k: [] for k in orders}
-    quad_err = 0.0
+    quad_err = q_err = 0.0
     lv_per_n = []
     for j, n in enumerate(ns):
-        diff, L_, err, lv = _differences(setting, config, j, n)
+        diff, L_, err, lv, qe = _differences(setting, config, j, n)
         lv_per_n.append(lv)
-        quad_err = max(quad_err, err)
+        quad_err, q_err = max(quad_err, err), max(q_err, qe)
         for k in orders:
             for v in VARIANTS:
                 res[k][v].append(_mean_se_sd(diff[k][v]))
@@ -531,21 +559,26 @@ def run(setting: Setting, config: Theorem2Config) -> Theorem2Result:
             scale_limits=frozen_map(scale),
         ))
     ok_quad = quad_err < 1e-6
+    ok_q = q_err < RETURNS_TOL
     lvf = _learned_variance_figures(setting, ns, lv_per_n, i_dec, i_last) if config.laplace_variance else None
-    ok_lv = lvf is None or (lvf.llf_error_max < 1e-10 and lvf.laplace_ok)
+    ok_lv = lvf is None or (lvf.llf_error_max < 1e-10 and lvf.ic_ok and lvf.laplace_ok)
     claims = (_claim(setting, by_order, ns, i_dec, i_last, res),)
     if lvf is not None:
         claims += (_claim_learned_variance(setting, lvf, ns, i_dec, i_last),)
     return Theorem2Result(
-        passed=bool(ok_quad and ok_match and ok_bounded and ok_growth and ok_lv),
+        passed=bool(ok_quad and ok_match and ok_bounded and ok_growth and ok_lv and ok_q),
         claims=claims,
         learned_variance=lvf,
         criterion=("(a) grid quadrature matches the closed-form Gaussian integral; (b) each difference "
                    "matches its closed-form prediction within z SEs + 5m/n; (c) each changes over the last "
                    "decade of n by < 10% of (m/2) ln 10; (d) ln|L| grows like n; (e) learned variance: "
-                   "weighted_mle's llf and estimate give the numerical ln Z by Laplace within z SEs + 5m/n"),
+                   "weighted_mle's llf and estimate give the numerical ln Z by Laplace within z SEs + 5m/n, and "
+                   "wlps.selection.ic is L_w(theta_hat) - (m/2) ln n with raw and normalised weights (relative "
+                   f"{IC_TOL:g}); (f) the weights Q satisfy eq. 7's recursion (relative {RETURNS_TOL:g})"),
         quadrature_max_error=quad_err,
         quadrature_ok=ok_quad,
+        returns_residual_max=q_err,
+        returns_ok=ok_q,
         predictions_ok=ok_match,
         bounded_ok=ok_bounded,
         llf_growth_ok=ok_growth,
