@@ -52,6 +52,13 @@ class Batch:
         Steps after which the environment reported divergence (``info["diverged"]``); all
         False by default. A sample with a diverged step is not fit to learn from:
         :meth:`~wlps.search.base.PolicySearch.run` stops with reason "diverged".
+    episode_returns : (k,) or None
+        Undiscounted returns of the episodes that ended while this batch was drawn (as the
+        sampler counts them, across calls; :class:`VectorEnvSampler` sets it), None if the
+        sampler does not say.
+    env_steps : int or None
+        Env steps the sampler took for this batch (dropped autoreset rows included), None if
+        the sampler does not say (then ``n``).
     """
 
     X: np.ndarray
@@ -61,6 +68,8 @@ class Batch:
     truncated: np.ndarray
     next_state: np.ndarray
     diverged: np.ndarray = field(default=None)
+    episode_returns: np.ndarray | None = field(default=None)
+    env_steps: int | None = field(default=None)
 
     def __post_init__(self):
         n = self.X.shape[0]
@@ -187,11 +196,14 @@ def rollout(env, policy, n: int, rng: np.random.Generator, *, state=None) -> tup
     xs, us, rs, term, trunc, div = [], [], [], [], [], []
     shape = getattr(env.action_space, "shape", None)
     clip = action_clip(env.action_space)
+    from .envs.spaces import discrete_start
+
+    start = discrete_start(env.action_space)  # the policy's action a is the env's start + a
     for _ in range(n):
         x = np.asarray(state, dtype=float).ravel()
         u = np.asarray(policy.act(x, rng), dtype=float).ravel()
         obs, r, te, tr, info = env.step((clip(u.reshape(shape)) if clip else u.reshape(shape)) if shape else (
-            int(u[0]) if hasattr(env.action_space, "n") and u.size == 1 else u))
+            int(u[0]) + start if hasattr(env.action_space, "n") and u.size == 1 else u))
         xs.append(x)
         us.append(u)
         rs.append(float(r))
@@ -614,6 +626,9 @@ class VectorEnvSampler:
         self.mode = _autoreset_mode(envs)
         act = envs.single_action_space
         self._discrete = hasattr(act, "n") and not getattr(act, "shape", None)
+        from .envs.spaces import discrete_start
+
+        self._start = discrete_start(act)  # Discrete(n, start): the env's action is start + a
         self._clip = None if self._discrete else action_clip(act)
         self._act_shape = (n_envs,) + tuple(getattr(act, "shape", None) or ())
         self._d_x = int(np.prod(envs.single_observation_space.shape or (1,)))
@@ -625,7 +640,8 @@ class VectorEnvSampler:
 
     def _env_action(self, u):
         if self._discrete:
-            return u if u.dtype == np.int64 and u.shape == (self.n_envs,) else u.reshape(self.n_envs).astype(np.int64)
+            u = u if u.dtype == np.int64 and u.shape == (self.n_envs,) else u.reshape(self.n_envs).astype(np.int64)
+            return u + self._start if self._start else u
         u = u if u.shape == self._act_shape else u.reshape(self._act_shape)
         return self._clip(u) if self._clip else u  # the sample keeps the unclipped draw
 
@@ -653,7 +669,8 @@ class VectorEnvSampler:
         rec = _Record(H + (H // 4 + 2 if next_step else 0), N, self._d_x, actor.d_u, bias=actor.bias)
         obs, resetting, t, diverged = self._obs, self._resetting, 0, False
         step, act = envs.step, actor.step
-        to_env = None if actor.flat else self._env_action  # a softmax's argmax is the env's action
+        # a softmax's index is the env's action (shifted by a Discrete's start)
+        to_env = (self._env_action if self._start else None) if actor.flat else self._env_action
         # (N, d_x) observations are written as they come (no reshape per step)
         direct = type(obs) is np.ndarray and obs.shape == (N, self._d_x)
         need = H
@@ -695,7 +712,8 @@ class VectorEnvSampler:
         TR[H - 1::H] = True  # each sub-env's segment ends truncated, unless it terminated there
         TR &= ~TE
         return Batch(X=X, U=U, rewards=R, terminated=TE, truncated=TR,
-                     next_state=np.asarray(obs, dtype=float).reshape(N, -1)[-1].copy())
+                     next_state=np.asarray(obs, dtype=float).reshape(N, -1)[-1].copy(),
+                     episode_returns=np.array(self.episode_returns, dtype=float), env_steps=t * N)
 
 
 class _Record:

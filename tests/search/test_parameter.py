@@ -137,45 +137,55 @@ def test_the_search_distribution_is_a_gaussian_policy_on_a_constant_state():
 
 
 @pytest.mark.parametrize("autoreset", ["SAME_STEP", "NEXT_STEP"])
-def test_an_episode_that_ends_inside_its_segment_is_the_controllers_return(autoreset):
+def test_the_whole_episodes_of_a_segment_are_the_controllers_return(autoreset):
     """CartPole: each sub-environment's segment of H = 500 rows starts at a reset; a controller
-    that drops the pole after k < H steps has the return of that episode (rows to the first
-    episode end), not the sum of the segment, whose autoreset episodes make every segment's
-    undiscounted sum 500 (a reward of 1 per row). Oracle: each controller's episode stepped
-    on its own env from the sub-environment's seed (gymnasium's sync vector env seeds
-    sub-environment i with seed + i), acting greedily; the table's row e is sub-env e's, in
-    both autoreset modes (NEXT_STEP's reset rows are dropped by the sampler)."""
+    that drops the pole after k < H steps plays the autoreset episodes after it too, and its
+    return is the mean of its whole episodes, each discounted from its own start (the first,
+    and each later one that ends before the segment's last row), not the undiscounted sum of
+    the segment (500 for every controller, a reward of 1 per row) nor its first episode alone.
+    Oracle: each controller stepped on its own env from the sub-environment's seed (gymnasium's
+    sync vector env seeds sub-environment i with seed + i, and resets continue its generator),
+    acting greedily for 500 transitions; the table's row e is sub-env e's, in both autoreset
+    modes (NEXT_STEP's reset rows are dropped by the sampler)."""
     import gymnasium as gym
     from gymnasium.vector import AutoresetMode
 
     from wlps.policies.softmax import SoftmaxPolicy
     from wlps.rollout import VectorEnvSampler
 
-    M, beta = 3, 0.97
+    M, beta, H = 3, 0.97, 500
     model = SoftmaxPolicy(Identity(d_x=4), n_actions=2)
     s = ParameterWLPS(model, episodes=M, rng=np.random.default_rng(8), variance=1.0, beta=beta)
     T = s.ask()
     envs = gym.make_vec("CartPole-v1", M, vectorization_mode="sync",
                         vector_kwargs={"autoreset_mode": AutoresetMode[autoreset]})
     try:
-        batch = VectorEnvSampler(envs, model, M * 500, np.random.default_rng(9), action_noise=False)(T)
+        batch = VectorEnvSampler(envs, model, M * H, np.random.default_rng(9), action_noise=False)(T)
     finally:
         envs.close()
     s.tell(batch)
     seed = int(np.random.default_rng(9).integers(2**31))  # the sampler's first draw: its reset seed
-    want, lengths = [], []
+    want, first, counts = [], [], []
     for e in range(M):
         env = gym.make("CartPole-v1")
         x, _ = env.reset(seed=seed + e)
-        ret, t, done = 0.0, 0, False
-        while not done:
+        rets, ret, k = [], 0.0, 0
+        for t in range(H):
             x, r, term, trunc, _ = env.step(int(model.bind(T[e]).greedy(x[None])[0]))
-            ret, t, done = ret + beta**t * r, t + 1, term or trunc
+            ret, k = ret + beta**k * r, k + 1
+            if term or trunc or t == H - 1:
+                if not rets or (t < H - 1):  # the first always; a later one if it ended inside
+                    rets.append(ret)
+                ret, k = 0.0, 0
+                if term or trunc:
+                    x, _ = env.reset()
         env.close()
-        want.append(ret)
-        lengths.append(t)
-    assert min(lengths) < 500  # some controller drops the pole inside its segment
+        want.append(np.mean(rets))
+        first.append(rets[0])
+        counts.append(len(rets))
+    assert max(counts) > 1  # some controller drops the pole and plays more whole episodes
     np.testing.assert_allclose(s.episode_returns, want, rtol=1e-12)
+    assert not np.allclose(s.episode_returns, first)  # the first episode alone would differ
 
 
 def test_the_recommended_result_is_the_average_of_the_late_means():

@@ -148,11 +148,12 @@ class PolicySearch:
 
     def run(self, sample: Callable[[np.ndarray], Batch | None]) -> SearchResult:
         """Drive the loop: ``sample(params)`` returns a Batch, or None if the env diverged
-        (a Batch with a ``diverged`` step counts as None: the search is not updated on it)."""
-        while not self.done:
-            batch = sample(self.ask())
-            if batch is None or np.any(getattr(batch, "diverged", False)):
-                self.stop_diverged("sampling diverged")
-                break
-            self.tell(batch)
-        return self.result()
+        (a Batch with a ``diverged`` step counts as None: the search is not updated on it).
+        The loop is :func:`~wlps.search.driver.drive`."""
+        from .driver import drive
+
+        def checked(params):
+            batch = sample(params)
+            return None if batch is None or np.any(getattr(batch, "diverged", False)) else batch
+
+        return drive(self, checked)

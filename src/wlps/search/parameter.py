@@ -13,9 +13,11 @@ PGPE (Sehnke et al. 2010) and PoWER (Kober and Peters 2009) do, and keeps WLPS's
   :class:`~wlps.policies.linear_gaussian.LinearGaussianPolicy` of ``d_u = P`` "actions" on a
   constant state (``Polynomial(order=0)``) with a learned diagonal variance;
 - each iteration's sample is ``M`` episodes, episode ``e`` acting with ``theta_e ~ p``: one row
-  ``(x = 0, u = theta_e, r = R_e)`` each, ``R_e`` the episode's return discounted by ``beta``
-  from its start (:func:`~wlps.search.baselines.protocol.episode_returns` on the segment's rows
-  up to its first episode end, :meth:`ParameterWLPS.tell`), every row
+  ``(x = 0, u = theta_e, r = R_e)`` each, ``R_e`` the mean return, discounted by ``beta`` from
+  each episode's start, of the whole episodes controller ``e`` played in its segment
+  (:func:`~wlps.search.baselines.protocol.mean_episode_return`: the first, and every later one
+  that ends inside the segment, so the steps of a task whose episodes end early are used, not
+  only counted; :meth:`ParameterWLPS.tell`), every row
   ``terminated``. Eq. (7) on this sample has ``Q_e = R_e``: Algorithm 1 in the bandit whose
   action is a whole controller, that is, reward-weighted maximum likelihood of the search
   distribution;
@@ -38,13 +40,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._validation import (Interval, OneOf, ParameterError, ShapeError, as_real, check,
+from .._validation import (check_beta, Interval, OneOf, ParameterError, ShapeError, as_real, check,
                            check_finite)
 from ..features.maps import Polynomial
 from ..policies.linear_gaussian import LinearGaussianPolicy
 from ..rollout import Batch
 from .base import SearchResult
-from .baselines.protocol import check_rng, episode_ends, episode_returns
+from .baselines.protocol import check_rng, episode_ends, episode_returns, mean_episode_return
 
 __all__ = ["ParameterWLPS", "search_distribution"]
 
@@ -129,7 +131,7 @@ class ParameterWLPS:
         if mirrored and episodes % 2:
             raise ParameterError(f"episodes: mirrored draws come in pairs, so episodes must be even; got "
                                  f"{episodes}. Use {episodes + 1} episodes or mirrored=False.")
-        check("beta", beta, Interval(0.0, 1.0), "Use 0 <= beta <= 1 (1: undiscounted returns).")
+        check_beta(beta, episodic=True)
         self.rng = check_rng(rng)
         self.model, self.episodes, self.beta = model, int(episodes), float(beta)
         mu = model.initial_params() if start is None else check_finite("start", as_real("start", start))
@@ -186,10 +188,11 @@ class ParameterWLPS:
     def tell(self, batch: Batch):
         """Update the search distribution on the ``episodes`` equal segments of ``batch``.
 
-        Segment ``e`` must start at an episode start; ``R_e`` is the return of its first
-        episode, its rows up to the first one marked ``terminated`` or ``truncated`` (the rows
-        after an episode that ends inside the segment, e.g. a dropped CartPole pole, are an
-        autoreset's next episode and are not used)."""
+        Segment ``e`` must start at an episode start; ``R_e`` is the mean return of its whole
+        episodes: the first (its rows up to the first one marked ``terminated`` or
+        ``truncated``) and each later one that ends before the segment's last row (e.g. the
+        autoreset episodes after a dropped CartPole pole, played by the same controller;
+        :func:`~wlps.search.baselines.protocol.mean_episode_return`)."""
         if self._pending is None:
             raise RuntimeError("tell() needs the controllers of the last ask(); sample with ask() first.")
         M = self.episodes
@@ -197,7 +200,12 @@ class ParameterWLPS:
             raise ShapeError(f"batch must hold {M} equal segments (one per episode of ask()); got {batch.n} rows.")
         shape = (M, batch.n // M)
         ended = episode_ends(batch.n, M, batch.terminated, batch.truncated)
-        R = episode_returns(np.asarray(batch.rewards, dtype=float).reshape(shape), self.beta, ended)
+        rewards = np.asarray(batch.rewards, dtype=float).reshape(shape)
+        R = episode_returns(rewards, self.beta, ended)  # the first episode of each segment
+        if ended is not None:  # segments that played more whole episodes: their mean
+            more = ended[:, :-1].any(axis=1)
+            if more.any():
+                R[more] = mean_episode_return(rewards[more], self.beta, ended[more])
         hb = Batch(X=self._X, U=self._pending, rewards=R, terminated=np.ones(M, dtype=bool),
                    truncated=np.zeros(M, dtype=bool), next_state=np.zeros(1))
         self._pending = None

@@ -1,4 +1,4 @@
-"""Baselines: RWR, PoWER, GPOMDP, eNAC, PGPE and CMA-ES, each written once as a batched method.
+"""Baselines: RWR, PoWER, GPOMDP, eNAC, PGPE, CMA-ES and ARS, each written once as a batched method.
 
 =========  ===============================================  ===============================
 method     what it optimizes                                form
@@ -9,6 +9,7 @@ GPOMDP     discounted reward (plain gradient)                likelihood-ratio gr
 ENAC       discounted episode return (natural gradient)     likelihood-ratio natural gradient
 PGPE       episode return, parameter-space exploration      parameter-space gradient
 CMAES      episode return, black box (needs ``cma``)         evolution strategy
+ARS        episode return, normalized linear policy (V2-t)   parameter-space random search
 =========  ===============================================  ===============================
 
 Each method is one batched class (``B`` trials at once, the protocol
@@ -19,6 +20,7 @@ lists every benchmarked method once. EMPS (eq. 4) lives in :mod:`wlps.search.emp
 recommended WLPS in :mod:`wlps.search.proximal`; the samplers in :mod:`wlps.rollout`.
 """
 
+from .ars import ARS
 from .cmaes import CMAES, MissingDependencyError
 from .gradient import ENAC, GPOMDP
 from .pgpe import PGPE
@@ -26,4 +28,4 @@ from .power import PoWER
 from .protocol import BatchedMethod
 from .rwr import RWR
 
-__all__ = ["RWR", "PoWER", "GPOMDP", "ENAC", "PGPE", "CMAES", "BatchedMethod", "MissingDependencyError"]
+__all__ = ["RWR", "PoWER", "GPOMDP", "ENAC", "PGPE", "CMAES", "ARS", "BatchedMethod", "MissingDependencyError"]

@@ -27,7 +27,7 @@ from ..base import PolicySearch
 from ..weightings import _boundaries
 
 __all__ = ["BatchedMethod", "BatchedSearch", "IterateState", "episode_returns", "trial_scores",
-           "trial_arrays", "check_rng"]
+           "trial_arrays", "check_rng", "mean_episode_return"]
 
 
 @runtime_checkable
@@ -119,6 +119,35 @@ def episode_returns(rewards, beta: float, ends=None) -> np.ndarray:
         ends = np.asarray(ends, dtype=bool)
         r = np.where(np.cumsum(ends, axis=-1) - ends == 0, r, 0.0)  # up to and with the first end
     return r @ (beta ** np.arange(r.shape[-1]))
+
+
+def mean_episode_return(rewards, beta: float, ends) -> np.ndarray:
+    """Mean discounted return of the episodes of each segment, each from its own start:
+    (M, H) -> (M,).
+
+    ``ends`` (M, H) marks episode ends, the segment's last row included (as
+    :func:`episode_ends` gives them). The first episode of a segment always counts (up to its
+    first end, as :func:`episode_returns`); a later one counts when it ends before the
+    segment's last row (one cut there by the segment, not by the env, is left out). So a
+    segment of one controller that holds several whole episodes (a task whose episodes end
+    early) is scored on all of them, not on its first alone.
+    """
+    r = np.asarray(rewards, dtype=float)
+    ends = np.asarray(ends, dtype=bool).copy()
+    M, H = r.shape
+    ends[:, -1] = True
+    out = np.empty(M)
+    for m in range(M):
+        stops = np.flatnonzero(ends[m])
+        starts = np.concatenate([[0], stops[:-1] + 1])
+        t = np.arange(H)
+        start_of = starts[np.searchsorted(stops, t)]          # each row's episode start
+        disc = r[m] * beta ** (t - start_of)
+        rets = np.add.reduceat(disc, starts)
+        keep = np.ones(rets.size, dtype=bool)
+        keep[1:] = stops[1:] < H - 1                            # whole episodes after the first
+        out[m] = rets[keep].mean()
+    return out
 
 
 def episode_ends(n: int, episodes: int, terminated=None, truncated=None):

@@ -22,6 +22,7 @@ from ..proximal import RECOMMENDED, BatchedProximalWLPS, ProximalWLPS
 from ..weightings import ExponentialReturns, RankReturns, ShiftedReturns
 from ..wlps import WLPS, DiscountedReturns
 from ._batched import BatchedWLPS
+from .ars import ARS, BatchedARS
 from .cmaes import CMAES, BatchedCMAES
 from .gradient import ENAC, GPOMDP, BatchedENAC, BatchedGPOMDP
 from .pgpe import PGPE, BatchedPGPE
@@ -62,6 +63,9 @@ class RegisteredMethod:
         Acts with the model's action noise (False: with the mean policy).
     requires : str or None
         An optional module the method needs (it is left out of the benchmark without it).
+    discrete : bool
+        Also acts with a :class:`~wlps.policies.softmax.SoftmaxPolicy` (Discrete actions), so
+        ``wlps run --baseline`` accepts such tasks; the others act with Gaussian policies only.
     """
 
     name: str
@@ -72,6 +76,7 @@ class RegisteredMethod:
     episodic: bool = False
     action_noise: bool = True
     requires: str | None = None
+    discrete: bool = False
 
 
 #: name -> RegisteredMethod, in the benchmark's order.
@@ -141,3 +146,12 @@ register(RegisteredMethod(
     batched=lambda m, s, g, c: BatchedCMAES(s, g, beta=c.beta, **c.hyper),
     per_trial=lambda m, s, g, c: CMAES(m, s, rng=g, beta=c.beta, max_iter=c.n_iter, **c.hyper),
     tuned=lambda M, H: {"popsize": M, "sigma0": 0.3}, episodic=True, action_noise=False, requires="cma"))
+register(RegisteredMethod(
+    "ars", "ARS V2-t: {directions} directions, top {top}, normalized inputs (ARS)",
+    batched=lambda m, s, g, c: BatchedARS(m, s, g, **c.hyper),
+    per_trial=lambda m, s, g, c: ARS(m, s, rng=g, max_iter=c.n_iter, **c.hyper),
+    # sb3-contrib's defaults (RL Zoo's linear-policy entries use them), N = M // 2 directions so
+    # that the 2N episodes fill the iteration; undiscounted returns as in the paper
+    tuned=lambda M, H: {"directions": M // 2, "top": M // 2, "step_size": 0.02, "noise": 0.05,
+                        "beta": 1.0},
+    episodic=True, action_noise=False, discrete=True))
