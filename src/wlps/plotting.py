@@ -152,17 +152,32 @@ PLOTS = {"learn": plot_learn, "figure1": plot_figure1, "selection": plot_selecti
 
 def plot_gym_run(data: dict, path) -> None:
     """run.png of ``wlps run``: mean episode return per iteration against env steps, each point
-    coloured by the model selected on that iteration, and the final evaluation (mean +- sd)."""
+    coloured by the model selected on that iteration, and the final evaluation (mean +- sd).
+    For a race, every candidate's curve (the return of its batch of each round) against the
+    run's env steps, each labelled with why it left, and the steps when one was left."""
     its = data["iterations"]
     x = np.array([r["env_steps"] for r in its], dtype=float)
     y = np.array([np.nan if r["mean_episode_return"] is None else r["mean_episode_return"] for r in its])
     sel = [r["selected"] for r in its]
     fig = new_figure((8, 4.2))
     ax = fig.subplots()
-    ax.plot(x, y, color="0.6", lw=1, zorder=1)
-    for k, name in enumerate(dict.fromkeys(s for s in sel if s is not None)):
-        m = np.array([s == name for s in sel])
-        ax.scatter(x[m], y[m], s=22, color=f"C{k}", label=f"selected {name}", zorder=2)
+    race = data.get("race")
+    if race:  # every candidate's curve on the run's steps, its window score's bounds, where it left
+        drops = {d["name"]: d for d in race["dropped"]}
+        for k, name in enumerate(race["candidates"]):
+            yk = np.array([np.nan if r["batch_return"][k] is None else r["batch_return"][k] for r in race["rounds"]])
+            ok = np.isfinite(yk)
+            why = f" (dropped, {drops[name]['reason']})" if name in drops else " (winner)"
+            ax.plot(x[ok], yk[ok], color=f"C{k}", lw=1.5 if name == race["winner"] else 1,
+                    marker="o", ms=2.5, label=f"{name}{why}", zorder=2)
+        if race["decided_at_env_steps"] >= 0:
+            ax.axvline(race["decided_at_env_steps"], color="0.4", ls=":", lw=1,
+                       label=f"one candidate left ({race['decided_at_env_steps']} steps)")
+    else:
+        ax.plot(x, y, color="0.6", lw=1, zorder=1)
+        for k, name in enumerate(dict.fromkeys(s for s in sel if s is not None)):
+            m = np.array([s == name for s in sel])
+            ax.scatter(x[m], y[m], s=22, color=f"C{k}", label=f"selected {name}", zorder=2)
     ev = data["evaluation"]
     ax.axhline(ev["mean_return"], color="k", ls="--", lw=1,
                label=f"final policy: {ev['mean_return']:.1f} +- {ev['std_return']:.1f} "
