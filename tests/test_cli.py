@@ -185,8 +185,8 @@ def test_every_numeric_flag_is_refused_out_of_range_before_any_write(command, fl
 
 
 @pytest.mark.parametrize("argv, needle", [
-    (["bench", "figure1", "--trials", "5"], "--trials"),
-    (["bench", "figure1", "--samples", "5", "--iterations", "3"], "--iterations, --samples"),
+    (["bench", "figure1", "--samples", "5"], "--samples"),
+    (["bench", "figure1", "--seeds", "5", "--samples", "3", "--iterations", "3"], "--samples, --seeds"),
     (["bench", "core", "--seeds", "3"], "--seeds"),
     (["bench", "learning", "--repeats", "2"], "--repeats"),
     (["bench", "--out", "x"], "--out"),  # the default target is core

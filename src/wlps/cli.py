@@ -15,13 +15,9 @@ import sys
 import time
 from pathlib import Path
 
-# wlps parallelises with its own threads (the kernel) and processes (joblib backends, the plot
-# helper), and its matrices are tiny: a BLAS thread pool only oversubscribes the cores, and its
-# idle threads spin after numpy loads (0.3-0.5 s of CPU of every run on 2 cores). Set before
-# numpy is imported; an explicit setting wins.
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+from ._validation import Interval, OneOf, ParameterError, WlpsError, check
 
-from ._validation import Interval, OneOf, ParameterError, WlpsError, check  # noqa: E402
+# (the wlps command sets OPENBLAS_NUM_THREADS=1 before numpy loads: see wlps.__main__)
 
 ENVS = ("lqg",)
 
@@ -135,15 +131,45 @@ def _check_out(out: Path) -> None:
             return
 
 
-def _execute(fn, cfg, args, desc):
-    """Chunked, resumable, optionally parallel execution of an experiment's trials, with a
-    progress bar; returns the per-trial arrays."""
+def _results(args, out=None, *, resumable=True, trials=None, own=None):
+    """The :class:`~wlps.store.ResultsFolder` of a command: locked, checked and given a fresh
+    work folder before any work, swapped in whole only when every file is written. With
+    ``trials``, the options of the chunked run are checked first (a missing backend package)."""
+    from .store import ResultsFolder
+
+    out = args.out if out is None else out
+    _check_out(out)
+    if trials is not None:
+        from .experiments.runner import check_options
+
+        check_options(trials, chunk_size=getattr(args, "chunk_size", 1), n_jobs=args.n_jobs,
+                      backend=args.backend, address=args.address, resume=args.resume, out_dir=out)
+    args.shown_out, args.resumable = out, resumable  # for the line of an interrupt
+    return ResultsFolder(out, resume=getattr(args, "resume", False), overwrite=getattr(args, "overwrite", True),
+                         resumable=resumable, command=f"wlps {args.command}", own=own)
+
+
+def _check_lqg_memory(trials: int, iterations: int, samples: int, chains: int, per_iteration: int,
+                      chunk: int, fix: str) -> None:
+    """Refuse trials x iterations x samples of the LQG kernels that need more memory than the
+    machine has, before any work: each trial of a chunk in flight holds ~16 bytes per sample
+    and chain (measured: ~10 for figure1), and every trial keeps ``per_iteration`` floats per
+    iteration."""
+    from ._memory import check_memory
+
+    need = 16.0 * min(chunk, trials) * samples * chains + 8.0 * trials * (iterations + 1) * per_iteration
+    check_memory("samples" if min(chunk, trials) * samples * chains * 2 > trials * (iterations + 1) * per_iteration
+                 else "trials", need, f"{trials:,} trials x {iterations:,} iterations x {samples:,} samples", fix)
+
+
+def _execute(fn, cfg, args, desc, work):
+    """Chunked, resumable, optionally parallel execution of an experiment's trials into the work
+    folder ``work``, with a progress bar; returns the per-trial arrays."""
     from .experiments.runner import run_trials
 
-    _check_out(args.out)
     step, close = _progress(cfg.trials, desc)
     try:
-        return run_trials(fn, cfg, cfg.trials, chunk_size=args.chunk_size, out_dir=args.out,
+        return run_trials(fn, cfg, cfg.trials, chunk_size=args.chunk_size, out_dir=work,
                           resume=args.resume, overwrite=args.overwrite, n_jobs=args.n_jobs,
                           backend=args.backend, address=args.address, progress=step,
                           report=lambda line: print(f"{desc}: {line}", file=sys.stderr))
@@ -167,14 +193,18 @@ def cmd_learn(args) -> int:
               "has no optimum to compare with; use e.g. --beta 0.5.")
     if len(cfg.start) > cfg.order + 1:
         raise ParameterError(f"start has {len(cfg.start)} coefficients; order {cfg.order} takes at most {cfg.order + 1}.")
+    _check_lqg_memory(cfg.trials, cfg.iterations, cfg.samples, 1, 2, args.chunk_size,
+                      "use fewer --samples, --trials or a smaller --chunk-size.")
     t0 = time.perf_counter()
-    data = summarize_learn(cfg, _execute(learn_trials, cfg, args, "wlps learn"), time.perf_counter() - t0)
-    write_json(args.out / "learn.json", data)
-    plot_learn(data, args.out / "learn.png")
-    wall = time.perf_counter() - t0
-    write_json(args.out / "manifest.json",
-               manifest(command="learn", config=cfg.to_dict(), seed=cfg.seed, wall_time_s=wall,
-                        extra={"backend": args.backend, "n_jobs": args.n_jobs}))
+    with _results(args, trials=cfg.trials) as work:
+        data = summarize_learn(cfg, _execute(learn_trials, cfg, args, "wlps learn", work),
+                               time.perf_counter() - t0)
+        write_json(work / "learn.json", data)
+        plot_learn(data, work / "learn.png")
+        wall = time.perf_counter() - t0
+        write_json(work / "manifest.json",
+                   manifest(command="learn", config=cfg.to_dict(), seed=cfg.seed, wall_time_s=wall,
+                            extra={"backend": args.backend, "n_jobs": args.n_jobs}))
     s = data["summary"]["theta1"]
     print(f"wlps learn: {cfg.trials} trials x {cfg.iterations} x {cfg.samples} in {wall:.1f} s "
           f"({data['timings']['env_steps_per_s'] / 1e6:.1f} M env steps/s)")
@@ -185,20 +215,17 @@ def cmd_learn(args) -> int:
 
 
 def _orders(text: str) -> tuple:
-    """'1-5' -> (1, 2, 3, 4, 5); '1,3,5' -> (1, 3, 5)."""
+    """'1-5' -> (1, 2, 3, 4, 5); '1,3,5' -> (1, 3, 5) (the parser of --seeds too)."""
+    from ._validation import parse_int_list
+
     try:
-        if "-" in text.strip("-"):
-            lo, hi = text.split("-", 1)
-            lo, hi = int(lo), int(hi)
-            if hi < lo:
-                raise argparse.ArgumentTypeError(f"the range {text!r} is empty; write it low-high, e.g. 1-5")
-            return tuple(range(lo, hi + 1))
-        return tuple(int(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected orders such as '1-5' or '1,2,3'; got {text!r}") from None
+        return parse_int_list("orders", text, example="1-5", list_example="1,2,3")
+    except ParameterError as e:
+        raise argparse.ArgumentTypeError(str(e).removeprefix("orders ").removeprefix("orders: ")) from None
 
 
 def cmd_figure1(args) -> int:
+    t_start = time.perf_counter()
     from .plotting import PlotHelper
 
     plots = PlotHelper()  # imports matplotlib in a helper process while this one computes
@@ -219,29 +246,38 @@ def cmd_figure1(args) -> int:
                         beta=args.beta, orders=args.orders, start=args.start, reading=args.reading,
                         weights=args.weights, seed=args.seed, learner=args.learner,
                         select_every=every, negative_weights=args.negative_weights, task=task)
+    _check_lqg_memory(cfg.trials, cfg.iterations, cfg.samples, 2 if cfg.reading == "a" else len(cfg.orders),
+                      2 * (max(cfg.orders) + 2), args.chunk_size,
+                      "use fewer --samples, --trials or a smaller --chunk-size.")
     t0 = time.perf_counter()
-    data = summarize_figure1(cfg, _execute(figure1_trials, cfg, args, "wlps figure1"),
-                             time.perf_counter() - t0)
-    write_json(args.out / "figure1.json", data)
-    plots.draw([("figure1", args.out / "figure1.json", args.out / "figure1.png"),
-                ("selection", args.out / "figure1.json", args.out / "selection.png")])
-    files = ["figure1.json", "figure1.png", "selection.png", "manifest.json"]
-    if args.sensitivity:
-        from .experiments.figure1 import SENSITIVITY_ROWS
-        from .store import write_text
+    with _results(args, trials=cfg.trials) as work:
+        data = summarize_figure1(cfg, _execute(figure1_trials, cfg, args, "wlps figure1", work),
+                                 time.perf_counter() - t0)
+        marks = [t_start, t0, t0 + data["timings"]["wall_s"], time.perf_counter()]  # (wlps bench figure1)
+        write_json(work / "figure1.json", data)
+        marks.append(time.perf_counter())
+        plots.draw([("figure1", work / "figure1.json", work / "figure1.png"),
+                    ("selection", work / "figure1.json", work / "selection.png")])
+        marks.append(time.perf_counter())
+        files = ["figure1.json", "figure1.png", "selection.png", "manifest.json"]
+        if args.sensitivity:
+            from .experiments.figure1 import SENSITIVITY_ROWS
+            from .store import write_text
 
-        step, close = _progress(len(SENSITIVITY_ROWS), "sensitivity")
-        try:
-            rows = run_sensitivity(cfg, progress=step)
-        finally:
-            close()
-        write_json(args.out / "sensitivity.json", {"base_config": cfg.to_dict(), "rows": rows})
-        write_text(args.out / "sensitivity.md", sensitivity_markdown(rows, cfg))
-        files += ["sensitivity.json", "sensitivity.md"]
-    wall = time.perf_counter() - t0
-    write_json(args.out / "manifest.json",
-               manifest(command="figure1", config=cfg.to_dict(), seed=cfg.seed, wall_time_s=wall,
-                        extra={"files": files, "backend": args.backend, "n_jobs": args.n_jobs}))
+            step, close = _progress(len(SENSITIVITY_ROWS), "sensitivity")
+            try:
+                rows = run_sensitivity(cfg, progress=step)
+            finally:
+                close()
+            write_json(work / "sensitivity.json", {"base_config": cfg.to_dict(), "rows": rows})
+            write_text(work / "sensitivity.md", sensitivity_markdown(rows, cfg))
+            files += ["sensitivity.json", "sensitivity.md"]
+        wall = time.perf_counter() - t0
+        write_json(work / "manifest.json",
+                   manifest(command="figure1", config=cfg.to_dict(), seed=cfg.seed, wall_time_s=wall,
+                            extra={"files": files, "backend": args.backend, "n_jobs": args.n_jobs,
+                                   "phases_s": dict(zip(("imports", "trials", "summary", "json", "plots"),
+                                                        (b - a for a, b in zip(marks, marks[1:]))))}))
     for arm in ("ic", "wll"):
         a = data["arms"][arm]
         print(f"  {arm:>3s}: counts {a['counts']}, diverged {a['diverged']}, mode k={a['mode']}, "
@@ -281,25 +317,25 @@ def cmd_verify(args) -> int:
     if args.mutations:
         return _verify_mutations(args)
     cfg = VerifyConfig.quick(seed=args.seed) if args.quick else VerifyConfig.default(seed=args.seed)
-    step, close = _progress(len(CHECKS), "wlps verify")
-    t0 = time.perf_counter()
-    try:
-        data = run_verify(cfg, progress=step).to_dict()
-    finally:
-        close()
-    out = args.out
-    paths = [write_json(out / "verify.json", data)]
-    saved = read_json(paths[0])  # the report is drawn from the file, as any later one would be
-    paths.append(write_text(out / "verify.md", verify_markdown(saved)))
-    from .plotting import write_png
+    with _results(args, resumable=False, own=("verify.json",)) as out:
+        step, close = _progress(len(CHECKS), "wlps verify")
+        t0 = time.perf_counter()
+        try:
+            data = run_verify(cfg, progress=step).to_dict()
+        finally:
+            close()
+        paths = [write_json(out / "verify.json", data)]
+        saved = read_json(paths[0])  # the report is drawn from the file, as any later one would be
+        paths.append(write_text(out / "verify.md", verify_markdown(saved)))
+        from .plotting import write_png
 
-    for name, fig in verify_figures(saved).items():
-        write_png(fig, out / name)  # atomic, like the other result files
-        paths.append(out / name)
-    write_json(out / "manifest.json",
-               manifest(command="verify", config=cfg.to_dict(), seed=args.seed,
-                        wall_time_s=time.perf_counter() - t0,
-                        extra={"quick": bool(args.quick), "outputs": [p.name for p in paths]}))
+        for name, fig in verify_figures(saved).items():
+            write_png(fig, out / name)  # atomic, like the other result files
+            paths.append(out / name)
+        write_json(out / "manifest.json",
+                   manifest(command="verify", config=cfg.to_dict(), seed=args.seed,
+                            wall_time_s=time.perf_counter() - t0,
+                            extra={"quick": bool(args.quick), "outputs": [p.name for p in paths]}))
     for line in verdict_lines(saved):  # the library's part per check, then one verdict per claim
         print(line)
     print(f"wlps verify: {summary_line(saved)}; {time.perf_counter() - t0:.1f} s; "
@@ -313,28 +349,29 @@ def _verify_mutations(args) -> int:
     from .experiments.verify import mutations as MU
     from .store import write_json, write_text
 
-    step, close = _progress(len(MU.MUTATIONS), "wlps verify --mutations")
-    t0 = time.perf_counter()
-    try:
-        results = MU.run_all(seed=args.seed, progress=step)
-    finally:
-        close()
-    write_json(args.out / "mutations.json", [r.to_dict() for r in results])
-    write_text(args.out / "mutations.md", MU.mutations_markdown(results))
+    with _results(args, resumable=False, own=("mutations.json",)) as out:
+        step, close = _progress(len(MU.MUTATIONS), "wlps verify --mutations")
+        t0 = time.perf_counter()
+        try:
+            results = MU.run_all(seed=args.seed, progress=step)
+        finally:
+            close()
+        write_json(out / "mutations.json", [r.to_dict() for r in results])
+        write_text(out / "mutations.md", MU.mutations_markdown(results))
     print("| mutation | caught by | how |")
     for row in MU.mutation_rows(results):
         print("| " + " | ".join(row) + " |")
     n_caught = sum(r.caught for r in results)
     print(f"wlps verify --mutations: {n_caught}/{len(results)} caught; {time.perf_counter() - t0:.0f} s; "
           f"wrote mutations.json and mutations.md to {args.out}")
-    return 0 if n_caught == len(results) else 1
+    return 0 if n_caught == len(results) and not any(r.errors for r in results) else 1
 
 
 #: The flags each ``wlps bench`` target takes, with their defaults; another target's flag is refused
 #: rather than silently ignored.
 BENCH_FLAGS = {
     "core": {"trials": 1000, "iterations": 200, "samples": 200, "baseline_trials": 100},
-    "figure1": {"repeats": 5, "baseline_trials": 100},
+    "figure1": {"repeats": 5, "baseline_trials": 50, "trials": None, "iterations": None},
     "learning": {"seeds": 100, "out": None},
     "gym": {"env": None, "n_envs": 16, "steps": 100_000, "samples": None, "mode": "auto", "repeats": 3},
     "model-based": {"seeds": 100, "out": None},
@@ -342,8 +379,6 @@ BENCH_FLAGS = {
 
 
 def cmd_bench(args) -> int:
-    from .experiments import bench
-
     takes = BENCH_FLAGS[args.what]
     ignored = sorted({k for flags in BENCH_FLAGS.values() for k in flags}
                      - set(takes) - {k for k in vars(args) if getattr(args, k) is None})
@@ -355,26 +390,36 @@ def cmd_bench(args) -> int:
         if getattr(args, k) is None:
             setattr(args, k, default)
     if args.what == "core":
+        for k in ("trials", "iterations", "samples", "baseline_trials"):
+            check(k, getattr(args, k), Interval(1, None, integer=True),
+                  f"Use --{k.replace('_', '-')} {BENCH_FLAGS['core'][k]} (the default), or another integer >= 1.")
+        _check_lqg_memory(args.trials, args.iterations, args.samples, 1, 4, args.trials,
+                          "use fewer --trials or --samples (the default is 1000 x 200 x 200).")
+        from .experiments import bench  # the kernels take ~1 s to import: after the checks
+
         bench.run_core_benchmark(trials=args.trials, iterations=args.iterations, samples=args.samples,
                                  baseline_trials=args.baseline_trials, out=print)
     elif args.what == "gym":
         _bench_gym(args)
     elif args.what == "figure1":
-        bench.run_figure1_benchmark(baseline_trials=min(args.baseline_trials, 50),
-                                    repeats=args.repeats, out=print)
+        from .experiments import bench
+
+        bench.run_figure1_benchmark(baseline_trials=args.baseline_trials, repeats=args.repeats,
+                                    trials=args.trials, iterations=args.iterations, out=print)
     elif args.what == "model-based":
         _bench_model_based(args)
     else:
-        from .experiments import bench_learning as bl
-
         check("seeds", args.seeds, Interval(1, None, integer=True))
         out = args.out or Path("results/bench-learning")
-        step, close = _progress(args.seeds * len(bl.default_methods()), "wlps bench learning")
-        t0 = time.perf_counter()
-        try:
-            data = bl.main_bench_learning(out, seeds=args.seeds, progress=step)
-        finally:
-            close()
+        with _results(args, out, resumable=False, own=("learning.json",)) as work:  # checked before it runs
+            from .experiments import bench_learning as bl  # ~2 s to import: after the folder check
+
+            step, close = _progress(args.seeds * len(bl.default_methods()), "wlps bench learning")
+            t0 = time.perf_counter()
+            try:
+                data = bl.main_bench_learning(work, seeds=args.seeds, progress=step)
+            finally:
+                close()
         print(f"{'method':>12s} {'within 1 %':>10s} {'|dtheta1| med':>13s} {'excess med':>11s} "
               f"{'theta1 med':>10s} {'steps/s':>9s}")
         for name, m in data["methods"].items():
@@ -393,18 +438,18 @@ def cmd_bench(args) -> int:
 
 def _bench_model_based(args) -> None:
     """``wlps bench model-based``: model-free, model-based and hybrid WLPS (issue 11, docs/model_based.md)."""
-    from .experiments import bench_model_based as mb
-
     check("seeds", args.seeds, Interval(1, None, integer=True))
     out = args.out or Path("results/bench-model-based")
-    _check_out(out)
     n_jobs = min(2, os.cpu_count() or 1)
-    step, close = _progress(mb.n_tasks(args.seeds), "wlps bench model-based")
-    t0 = time.perf_counter()
-    try:
-        data = mb.main_bench_model_based(out, seeds=args.seeds, progress=step, n_jobs=n_jobs)
-    finally:
-        close()
+    with _results(args, out, resumable=False, own=("model_based.json",)) as work:  # checked before it runs
+        from .experiments import bench_model_based as mb  # ~2 s to import: after the folder check
+
+        step, close = _progress(mb.n_tasks(args.seeds), "wlps bench model-based")
+        t0 = time.perf_counter()
+        try:
+            data = mb.main_bench_model_based(work, seeds=args.seeds, progress=step, n_jobs=n_jobs)
+        finally:
+            close()
     for line in mb.summary_lines(data):
         print(line)
     print(f"wlps bench model-based: {args.seeds} seeds x 3 learners x 2 cases in "
@@ -422,7 +467,7 @@ def _gym_options(pairs) -> dict:
         key = key.strip().replace("-", "_")
         if not sep or key not in OPTIONS:
             raise ParameterError(f"option must be KEY=VALUE with KEY one of {', '.join(OPTIONS)}; got {text!r}.")
-        default = OPTIONS[key][1]
+        default = OPTIONS[key].default
         try:
             if isinstance(default, bool):
                 if value.lower() not in ("true", "false", "1", "0"):
@@ -439,6 +484,24 @@ def _gym_options(pairs) -> dict:
     return out
 
 
+def _env_kwargs(groups) -> dict:
+    """--env-kwargs KEY=VALUE ... as keyword arguments of gymnasium.make: each value read as JSON
+    when it parses (numbers, true/false, null, lists), else kept as a string."""
+    import json
+
+    out = {}
+    for text in (t for group in groups or () for t in group):
+        key, sep, value = text.partition("=")
+        if not sep or not key.strip().isidentifier():
+            raise ParameterError(f"env-kwargs must be KEY=VALUE with KEY a keyword of the env, e.g. g=9.81; "
+                                 f"got {text!r}.")
+        try:
+            out[key.strip()] = json.loads(value)
+        except ValueError:
+            out[key.strip()] = value
+    return out
+
+
 def cmd_run(args) -> int:
     """``wlps run``: WLPS with model selection on a Gymnasium task (wlps.experiments.gym_run)."""
     from .experiments import gym_run as gr
@@ -448,39 +511,57 @@ def cmd_run(args) -> int:
         args.env, policy=args.policy, features=args.features, criterion=args.criterion,
         learner=args.learner, iterations=args.iterations, samples=args.samples, seed=args.seed,
         beta=args.beta, n_envs=args.n_envs, eval_episodes=args.episodes, options=_gym_options(args.option),
-        baseline=args.baseline, exploration=args.exploration)
+        baseline=args.baseline, exploration=args.exploration, env_kwargs=_env_kwargs(args.env_kwargs))
+    if args.steps is not None:  # the budget in env steps: whole iterations of the run's samples
+        if args.iterations is not None:
+            raise ParameterError("steps: give the budget as --steps or as --iterations, not both.")
+        check("steps", args.steps, Interval(cfg.samples, None, integer=True),
+              f"The budget must hold at least one iteration of {cfg.samples} samples.")
+        import dataclasses
+
+        cfg = dataclasses.replace(cfg, iterations=args.steps // cfg.samples)
     sweep = gr.SweepConfig(cfg, gr.parse_seeds(args.seeds)) if args.seeds is not None else None
-    if sweep is None and args.resume:
-        raise ParameterError("resume needs --seeds (a single run is not chunked); rerun it with --overwrite.")
+    if sweep is not None and args.seed is not None:
+        raise ParameterError(f"seed and seeds: --seeds {args.seeds} sets the seeds of the sweep; drop "
+                             f"--seed {args.seed} (or --seeds for a single run).")
+    if sweep is None:
+        if args.resume:
+            raise ParameterError("resume needs --seeds (a single run is not chunked); rerun it with --overwrite.")
+        given = [f for f, v, default in (("--n-jobs", args.n_jobs, 1), ("--backend", args.backend, "sequential"),
+                                         ("--address", args.address, None)) if v != default]
+        if given:
+            raise ParameterError(f"{given[0][2:]}: {', '.join(given)} {'applies' if len(given) == 1 else 'apply'} "
+                                 f"to the seeds of a sweep, and a single run has one; add --seeds (e.g. "
+                                 f"--seeds 0-3) or drop {' and '.join(given)}.")
     gr.check_task(cfg)
-    out = args.out or Path(f"results/run-{cfg.env.replace('/', '-')}")
-    _check_out(out)
+    out = args.out or Path(f"results/run-{cfg.env.replace('/', '-').replace(':', '-')}")
     t0 = time.perf_counter()
     if sweep is not None:
-        step, close = _progress(len(sweep.seeds), "wlps run")
-        try:
-            data, md = gr.run_sweep(sweep, out, resume=args.resume, overwrite=args.overwrite,
-                                    n_jobs=args.n_jobs, backend=args.backend, address=args.address,
-                                    progress=step, report=lambda line: print(f"wlps run: {line}", file=sys.stderr))
-        finally:
-            close()
+        with _results(args, out, trials=len(sweep.seeds)) as work:
+            step, close = _progress(len(sweep.seeds), "wlps run")
+            try:
+                data, md = gr.run_sweep(sweep, work, resume=args.resume, overwrite=args.overwrite,
+                                        n_jobs=args.n_jobs, backend=args.backend, address=args.address,
+                                        progress=step,
+                                        report=lambda line: print(f"wlps run: {line}", file=sys.stderr))
+            finally:
+                close()
+            write_json(work / "manifest.json", manifest(command="run", config=sweep.to_dict(),
+                                                        seed=sweep.seeds[0], wall_time_s=time.perf_counter() - t0,
+                                                        extra={"backend": args.backend, "n_jobs": args.n_jobs}))
         print(md, end="")
-        write_json(out / "manifest.json", manifest(command="run", config=sweep.to_dict(), seed=sweep.seeds[0],
-                                                   wall_time_s=time.perf_counter() - t0,
-                                                   extra={"backend": args.backend, "n_jobs": args.n_jobs}))
         print(f"wlps run: {len(sweep.seeds)} seeds in {time.perf_counter() - t0:.1f} s; wrote "
               f"seed-*/run.json, policy.json, run.png and summary.json, summary.md to {out}")
         return 0
-    if out.exists() and any(out.iterdir()) and not args.overwrite:
-        raise ParameterError(f"out {out} is not empty; pass --overwrite to replace its run, or another --out.")
-    step, close = _progress(cfg.iterations, "wlps run")
-    try:
-        res = gr.train(cfg, progress=step)
-    finally:
-        close()
-    gr.write_run(res, out)
-    write_json(out / "manifest.json", manifest(command="run", config=cfg.to_dict(), seed=cfg.seed,
-                                               wall_time_s=time.perf_counter() - t0))
+    with _results(args, out, resumable=False) as work:  # checked before the training, not after
+        step, close = _progress(cfg.iterations, "wlps run")
+        try:
+            res = gr.train(cfg, progress=step)
+        finally:
+            close()
+        gr.write_run(res, work)
+        write_json(work / "manifest.json", manifest(command="run", config=cfg.to_dict(), seed=cfg.seed,
+                                                    wall_time_s=time.perf_counter() - t0))
     ev = res.evaluation
     print(f"wlps run: {cfg.env} seed {cfg.seed}: {ev.mean:.2f} ± {ev.std:.2f} over {ev.returns.size} "
           f"evaluation episodes ({ev.steps} evaluation steps, not counted); trained on {res.samples} "
@@ -490,26 +571,41 @@ def cmd_run(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    """``wlps eval``: a saved policy on seeded episodes; prints mean ± sd."""
+    """``wlps eval``: a saved policy (policy.json of wlps run, or an Agent.save file) on seeded
+    episodes; prints mean ± sd. Without --env, the env id (and env kwargs) the file records."""
+    from .agent import AGENT_FORMAT
     from .experiments import gym_run as gr
 
     check("episodes", args.episodes, Interval(1, None, integer=True))
     check("seed", args.seed, Interval(0, None, integer=True))
+    gr.check_eval_episodes(args.episodes)
     if not args.policy.is_file():
         raise ParameterError(f"policy: no file {args.policy}; pass the policy.json that wlps run wrote.")
-    policy = gr.load_policy(args.policy)
-    kind, _, _ = gr.check_task(gr.GymRunConfig(env=args.env, policy="softmax" if hasattr(policy.model, "n_actions")
-                                                 else "gaussian"))
+    data = gr.read_policy_file(args.policy)
+    if isinstance(data, dict) and data.get("format") == AGENT_FORMAT:  # an Agent.save file
+        saved_env, saved_kwargs = data.get("env"), (data.get("config") or {}).get("env_kwargs") or {}
+        policy = gr.policy_from_dict(data.get("policy"))
+    else:
+        policy = gr.policy_from_dict(data)
+        saved_env = data.get("env") if isinstance(data, dict) else None
+        saved_kwargs = (data.get("env_kwargs") or {}) if isinstance(data, dict) else {}
+    env_id = args.env if args.env is not None else saved_env
+    if not isinstance(env_id, str) or not env_id:
+        raise ParameterError(f"env: {args.policy} records no env id (a policy trained on a gymnasium.Env "
+                             "instance); pass --env ID.")
+    env_kwargs = _env_kwargs(args.env_kwargs) if args.env_kwargs else (saved_kwargs if args.env is None else {})
+    kind, _, _ = gr.check_task(gr.GymRunConfig(env=env_id, policy="softmax" if hasattr(policy.model, "n_actions")
+                                                 else "gaussian", env_kwargs=env_kwargs))
     from .rollout import check_spaces
     import gymnasium as gym
 
-    env = gym.make(args.env)
+    env = gym.make(gr.registered_id(env_id), **env_kwargs)
     try:
         check_spaces(env, policy.model, "wlps eval")
     finally:
         env.close()
-    ev = gr.evaluate(policy, args.env, args.episodes, args.seed, stochastic=args.stochastic)
-    print(f"{ev.mean:.2f} ± {ev.std:.2f}  ({args.env}, {ev.returns.size} episodes, seed {args.seed}, "
+    ev = gr.evaluate(policy, env_id, args.episodes, args.seed, stochastic=args.stochastic, env_kwargs=env_kwargs)
+    print(f"{ev.mean:.2f} ± {ev.std:.2f}  ({env_id}, {ev.returns.size} episodes, seed {args.seed}, "
           f"{'stochastic' if args.stochastic else 'deterministic'} actions, {ev.steps} steps)")
     return 0
 
@@ -590,8 +686,10 @@ def build_parser() -> argparse.ArgumentParser:
     pb.add_argument("--mode", choices=("auto", "vector_entry_point", "sync", "async"), default=None,
                     help="vector env for 'gym': auto = the id's native vector env if it has one, else "
                          "sync (default auto)")
-    pb.add_argument("--trials", type=int, default=None, help="trials for 'core' (default 1000)")
-    pb.add_argument("--iterations", type=int, default=None, help="iterations for 'core' (default 200)")
+    pb.add_argument("--trials", type=int, default=None,
+                    help="trials for 'core' (default 1000) and 'figure1' (default: wlps figure1's)")
+    pb.add_argument("--iterations", type=int, default=None,
+                    help="iterations for 'core' (default 200) and 'figure1' (default: wlps figure1's)")
     pb.add_argument("--samples", type=int, default=None,
                     help="samples per iteration for 'core' (default 200) and 'gym' (default 200 x --n-envs)")
     pb.add_argument("--repeats", type=int, default=None,
@@ -599,23 +697,30 @@ def build_parser() -> argparse.ArgumentParser:
                          "interleaved raw and training runs for 'gym' (median; default 3)")
     pb.add_argument("--baseline-trials", type=int, default=None,
                     help="trials of the plain-numpy baseline run in the same process, for 'core' "
-                         "and 'figure1' (default 100)")
+                         "(default 100) and 'figure1' (default 50)")
     pb.set_defaults(func=cmd_bench)
     pr = sub.add_parser("run", help="WLPS with model selection on a Gymnasium task (docs/gymnasium.md)")
-    pr.add_argument("--env", required=True, help="a Gymnasium id, e.g. CartPole-v1")
+    pr.add_argument("--env", required=True,
+                    help="a Gymnasium id, e.g. CartPole-v1, or module:Id (imports module first, which registers Id)")
+    pr.add_argument("--env-kwargs", action="append", nargs="+", metavar="KEY=VALUE",
+                    help="keyword arguments of gymnasium.make, e.g. --env-kwargs g=9.81 (values read as JSON)")
     pr.add_argument("--policy", choices=("auto", "gaussian", "softmax"), default=None,
                     help="policy model (default: the task's, else auto from the action space)")
     pr.add_argument("--features", default=None, metavar="SPEC",
                     help="candidate feature families, e.g. poly:1-3,rbf:10-50,fourier:8-64 (default: the task's)")
-    pr.add_argument("--criterion", choices=("ic", "wll"), default=None, help="model selection (default ic)")
+    pr.add_argument("--criterion", choices=("ic", "wll", "race"), default=None,
+                    help="model selection: the paper's IC (eq. 12) or the WLL on each batch, or a race of the "
+                         "candidates on their own returns (default: the task's)")
     pr.add_argument("--learner", choices=("paper", "recommended"), default=None,
                     help="update of the selected model: weighted MLE (paper) or ProximalWLPS (recommended)")
     pr.add_argument("--exploration", choices=("action", "parameter"), default=None,
                     help="explore by action noise (the paper's) or by a search distribution over the "
                          "controller's parameters, one per episode (ParameterWLPS; default: the task's)")
     pr.add_argument("--iterations", type=int, default=None, help="iterations (default: the task's)")
+    pr.add_argument("--steps", type=int, default=None, metavar="N",
+                    help="the training budget in env steps: N // samples iterations (instead of --iterations)")
     pr.add_argument("--samples", type=int, default=None, help="env steps per iteration (default: the task's)")
-    pr.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    pr.add_argument("--seed", type=int, default=None, help="training seed (default 0; not with --seeds)")
     pr.add_argument("--seeds", default=None, metavar="A-B",
                     help="several seeds as trials, e.g. 0-4: one sub-folder each and summary.json/.md")
     pr.add_argument("--beta", type=float, default=None, help="discount of Q^beta (default: the task's)")
@@ -625,7 +730,7 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--option", action="append", metavar="KEY=VALUE",
                     help="a learner option (repeatable), e.g. weighting=exp, kappa=2 (docs/gymnasium.md)")
     pr.add_argument("--baseline", default=None, metavar="METHOD",
-                    help="train a method of wlps bench learning (e.g. pgpe) instead of WLPS, through the "
+                    help="train a method of wlps bench learning (e.g. ars, pgpe) instead of WLPS, through the "
                          "same sampling, budget and evaluation")
     pr.add_argument("--out", type=Path, default=None, help="output folder (default results/run-ENV)")
     pr.add_argument("--resume", action="store_true", help="with --seeds: reuse the seeds already done in --out")
@@ -637,7 +742,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     pe = sub.add_parser("eval", help="evaluate a saved policy.json on seeded episodes")
     pe.add_argument("--policy", type=Path, required=True, help="the policy.json of a wlps run")
-    pe.add_argument("--env", required=True, help="the Gymnasium id to evaluate on")
+    pe.add_argument("--env", default=None,
+                    help="the Gymnasium id (or module:Id) to evaluate on (default: the one the file records)")
+    pe.add_argument("--env-kwargs", action="append", nargs="+", metavar="KEY=VALUE",
+                    help="keyword arguments of gymnasium.make (default: the ones the file records)")
     pe.add_argument("--episodes", type=int, default=100, help="episodes (default 100)")
     pe.add_argument("--seed", type=int, default=0, help="evaluation seed (default 0, as wlps run's)")
     pe.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean / greedy one")
@@ -679,10 +787,21 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         if debug:
             raise
-        hint = (f"; rerun the same command with --resume to reuse the finished chunks in {args.out}"
-                if hasattr(args, "resume") else "")
+        out = getattr(args, "shown_out", None)
+        if out is None:
+            hint = ""
+        elif getattr(args, "resumable", False):
+            hint = f"; rerun the same command with --resume to reuse the finished chunks for {out}"
+        else:
+            hint = f"; {out} is as it was (a single run is not chunked: rerun it)"
         print(f"{name}: interrupted{hint}", file=sys.stderr)
         return 130
+    except MemoryError:  # anywhere: one line, not a traceback from inside numpy
+        if debug:
+            raise
+        print(f"{name}: error: out of memory; use smaller sizes (--samples, --features, --trials, "
+              f"--episodes) or a machine with more memory (--debug shows the traceback)", file=sys.stderr)
+        return 1
     except OSError as e:  # the file system or a cluster, not the input: exit 1
         if debug:
             raise

@@ -27,7 +27,7 @@ from wlps.search.selecting import transfer_params
 from wlps._validation import ParameterError
 from wlps.store import to_jsonable
 
-SMALL = dict(features="poly:1,rbf:8", iterations=3, samples=400, eval_episodes=3)
+SMALL = dict(features="poly:1,rbf:8", criterion="ic", iterations=3, samples=400, eval_episodes=3)
 
 
 def _cli(argv, capsys):
@@ -403,11 +403,27 @@ def test_mirrored_controllers_need_an_even_number_of_sub_environments():
     assert not np.array_equal(a.params, b.params)  # the option reached the draws
 
 
-def test_a_parameter_space_run_may_take_undiscounted_returns():
-    """beta is the discount of each episode's return there, so 1 (undiscounted) is allowed; an
-    action-space run's Q^beta needs beta < 1."""
-    cfg = gr.GymRunConfig.for_task("Pendulum-v1", exploration="parameter", features="poly:1", beta=1.0)
-    assert cfg.beta == 1.0
+def test_a_parameter_space_run_may_take_undiscounted_returns(monkeypatch):
+    """beta is the discount of each episode's return there, so 1 (undiscounted) is allowed: the
+    search is then weighted by each episode's plain sum of rewards; an action-space run's
+    Q^beta needs beta < 1."""
+    import wlps.search.parameter as P
+
+    seen = []
+
+    def spy(rewards, beta, ends=None):
+        seen.append((np.array(rewards), beta, ends, P_returns(rewards, beta, ends)))
+        return seen[-1][-1]
+
+    P_returns = P.episode_returns
+    monkeypatch.setattr(P, "episode_returns", spy)
+    cfg = gr.GymRunConfig.for_task("Pendulum-v1", exploration="parameter", features="poly:1", beta=1.0,
+                                   n_envs=4, samples=800, iterations=2, eval_episodes=1)
+    gr.train(cfg)
+    assert seen and all(beta == 1.0 for _, beta, _, _ in seen)
+    for rewards, _, ends, R in seen:  # Pendulum's episodes (200 steps) fill their segments
+        assert ends is None or not ends[:, :-1].any()
+        np.testing.assert_allclose(R, rewards.sum(axis=1), rtol=1e-12)
     with pytest.raises(ParameterError, match="beta"):
         gr.GymRunConfig.for_task("Pendulum-v1", features="poly:1", beta=1.0)
 

@@ -121,7 +121,8 @@ def test_no_loky_worker_is_left_5_s_after_the_parent_is_interrupted_or_killed(si
                              stdout=subprocess.DEVNULL, stderr=err)
     try:
         deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and not list(out.glob("chunks/chunk-*.npz")):
+        work = tmp_path / ".run.partial"  # the run writes there until every file is written
+        while time.monotonic() < deadline and not list(work.glob("chunks/chunk-*.npz")):
             time.sleep(0.02)  # the workers have started and finished a chunk
         workers = [c for c in _children(p.pid)
                    if b"loky" in Path(f"/proc/{c}/cmdline").read_bytes()]

@@ -32,7 +32,7 @@ import numpy as np
 
 from .._validation import Interval, ParameterError, check
 
-__all__ = ["run_gym_benchmark", "compare_vector_modes", "linear_model"]
+__all__ = ["run_gym_benchmark", "compare_vector_modes", "linear_model", "race_overhead"]
 
 
 def linear_model(envs):
@@ -225,3 +225,64 @@ def compare_vector_modes(env_id: str, *, n_envs: int = 8, modes=("sync", "async"
             f"{min(ratio):5.2f}-{max(ratio):.2f}")
     out(f"peak RSS of this process {data['peak_rss_mb']:.0f} MiB (an async env's workers not included)")
     return data
+
+
+def race_overhead(env_id: str, features: str, *, iterations: int = 20, samples: int = 2000, n_envs: int = 4,
+                  seed: int = 0, repeats: int = 3, out=print) -> dict:
+    """Wall time per env step of a race (``criterion="race"`` over ``features``) against the
+    same candidates trained alone, in this process, interleaved repeat by repeat.
+
+    Each candidate ``k`` alone, for as many batches as it had in the race, gives its wall time per
+    env step ``t_k`` (``train(...).wall_s`` over its samples, evaluation excluded; its CPU time
+    too); the race's expected time is
+    ``sum_k steps_k t_k`` over the env steps each candidate took in the race (the shared first
+    batch at the first candidate's rate), and the ratio is the race's training wall time over
+    that: what racing adds per env step beyond the candidates' own sampling and updates
+    (separate samplers, the race's bookkeeping). Medians over ``repeats``.
+    """
+    from .gym_run import GymRunConfig, train
+
+    check("repeats", repeats, Interval(1, None, integer=True))
+    base = dict(iterations=iterations, samples=samples, n_envs=n_envs, seed=seed, eval_episodes=1)
+    race_cfg = GymRunConfig.for_task(env_id, features=features, criterion="race", **base)
+    train(GymRunConfig.for_task(env_id, features=features, criterion="race",  # warm-up: imports, caches
+                                **{**base, "iterations": 2 * len(features.split(",")) + 1}))
+    names = None
+    ratios, cpu_ratios, rows = [], [], []
+
+    def timed(cfg):
+        c0 = time.process_time()
+        res = train(cfg)
+        return res, time.process_time() - c0  # CPU of this process: less moved by other jobs
+
+    for rep in range(repeats):
+        race, race_cpu = timed(race_cfg)
+        names = race.names
+        rec = race.race
+        alone, alone_cpu = {}, {}
+        cand = rec.steps[-1]
+        for k, nm in enumerate(names):
+            # alone for as many batches as it had in the race (the shared one and its own), so
+            # that its cost per step is taken over the same stretch of learning: early updates
+            # cost more per step than late ones
+            its = 1 + int(round(int(cand[k]) / samples))
+            r, cpu = timed(GymRunConfig.for_task(env_id, features=nm, criterion="ic", **{**base, "iterations": its}))
+            alone[nm], alone_cpu[nm] = r.wall_s / r.samples, cpu / r.samples
+        first = race.samples - int(cand.sum())
+        weigh = lambda t: first * t[names[0]] + sum(int(cand[k]) * t[nm] for k, nm in enumerate(names))  # noqa: E731
+        expected, expected_cpu = weigh(alone), weigh(alone_cpu)
+        ratios.append(race.wall_s / expected)
+        cpu_ratios.append(race_cpu / expected_cpu)
+        rows.append({"race_wall_s": race.wall_s, "expected_s": expected, "race_cpu_s": race_cpu,
+                     "expected_cpu_s": expected_cpu, "samples": race.samples,
+                     "per_step_us": {nm: 1e6 * t for nm, t in alone.items()}})
+        out(f"repeat {rep}: race {race.wall_s:.2f} s wall, {race_cpu:.2f} s cpu for {race.samples} env steps "
+            f"({race.samples / race.wall_s:.0f} steps/s); the same steps at the candidates' own rates "
+            f"{expected:.2f} s wall, {expected_cpu:.2f} s cpu; ratio {ratios[-1]:.3f} wall, {cpu_ratios[-1]:.3f} cpu")
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    med = statistics.median(ratios)
+    med_cpu = statistics.median(cpu_ratios)
+    out(f"race / candidates alone, per env step: median {med:.3f} wall, {med_cpu:.3f} cpu over {repeats} "
+        f"repeats (peak RSS {peak:.0f} MiB; the evaluation, not timed, excluded from both)")
+    return {"ratio": med, "cpu_ratio": med_cpu, "ratios": ratios, "cpu_ratios": cpu_ratios, "rows": rows,
+            "peak_rss_mib": peak}

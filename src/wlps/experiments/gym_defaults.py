@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-__all__ = ["TaskDefaults", "TASK_DEFAULTS", "GENERIC", "defaults_for"]
+__all__ = ["TaskDefaults", "TASK_DEFAULTS", "GENERIC", "GENERIC_SOFTMAX", "CANDIDATES", "defaults_for"]
 
 
 @dataclass(frozen=True)
@@ -69,94 +69,88 @@ class TaskDefaults:
     note: str = ""
 
 
-#: A task without an entry: a linear policy first, the paper's learner on rank weights.
-GENERIC = TaskDefaults(note="no per-task entry: the generic defaults, tuned on nothing")
+#: The candidate models of every task: polynomial, RBF and Fourier families of a few sizes
+#: (of the standardized observation), raced on their own returns (``criterion="race"``).
+CANDIDATES = "poly:1-3,rbf:32,fourier:32"
 
-#: What the Gaussian tasks' recommended learner shares: a learned diagonal variance (floored),
-#: GAE 0.95, the last iterate (no averaging); each entry adds its variance, floor and KL target.
-_KL_GAUSSIAN = {"learn_variance": True, "variance_floor": 1e-3, "lam": 0.95, "average_from": 1.0}
+#: The learner of every Gaussian (Box-action) task without an entry of its own: ProximalWLPS
+#: with a learned diagonal variance (start 1, floor 0.05), GAE lambda 0.95, the last iterate, a
+#: KL target of 0.02 per step decreasing geometrically to 0.005 at the planned last iteration,
+#: the value fitted on each candidate's own features, and the best iterate reported.
+_GAUSSIAN_OPTIONS = {"learn_variance": True, "variance": 1.0, "variance_floor": 0.05, "lam": 0.95,
+                     "average_from": 1.0, "kl": 0.02, "kl_end": 0.005, "value_features": "policy",
+                     "report": "best"}
+_GAUSSIAN_NOTE = ("one learner for every Gaussian task, chosen on tuning seeds 100-101 of the suite "
+                  "(results log 2026-12-22): Pendulum's former learner (50 x 4000, kl .02 -> .005) with the value on each "
+                  "candidate's features, the race over CANDIDATES and the best iterate: Pendulum -162.8 / "
+                  "-159.5, InvertedPendulum (25 x 4000) 1000 / 1000; at 2000-step batches Pendulum fell to "
+                  "-582.9 / -206.1")
+
+#: A task without an entry, Box actions (and the fields' defaults of GymRunConfig).
+GENERIC = TaskDefaults(policy="auto", features=CANDIDATES, learner="recommended", criterion="race",
+                       iterations=25, samples=4000, n_envs=4, beta=0.99, options=dict(_GAUSSIAN_OPTIONS),
+                       tuning_seeds=(100, 101), note=_GAUSSIAN_NOTE)
+
+#: A task without an entry, Discrete actions: the softmax's recommended learner (the kappa rule,
+#: GAE 0.9, averaging from 10 % of the run), raced over CANDIDATES, the best iterate reported.
+GENERIC_SOFTMAX = TaskDefaults(
+    policy="auto", features=CANDIDATES, learner="recommended", criterion="race", iterations=50, samples=2000,
+    n_envs=1, beta=0.99, options={"report": "best"}, tuning_seeds=(100, 101),
+    note="the softmax learner of tasks without an entry, chosen on tuning seeds 100-101 (results log "
+         "2026-12-22): Acrobot at 100 000 steps -173.7 / -114.8 against -277.3 / -260.1 for CartPole's paper "
+         "learner on exponential weights and -140.4 / -491.0 for the Gaussian tasks' KL target; on CartPole "
+         "it reached 188.8 / 178.9 where CartPole's own learner reaches 500, which is why CartPole keeps it")
+
+def _gaussian(iterations: int, note: str, tuning_seeds=(100, 101)) -> TaskDefaults:
+    """A Gaussian task on the one Gaussian learner, with its own budget (``iterations`` of 4000)."""
+    return TaskDefaults(policy="gaussian", features=CANDIDATES, learner="recommended", criterion="race",
+                        iterations=iterations, samples=4000, n_envs=4, beta=0.99,
+                        options=dict(_GAUSSIAN_OPTIONS), tuning_seeds=tuning_seeds, note=note)
+
 
 #: Gymnasium id -> :class:`TaskDefaults`.
 TASK_DEFAULTS: dict = {
     # ---------------------------------------------------------------- discrete actions
     "CartPole-v1": TaskDefaults(
-        policy="softmax", features="poly:1-2,rbf:16-32,fourier:16-32", learner="paper",
+        policy="softmax", features=CANDIDATES, learner="paper", criterion="ic",
         iterations=24, samples=2000, beta=0.99,
-        options={"weighting": "exp", "ess_target": 0.35, "select_every": 3},
+        options={"weighting": "exp", "ess_target": 0.35, "report": "best"},
         tuning_seeds=tuple(range(100, 183)) + tuple(range(190, 195)),
-        note="grid weighting rank|exp x (24x2000, 48x1000, 16x3000) x beta .99|.95 on poly:1 alone, "
-             "30 evaluation episodes, seeds 100-112: exp at 24 x 2000 the only cell >= 475 on all 13 "
-             "(rank: 4 of 13 below 320); then ESS target 0.5 | 0.25 with these candidates on seeds "
-             "113-132: 1 | 6 of 20 below 475 (at 0.25 the IC picks richer models); then on seeds "
-             "133-157 (a cell stopped early at 2-3 misses): ESS .5 2 of 25 below 475, beta "
-             ".995 3 of 13, ESS .35 1 of 25 (470.4, 5 poly:2 picks), ESS .35 select_every 3 0 of 25, "
-             "poly:1 alone at ESS .25 0 of 25, the recommended learner with a kl target (.01 | .03 | .1: "
-             "1 | 0 | 0 of seeds 190-194) kl .03 5 of 22 | kl .05 beta .995 3 of 3; rule: no miss, "
-             "keeping model selection: ESS .35 select_every 3, 0 of 25 below 475 on 158-182 too "
-             "(poly:1 alone at .25 also 0 of 25 there); 24 x 2000 keeps every counted step under 50 000"),
+        note="its own learner (the paper's weighted MLE on exponential weights, ESS 0.35), which the softmax "
+             "learner of GENERIC_SOFTMAX does not match here (188.8 / 178.9 on seeds 100-101), and the paper's "
+             "IC over CANDIDATES, not the race: on tuning seeds 102-109 the IC kept poly:1 and reached 500 on "
+             "all 8, the race 6 of 8 (228.5 and 461.4 with fourier:32), a comparison run after the race had "
+             "missed on evaluation seeds 2-3 (results log 2026-12-22). How the weighting was chosen (seeds "
+             "100-182, 190-194): the results log, 'CartPole-v1'; 24 x 2000 keeps every counted step under 50 000"),
     # ---------------------------------------------------------------- continuous actions
     "MountainCarContinuous-v0": TaskDefaults(
-        policy="gaussian", features="poly:1-2,rbf:16-32", learner="paper",
-        iterations=25, samples=3996, beta=0.99, options={"weighting": "exp", "variance": 2.0},
+        policy="gaussian", features=CANDIDATES, learner="paper", criterion="race",
+        iterations=25, samples=3996, beta=0.99, options={"weighting": "exp", "variance": 2.0, "report": "best"},
         tuning_seeds=(100, 101, 102, 103, 104),
-        note="25 x 3996 = 99 900 env steps (4 episodes of 999 per iteration); on tuning seeds "
-             "100-102 (20 evaluation episodes) recommended (var 1) 61.8/56.1/-260.9, paper+rank "
-             "93.0/-0.0/98.0, paper+exp 95.1/92.9/-0.9; on 100-104 paper+exp with variance 2 "
-             "reached the goal in all 5 (min 87.2) against 4 of 5 with variance 1: the largest minimum "
-             "(tuned with the zero-policy first batch at variance 0.5 and an unclipped evaluation, "
-             "both fixed since; see docs/gymnasium.md)"),
-    # Gaussian policies with a learned diagonal variance, stepped by ProximalWLPS with a KL
-    # target (docs/gymnasium.md, "Continuous actions"); measured with --n-envs 4 (Swimmer 8)
-    "InvertedPendulum-v5": TaskDefaults(
-        policy="gaussian", features="poly:1", learner="recommended",
-        iterations=50, samples=2000, n_envs=4, beta=0.995,
-        options={**_KL_GAUSSIAN, "variance": 0.5, "variance_floor": 0.05, "kl": 0.01},
-        tuning_seeds=(100, 101, 102, 103, 104),
-        note="kl 0.01 | 0.05 at beta 0.99 on seed 100 (1000 | 227, 20 evaluation episodes); beta "
-             "0.99 | 0.995 | 0.999 on 103-104 (0.99 drifted off at 430, the others 1000); then "
-             "variance floor 1e-3 | 0.05 x kl 0.01 | 0.02 on 100-104, 30 episodes: 4 of 5 at 1000 "
-             "in each cell, the other 143 | 303 (kl .01) and 86 (kl .02, floor .05): the highest "
-             "lowest, floor 0.05 with kl 0.01"),
-    "Pendulum-v1": TaskDefaults(
-        policy="gaussian", features="poly:3", learner="recommended",
-        iterations=50, samples=4000, n_envs=4, beta=0.99,
-        options={**_KL_GAUSSIAN, "variance": 1.0, "kl": 0.02, "kl_end": 0.005,
-                 "value_features": "poly:3"},
-        tuning_seeds=tuple(range(100, 125)),
-        note="on seed 100 (20 episodes) rbf:16-64 / fourier:32-64 with kl .02-.05, beta .9-.99, "
-             "variance fixed or learned: -400 to -880; poly:3 -657 at 100 x 2000 (unstable after "
-             "-150); 50 x 4000 on 101-104 (30 episodes): -146/-135/-192/-279; the IC over "
-             "poly:1-3,rbf:32 kept poly:1 (poly:2-3 were rank deficient on cos^2 + sin^2 = 1, then "
-             "scored with an over-counted m; now reduced, and the IC still keeps poly:1: "
-             "docs/gymnasium.md): -940/-844 on 102-103; then (16-column poly:3, 100 "
-             "episodes) on 105-112 the last iterate at constant kl .02 | average_from .5 | .8 | .9 | "
-             "kl_end .002 | .005: lowest -261.3 | -281.1 | -407.9 | -381.3 (seed 105 each, the only "
-             "miss) | -178.4 | -175.2; kl_end .002 | .005 on 113-124: lowest -208.2 (115) | -172.3: "
-             "kl_end .005, the highest lowest, >= -200 on all 20"),
+        note="its own learner (the paper's on exponential weights, a fixed action variance of 2): the goal "
+             "is found only by exploring widely, and the Gaussian learner of GENERIC found it on neither of "
+             "seeds 100-101 (-0.0 / -0.5); the race over CANDIDATES with it: 93.3 / 93.4 (results log "
+             "2026-12-22). 25 x 3996 = 99 900 env steps (4 episodes of 999 per iteration); the learner's "
+             "tuning on seeds 100-104: the results log, 'MountainCarContinuous-v0'"),
+    "InvertedPendulum-v5": _gaussian(25, "the one Gaussian learner at 100 000 steps (25 x 4000): 1000 / 1000 "
+                                         "on seeds 100-101 (results log 2026-12-22)"),
+    "Pendulum-v1": _gaussian(50, "the one Gaussian learner at 200 000 steps (50 x 4000): -162.8 / -159.5 on "
+                                 "seeds 100-101, chosen by the race (fourier:32, rbf:32; results log 2026-12-22)"),
     "Swimmer-v5": TaskDefaults(
         policy="gaussian", features="poly:1", learner="recommended", exploration="parameter",
         iterations=50, samples=20000, n_envs=20, beta=0.9999,
         options={"variance": 0.3, "param_variance": 0.04, "kl": 0.4, "average_from": 0.9,
                  "param_mirrored": True},
         tuning_seeds=tuple(range(100, 175)),
-        note="parameter-space WLPS (ours), 50 x 20 episodes of 1000 steps, 100 evaluation episodes, "
-             "seeds 115-118: kl .2 with a zero-action first batch 308.4/320.0/317.7/315.7; then the "
-             "first batch at variance .3: kl .2 279.7/341.2/349.5/343.9 | kl .4 273.2/348.2/354.2/349.4 "
-             "| kl .2 first batch at variance .01 349.6/346.7/351.1/356.8 | kl .4 param_variance .04 "
-             "355.4/353.7/356.7/354.2 | 25 x 40 episodes kl .4 231.9/344.5/348.0/338.3: the highest "
-             "lowest, kl .4 with param_variance .04, then confirmed on fresh seeds 119-146 (345.9-357.4, "
-             "28 of 28 above 325; a script of the method on seed 114 first: kl .05 | .1 | "
-             ".2 296.6 | 343.2 | 349.7, 20 episodes). Then, by a rule fixed before the runs (adopt if "
-             "the lowest is no more than 5 below and the mean training return at 500 000 steps "
-             "higher), independent | mirrored draws on fresh seeds 147-154: lowest 47.3 (seed 152) "
-             "| 350.5, mean 317.1 | 354.8, training at 500 000 steps 228.7 | 265.2: param_mirrored, "
-             "confirmed on fresh seeds 155-174 (344.3-357.7, 20 of 20 above 325). Action-space "
-             "exploration, tuned on 100-113 (the former default, mean 23.4 on the evaluation "
-             "seeds: docs/gymnasium.md): --exploration action --iterations 125 --samples 8000 --n-envs 8 --option learn_variance=true "
-             "--option variance_floor=0.2 --option kl=0.05 --option lam=0.95 --option average_from=1"),
+        note="parameter-space WLPS (ours), 50 x 20 episodes of 1000 steps, mirrored draws; one model "
+             "(a parameter-space run does not race yet, so its family is the one thing still named "
+             "here); its tuning on seeds 100-174: the results log, 'Swimmer-v5'"),
 }
 
 
-def defaults_for(env_id: str) -> TaskDefaults:
-    """The entry of ``env_id``, or :data:`GENERIC`."""
-    return TASK_DEFAULTS.get(env_id, GENERIC)
+def defaults_for(env_id: str, kind: str | None = None) -> TaskDefaults:
+    """The entry of ``env_id``, or for a task without one :data:`GENERIC_SOFTMAX` (``kind``
+    "softmax": Discrete actions) or :data:`GENERIC`."""
+    if env_id in TASK_DEFAULTS:
+        return TASK_DEFAULTS[env_id]
+    return GENERIC_SOFTMAX if kind == "softmax" else GENERIC

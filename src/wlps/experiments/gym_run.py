@@ -43,19 +43,21 @@ from pathlib import Path
 
 import numpy as np
 
-from .._validation import Interval, OneOf, ParameterError, ParameterTypeError, check, check_kwargs
+from .._validation import (Interval, NonFiniteError, OneOf, ParameterError, ParameterTypeError, check, check_beta,
+                           check_kwargs)
 from .gym_defaults import GENERIC, defaults_for
 
-__all__ = ["GymRunConfig", "GymRunResult", "Evaluation", "SweepConfig", "OPTIONS", "train",
+__all__ = ["GymRunConfig", "GymRunResult", "Evaluation", "SweepConfig", "OPTIONS", "train", "TrainingRun",
+           "registered_id", "register_feature_map",
            "evaluate", "candidate_models", "check_task", "policy_to_dict", "policy_from_dict",
            "save_policy", "load_policy", "run_record", "gym_trials", "result_from_arrays",
-           "summary_table", "parse_seeds", "train_baseline", "train_parameter", "method_label", "random_evaluation", "episode_length"]
+           "summary_table", "seed_statistics", "parse_seeds", "train_baseline", "train_parameter", "method_label", "random_evaluation", "episode_length"]
 
 class _FeatureSpec:
     """The constraint of an option naming one feature family and size, e.g. ``poly:3`` ("": none)."""
 
     def accepts(self, value) -> bool:
-        if value == "":
+        if value in ("", "policy"):
             return True
         if not isinstance(value, str) or "," in value:
             return False
@@ -66,71 +68,165 @@ class _FeatureSpec:
         return True
 
     def describe(self) -> str:
-        return "one family:size such as 'poly:3' (or '' for the polynomial of value_order)"
+        return ("one family:size such as 'poly:3', 'policy' (each candidate's own features) or '' (the "
+                "polynomial of value_order)")
 
 
-#: Learner options: name -> (constraint, default, what it sets).
+_ALL = ("paper", "recommended")
+_MODES = (("action", "paper"), ("action", "recommended"), ("parameter", "paper"), ("parameter", "recommended"))
+_ACTION = (("action", "paper"), ("action", "recommended"))
+_PARAM = (("parameter", "paper"), ("parameter", "recommended"))
+
+
+@dataclass(frozen=True)
+class Option:
+    """One learner option of ``wlps run --option KEY=VALUE``: declared once, and read by the
+    config's validation, the refusal of options a run would not read, the CLI's parsing (its
+    type is the default's) and the options table of the docs (:func:`options_table`).
+
+    Attributes
+    ----------
+    constraint : Interval, OneOf or a constraint object (``accepts``, ``describe``)
+    default : the value a run takes when neither the user nor the task's entry gives one
+    help : str  -- what it sets
+    modes : tuple of (exploration, learner)  -- the runs that read it
+    sets : str  -- what it belongs to, in the refusal's words ("the recommended learner", ...)
+    criterion : tuple of str or None  -- the criteria that read it (None: all)
+    requires : tuple (option, value) or None  -- another option's value it needs
+    """
+
+    constraint: object
+    default: object
+    help: str
+    modes: tuple = _MODES
+    sets: str = ""
+    criterion: tuple | None = None
+    requires: tuple | None = None
+
+    def reason(self, cfg) -> str | None:
+        """Why ``cfg``'s run would not read this option (with the fix), or None if it does."""
+        mode = (cfg.exploration, cfg.learner)
+        if mode not in self.modes:
+            explorations = {e for e, _ in self.modes}
+            if cfg.exploration not in explorations:
+                (e,) = explorations
+                return f"it sets {self.sets}; add --exploration {e}"
+            learners = sorted(lrn for e, lrn in self.modes if e == cfg.exploration)
+            return f"it sets {self.sets}; use --learner {' or '.join(learners)}"
+        if self.criterion is not None and cfg.criterion not in self.criterion:
+            return f"it sets {self.sets}; add --criterion {self.criterion[0]}"
+        if self.requires is not None and _option(cfg, self.requires[0]) != self.requires[1]:
+            return f"it sets {self.sets}; add --option {self.requires[0]}={self.requires[1]}"
+        return None
+
+
+_REC = "the recommended learner (the paper's refits by the weighted MLE alone)"
+_REC_ACTION = (("action", "recommended"),)
+
+#: Learner options: name -> :class:`Option`, the one declaration of each.
 OPTIONS = {
-    "weighting": (OneOf(("rank", "exp", "shift", "discounted")), "rank",
-                  "weights that fit and score the candidates: RankReturns, ExponentialReturns, "
-                  "ShiftedReturns or the paper's DiscountedReturns (c = 0, positive rewards only)"),
-    "ess_target": (Interval(0.0, 1.0, closed="right"), 0.5,
-                   "with weighting 'exp': the ESS fraction the temperature is set to"),
-    "select_every": (Interval(1, None, integer=True), 1, "choose the model every K iterations"),
-    "variance": (Interval(0.0, None, closed="neither"), 1.0, "Gaussian action variance (its start if learned)"),
-    "learn_variance": (OneOf((False, True)), False, "learn the Gaussian variance"),
-    "kappa": (Interval(0.0, None, closed="neither"), 3.5, "recommended: proximal strength"),
-    "lam": (Interval(0.0, 1.0), 0.9, "recommended: GAE parameter of the advantages"),
-    "average_from": (Interval(0.0, 1.0), 0.1, "recommended: average the iterates from this fraction on"),
-    "value_order": (Interval(0, 4, integer=True), 2, "recommended: degree of the value fit"),
-    "horizon_terms": (OneOf((False, True)), True, "recommended: value features of the time to a truncation"),
-    "kl": (Interval(0.0, None), 0.0,
-           "recommended: the mean KL of each step, a trust-region strength (0: the kappa rule)"),
-    "value_features": (_FeatureSpec(), "",
-                       "recommended: fit the value on this feature family (e.g. poly:3), not value_order"),
-    "variance_floor": (Interval(0.0, None, closed="neither"), 1e-6, "lower bound of a learned Gaussian variance"),
-    "kl_end": (Interval(0.0, None), 0.0,
-               "recommended, with kl: the KL target of the last iteration, geometric from kl (0: kl throughout)"),
-    "param_variance": (Interval(0.0, None, closed="neither"), 0.01,
-                       "exploration 'parameter': the search distribution's initial variance of every parameter"),
-    "param_variance_floor": (Interval(0.0, None, closed="neither"), 1e-4,
-                             "exploration 'parameter': lower bound of the search distribution's variances"),
-    "param_mirrored": (OneOf((False, True)), False,
-                       "exploration 'parameter': draw the controllers in antithetic pairs mu +- s eps (n_envs even)"),
+    "weighting": Option(OneOf(("rank", "exp", "shift", "discounted")), "rank",
+                        "weights that fit and score the candidates: RankReturns, ExponentialReturns, "
+                        "ShiftedReturns or the paper's DiscountedReturns (c = 0, positive rewards only)",
+                        modes=_ACTION + (("parameter", "paper"),),
+                        sets="the weights of the paper's learner (a parameter-space recommended learner weighs "
+                             "by the returns minus their mean)"),
+    "ess_target": Option(Interval(0.0, 1.0, closed="right"), 0.5,
+                         "with weighting 'exp': the ESS fraction the temperature is set to",
+                         modes=_ACTION + (("parameter", "paper"),), sets="the temperature of weighting=exp",
+                         requires=("weighting", "exp")),
+    "select_every": Option(Interval(1, None, integer=True), 1, "choose the model every K iterations",
+                           modes=_ACTION, sets="the IC's choice among the models of an action-space run"),
+    "variance": Option(Interval(0.0, None, closed="neither"), 1.0, "Gaussian action variance (its start if learned)"),
+    "learn_variance": Option(OneOf((False, True)), False, "learn the Gaussian variance", modes=_ACTION,
+                             sets="the action noise of an action-space run"),
+    "kappa": Option(Interval(0.0, None, closed="neither"), 3.5, "recommended: proximal strength",
+                    modes=(("action", "recommended"), ("parameter", "recommended")), sets=_REC),
+    "lam": Option(Interval(0.0, 1.0), 0.9, "recommended: GAE parameter of the advantages", modes=_REC_ACTION,
+                  sets=_REC + " of an action-space run"),
+    "average_from": Option(Interval(0.0, 1.0), 0.1, "recommended: average the iterates from this fraction on",
+                           modes=(("action", "recommended"), ("parameter", "recommended")), sets=_REC),
+    "value_order": Option(Interval(0, 4, integer=True), 2, "recommended: degree of the value fit",
+                          modes=_REC_ACTION, sets=_REC + " of an action-space run"),
+    "horizon_terms": Option(OneOf((False, True)), True, "recommended: value features of the time to a truncation",
+                            modes=_REC_ACTION, sets=_REC + " of an action-space run"),
+    "kl": Option(Interval(0.0, None), 0.0,
+                 "recommended: the mean KL of each step, a trust-region strength (0: the kappa rule)",
+                 modes=(("action", "recommended"), ("parameter", "recommended")), sets=_REC),
+    "value_features": Option(_FeatureSpec(), "",
+                             "recommended: fit the value on this feature family (e.g. poly:3), or 'policy' for "
+                             "each candidate's own features, not value_order",
+                             modes=_REC_ACTION, sets=_REC + " of an action-space run"),
+    "variance_floor": Option(Interval(0.0, None, closed="neither"), 1e-6, "lower bound of a learned Gaussian variance",
+                             modes=_ACTION, sets="the action noise of an action-space run"),
+    "kl_end": Option(Interval(0.0, None), 0.0,
+                     "recommended, with kl: the KL target of the last iteration, geometric from kl (0: kl throughout)",
+                     modes=(("action", "recommended"), ("parameter", "recommended")), sets=_REC),
+    "param_variance": Option(Interval(0.0, None, closed="neither"), 0.01,
+                             "exploration 'parameter': the search distribution's initial variance of every parameter",
+                             modes=_PARAM, sets="the parameter-space search"),
+    "param_variance_floor": Option(Interval(0.0, None, closed="neither"), 1e-4,
+                                   "exploration 'parameter': lower bound of the search distribution's variances",
+                                   modes=_PARAM, sets="the parameter-space search"),
+    "param_mirrored": Option(OneOf((False, True)), False,
+                             "exploration 'parameter': draw the controllers in antithetic pairs mu +- s eps "
+                             "(n_envs even)", modes=_PARAM, sets="the parameter-space search"),
+    "report": Option(OneOf(("last", "best")), "last",
+                     "the policy evaluated and saved: the learner's report (its last or averaged iterate) or the "
+                     "best iterate, whose batch had the highest mean episode return",
+                     modes=_ACTION, sets="the iterate an action-space WLPS run reports"),
+    "race_delta": Option(Interval(0.0, 1.0, closed="neither"), 0.05,
+                         "criterion race: the chance of dropping the best candidate (its confidence bounds)",
+                         modes=_ACTION, sets="the race of the candidates", criterion=("race",)),
+    "race_window": Option(Interval(1, None, integer=True), 2,
+                          "criterion race: batches whose episodes score a candidate",
+                          modes=_ACTION, sets="the race of the candidates", criterion=("race",)),
+    "race_min_batches": Option(Interval(1, None, integer=True), 2,
+                               "criterion race: own batches of every candidate before the first comparison",
+                               modes=_ACTION, sets="the race of the candidates", criterion=("race",)),
+    "race_deadline": Option(Interval(0.0, 1.0, closed="right"), 0.35,
+                            "criterion race: share of the budget after which the best mean is kept",
+                            modes=_ACTION, sets="the race of the candidates", criterion=("race",)),
 }
+
+
+def options_table() -> str:
+    """The markdown table of :data:`OPTIONS` (the docs' options table is this text)."""
+    names = {("action", "paper"): "action/paper", ("action", "recommended"): "action/recommended",
+             ("parameter", "paper"): "parameter/paper", ("parameter", "recommended"): "parameter/recommended"}
+    lines = ["| key | default | constraint | read by (exploration/learner) | meaning |", "|---|---|---|---|---|"]
+    for k, o in OPTIONS.items():
+        desc = o.constraint.describe() if hasattr(o.constraint, "describe") else str(o.constraint)
+        read = "all" if o.modes == _MODES else ", ".join(names[m] for m in o.modes)
+        if o.criterion:
+            read += f"; criterion {'/'.join(o.criterion)}"
+        if o.requires:
+            read += f"; with {o.requires[0]}={o.requires[1]}"
+        lines.append(f"| `{k}` | `{o.default!r}` | {desc} | {read} | {o.help} |")
+    return "\n".join(lines)
+
 
 #: The stream of the evaluation episodes (apart from any training stream).
 _EVAL_STREAM = 0x6576616C
 
 
 def _option(cfg, name):
-    return cfg.options.get(name, OPTIONS[name][1])
+    return cfg.options.get(name, OPTIONS[name].default)
 
 
 def _refuse_unused_options(cfg, given) -> None:
-    """A ParameterError for an option the user gave that ``cfg``'s exploration and learner never
-    read (a task's own defaults may carry options of its default mode, and are not checked)."""
-    param = cfg.exploration == "parameter"
+    """A ParameterError for an option the user gave that ``cfg``'s run never reads
+    (:meth:`Option.reason`; a task's own defaults may carry options of its default mode, and are
+    not checked). A baseline trains by its own rule: of the learner's options only ``report``
+    and the race's, which no baseline reads, are refused there (the others are not checked)."""
     for key in given:
-        if key.startswith("param_") and not param:
-            why = "it sets the parameter-space search; add --exploration parameter"
-        elif (cfg.baseline is None and cfg.learner == "paper"
-              and key in ("kappa", "kl", "kl_end", "average_from", "lam", "value_order", "value_features",
-                          "horizon_terms")):
-            why = "it sets the recommended learner, and the paper's refits by the weighted MLE alone; " \
-                  "add --learner recommended"
-        elif key == "ess_target" and _option(cfg, "weighting") != "exp":
-            why = "it sets the temperature of weighting=exp; add --option weighting=exp"
-        elif param and cfg.learner == "recommended" and key in ("weighting", "ess_target"):
-            why = ("the parameter-space recommended learner weighs by the returns minus their mean; "
-                   "use --learner paper to choose the weighting")
-        elif param and key in ("select_every", "value_order", "value_features", "horizon_terms", "lam",
-                               "learn_variance", "variance_floor"):
-            why = ("a parameter-space run searches one model with a constant-state value and no action "
-                   "noise after its first batch; use the param_ options")
+        if cfg.baseline is not None:
+            why = ("it sets a WLPS run, and a baseline trains by its own rule; drop --baseline"
+                   if key == "report" or key.startswith("race_") else None)
         else:
-            continue
-        raise ParameterError(f"option {key}: unused here, since {why}.")
+            why = OPTIONS[key].reason(cfg)
+        if why:
+            raise ParameterError(f"option {key}: unused here, since {why}.")
 
 
 @dataclass(frozen=True)
@@ -143,6 +239,9 @@ class GymRunConfig:
     deterministic action (``stochastic=False``: the mean, or the most probable action).
     ``baseline`` (a name of :data:`~wlps.search.baselines.registry.METHODS`) trains that method
     instead of WLPS, through the same sampling, budget and evaluation (:func:`train_baseline`).
+    ``env`` is a Gymnasium id, or ``"module:Id"`` (the module is imported first, as
+    ``gymnasium.make`` does, so that it registers ``Id``); ``env_kwargs`` are passed to
+    ``gymnasium.make`` for the training and the evaluation envs.
     """
 
     env: str
@@ -162,21 +261,26 @@ class GymRunConfig:
     stochastic: bool = False
     baseline: str | None = None
     exploration: str = GENERIC.exploration
+    env_kwargs: dict = field(default_factory=dict)
 
     def __post_init__(self):
         if not isinstance(self.env, str) or not self.env:
             raise ParameterTypeError(f"env must be a Gymnasium id such as 'CartPole-v1'; got {self.env!r}.")
+        if not isinstance(self.env_kwargs, dict) or not all(isinstance(k, str) for k in self.env_kwargs):
+            raise ParameterTypeError(f"env_kwargs must be a dict of keyword arguments of gymnasium.make, e.g. "
+                                     f"{{'g': 9.81}}; got {self.env_kwargs!r}.")
+        object.__setattr__(self, "env_kwargs", dict(self.env_kwargs))
         check("policy", self.policy, OneOf(("auto", "gaussian", "softmax")))
-        check("criterion", self.criterion, OneOf(("ic", "wll")))
+        check("criterion", self.criterion, OneOf(("ic", "wll", "race")))
         check("learner", self.learner, OneOf(("paper", "recommended")))
         check("exploration", self.exploration, OneOf(("action", "parameter")))
         check("iterations", self.iterations, Interval(1, None, integer=True))
         check("samples", self.samples, Interval(2, None, integer=True))
         check("seed", self.seed, Interval(0, None, integer=True))
         if self.exploration == "parameter":  # the discount of each episode's return: 1 is undiscounted
-            check("beta", self.beta, Interval(0.0, 1.0), "Use 0 <= beta <= 1 (1: undiscounted returns).")
+            check_beta(self.beta, episodic=True)
         else:
-            check("beta", self.beta, Interval(0.0, 1.0, closed="left"), "Use 0 <= beta < 1 (paper: 0.99).")
+            check_beta(self.beta)
         check("n_envs", self.n_envs, Interval(1, None, integer=True))
         check("eval_episodes", self.eval_episodes, Interval(1, None, integer=True))
         check("eval_seed", self.eval_seed, Interval(0, None, integer=True))
@@ -184,7 +288,7 @@ class GymRunConfig:
             raise ParameterError(f"samples must be a multiple of n_envs = {self.n_envs}; got {self.samples}.")
         check_kwargs("options", dict(self.options), list(OPTIONS))
         for k, v in self.options.items():
-            check(k, v, OPTIONS[k][0])
+            check(k, v, OPTIONS[k].constraint)
         if _option(self, "kl_end") and not _option(self, "kl"):
             raise ParameterError("option kl_end needs a kl target to decrease from; add kl=0.02 (say) "
                                  "or drop kl_end.")
@@ -216,12 +320,18 @@ class GymRunConfig:
         object.__setattr__(self, "options", dict(self.options))
 
     @classmethod
-    def for_task(cls, env: str, **given) -> "GymRunConfig":
-        """The config of ``env``: its :data:`~wlps.experiments.gym_defaults.TASK_DEFAULTS` entry,
-        then every field of ``given`` that is not None (``options`` update the entry's). A
-        ``baseline`` explores by its own rule: it runs with ``exploration="action"`` unless
-        ``exploration`` is given (and then refused if it is "parameter")."""
-        d = defaults_for(env)
+    def for_task(cls, env: str, *, kind: str | None = None, **given) -> "GymRunConfig":
+        """The config of ``env``: its :data:`~wlps.experiments.gym_defaults.TASK_DEFAULTS` entry
+        (a task without one: the generic defaults of its policy ``kind``, "softmax" or
+        "gaussian", read from the env's action space when not given), then every field of
+        ``given`` that is not None (``options`` update the entry's). A ``baseline`` explores by
+        its own rule: it runs with ``exploration="action"`` unless ``exploration`` is given (and
+        then refused if it is "parameter"). ``exploration="parameter"`` on a task whose entry
+        explores in action space searches one model: the first of the entry's candidates
+        (``poly:1`` of the generic set) unless ``features`` is given."""
+        if kind is None and given.get("policy") in ("softmax", "gaussian"):
+            kind = given["policy"]
+        d = defaults_for(env, kind if kind is not None else _action_kind(env))
         # every setting of the entry that is a config field (not its provenance: tuning_seeds,
         # note), derived rather than listed, so a new TaskDefaults field cannot be dropped here
         ours = {f.name for f in dataclasses.fields(cls)}
@@ -230,6 +340,10 @@ class GymRunConfig:
         opts = given.pop("options", None) or {}
         if given.get("baseline") is not None and given.get("exploration") is None:
             base["exploration"] = "action"  # a baseline explores by its own rule, not by the task's
+        if (given.get("exploration") == "parameter" and given.get("features") is None
+                and base["exploration"] != "parameter"):
+            # a parameter-space run searches one model: the first of the task's candidates
+            base["features"] = _first_family(base["features"])
         base.update({k: v for k, v in given.items() if v is not None})
         base["options"] = {**base["options"], **opts}
         cfg = cls(env=env, **base)
@@ -247,25 +361,75 @@ class GymRunConfig:
         return cls(**d)
 
 
-def _check_features(spec: str) -> int:
-    """Parse ``spec`` as :func:`feature_families` would, on stand-in states, before any work;
-    return its number of candidates."""
-    from ..features.maps import feature_families
+def _first_family(spec: str) -> str:
+    """The first family:size of a features spec ('poly:1-3,rbf:32' -> 'poly:1')."""
+    head = spec.split(",")[0]
+    family, _, sizes = head.partition(":")
+    return f"{family}:{sizes.split('-')[0]}" if sizes else head
+
+
+def _action_kind(env_id) -> str | None:
+    """"softmax" for a Discrete action space, "gaussian" otherwise, None if ``env_id`` cannot
+    be made here (then :func:`check_task` says why, in one line). Only for a task without an
+    entry of its own."""
+    from .gym_defaults import TASK_DEFAULTS
+
+    if not isinstance(env_id, str) or env_id in TASK_DEFAULTS:
+        return None
+    try:
+        import gymnasium as gym
+        from gymnasium import spaces
+
+        from ..envs import register_envs
+
+        register_envs()
+        env = gym.make(registered_id(env_id))
+        try:
+            return "softmax" if isinstance(env.action_space, spaces.Discrete) else "gaussian"
+        finally:
+            env.close()
+    except Exception:  # noqa: BLE001 - any failure is reported by check_task, where it has its line
+        return None
+
+
+def _check_features(spec: str, d_x: int | None = None) -> int:
+    """Parse ``spec`` as :func:`feature_families` would, and bound its sizes
+    (:func:`~wlps.features.maps.family_sizes`), before anything is built; return its number of
+    candidates. ``d_x`` None: the state dimension is not known yet."""
+    from ..features.maps import family_sizes
 
     if not isinstance(spec, str):
         raise ParameterTypeError(f"features must be a spec string such as 'poly:1-3,rbf:10-50'; got {spec!r}.")
     try:
-        return len(feature_families(spec, np.random.default_rng(0).standard_normal((8, 2)), 0))
+        return len(family_sizes(spec, d_x))
     except ParameterError as e:
         raise type(e)(f"features: {e} (spec {spec!r})") from None
 
 
 # ------------------------------------------------------------------------ the task
-def check_task(cfg: GymRunConfig):
-    """Raise a one-line typed error if ``cfg.env`` is not a Gymnasium id wlps can act in.
+def registered_id(env: str) -> str:
+    """The Gymnasium id of ``env``, importing its module first when ``env`` is ``"module:Id"``
+    (as ``gymnasium.make`` does: the module registers ``Id`` when imported)."""
+    import importlib
+
+    module, sep, name = env.rpartition(":")
+    if not sep:
+        return env
+    try:
+        importlib.import_module(module)
+    except ImportError as e:
+        raise ParameterError(f"env: cannot import the module {module!r} of {env!r} ({e}); put it on "
+                             "PYTHONPATH, or pass a registered id such as 'CartPole-v1'.") from None
+    return name
+
+
+def check_task(cfg: GymRunConfig, env=None):
+    """Raise a one-line typed error if ``cfg.env`` (or ``env``) is not a task wlps can act in.
 
     Returns ``(kind, observation_space, action_space)`` with ``kind`` "softmax" or "gaussian".
-    Builds one env to read its spaces (no step is taken).
+    Without ``env``, builds one env of the id ``cfg.env`` (with ``cfg.env_kwargs``) to read its
+    spaces (no step is taken); with ``env`` (a ``gymnasium.Env`` or a
+    ``gymnasium.vector.VectorEnv``, the single-env spaces of the latter), reads them from it.
     """
     import gymnasium as gym
     from gymnasium import spaces
@@ -273,22 +437,30 @@ def check_task(cfg: GymRunConfig):
     from ..envs import register_envs
     from ..envs.spaces import check_action_space, check_observation_space
 
-    register_envs()
-    try:
-        gym.spec(cfg.env)
-    except gym.error.Error as e:
-        raise ParameterError(f"env: unknown Gymnasium id {cfg.env!r} ({' '.join(str(e).split())}). "
-                             "Use a registered id such as 'CartPole-v1'.") from None
-    env = gym.make(cfg.env)
-    try:
-        obs, act = env.observation_space, env.action_space
-    finally:
-        env.close()
+    if env is not None:
+        vector = hasattr(env, "single_action_space")
+        obs = env.single_observation_space if vector else env.observation_space
+        act = env.single_action_space if vector else env.action_space
+    else:
+        register_envs()
+        env_id = registered_id(cfg.env)
+        try:
+            gym.spec(env_id)
+        except gym.error.Error as e:
+            raise ParameterError(f"env: unknown Gymnasium id {cfg.env!r} ({' '.join(str(e).split())}). "
+                                 "Use a registered id such as 'CartPole-v1'.") from None
+        made = make_env(env_id, **cfg.env_kwargs)
+        try:
+            obs, act = made.observation_space, made.action_space
+        finally:
+            made.close()
     check_observation_space(obs, "env")
     kind = cfg.policy
     if kind == "auto":
         kind = "softmax" if isinstance(act, spaces.Discrete) else "gaussian"
     check_action_space(act, gaussian=kind == "gaussian", where="env")
+    _check_sizes(cfg, obs, act, kind)
+    check_eval_episodes(cfg.eval_episodes)  # before the training, not after it
     if cfg.exploration == "parameter":  # one controller per sub-environment, one episode each
         H = episode_length(cfg.env)
         if cfg.n_envs < 2 or cfg.samples != cfg.n_envs * H:
@@ -299,6 +471,60 @@ def check_task(cfg: GymRunConfig):
                                  f"per sub-environment and per iteration, so samples = n_envs x {H}; got "
                                  f"samples {cfg.samples} with n_envs {cfg.n_envs}. Use e.g. {fix}.")
     return kind, obs, act
+
+
+def make_env(env_id: str, **kwargs):
+    """``gymnasium.make(env_id)``, with a one-line ParameterError naming the ``pip install``
+    that fixes an id whose extra is missing (Box2D, jax, shimmy, the mujoco-py ``-v2`` ids)."""
+    import warnings
+
+    import gymnasium as gym
+
+    try:
+        with warnings.catch_warnings(record=True) as caught:  # shown if the env is made
+            warnings.simplefilter("always")
+            env = gym.make(env_id, **kwargs)
+        for w in caught:  # a failed make's "-v2 is out of date" would be a second line
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        return env
+    except (gym.error.DependencyNotInstalled, ImportError) as e:
+        msg = " ".join(str(e).split()).rstrip(".")
+        if isinstance(e, ModuleNotFoundError) and e.name:
+            msg += f"; pip install {e.name.split('.')[0]}"
+        elif "pip install" not in msg and "gymnasium-robotics" in msg:
+            msg += "; pip install gymnasium-robotics, or use the id's -v5 version"
+        elif "pip install" not in msg:
+            msg += f"; install the package that {env_id} needs (see its Gymnasium page)"
+        raise ParameterError(f"env: {env_id} needs a package that is not installed: {msg}.") from None
+
+
+def _check_sizes(cfg, obs, act, kind) -> None:
+    """Refuse, before any env step, features above the stated limits on the real state
+    dimension and a run whose batches need more memory than the machine has.
+
+    The estimate (8-byte floats): a batch holds ``samples`` rows of the state, action, reward,
+    return and flags, and the first batch is kept; each candidate is fitted with its
+    ``samples x features`` design matrix and ``samples x n_params`` scores (three such arrays
+    at once, with the fit's workspace) and an ``n_params^2`` information matrix (four)."""
+    from .._memory import check_memory
+    from ..features.maps import family_sizes
+
+    d_x = int(np.prod(obs.shape)) if getattr(obs, "shape", None) else 1
+    per_feature = int(act.n) if kind == "softmax" else int(np.prod(act.shape))
+    try:
+        sizes = family_sizes(cfg.features, d_x)
+    except ParameterError as e:
+        raise type(e)(f"features: {e} (spec {cfg.features!r})") from None
+    n = cfg.samples
+    largest = max(m * per_feature for _, m in sizes)
+    batch = 8.0 * (n * (3 * d_x + 2 * per_feature + 8) + 3 * n * largest + 4 * largest**2)
+    record = 24.0 * cfg.iterations  # a return, a winner and a step count per iteration
+    name = max(sizes, key=lambda t: t[1])[0]
+    if record > batch:
+        check_memory("iterations", batch + record, f"a record of {cfg.iterations:,} iterations",
+                     "use fewer --iterations.")
+    check_memory("samples", batch + record, f"a batch of {n:,} samples fitted with the candidate {name} "
+                 f"({largest:,} parameters)", "use fewer --samples or smaller --features.")
 
 
 def _zero_model(kind, obs, act, variance=None):
@@ -343,6 +569,9 @@ def _weighting(cfg):
 
 
 def _learner(cfg, X=None):
+    """The learner of the selected model (``learner(model, start, max_iter=...)``, as
+    :class:`~wlps.search.selecting.SelectingWLPS` calls it), or None for the paper's. With
+    ``value_features='policy'`` the value is fitted on that model's own features."""
     if cfg.learner == "paper":
         return None
     from ..features.maps import feature_families
@@ -350,12 +579,17 @@ def _learner(cfg, X=None):
     from ..search.weightings import Advantages
 
     spec = _option(cfg, "value_features")
-    vmap = feature_families(spec, X, cfg.seed)[0][1] if spec else None
-    adv = Advantages(cfg.beta, _option(cfg, "lam"), value_order=_option(cfg, "value_order"),
-                     horizon_terms=_option(cfg, "horizon_terms"), value_map=vmap)
-    return functools.partial(ProximalWLPS, weighting=adv, kappa=_option(cfg, "kappa"),
-                             average_from=_option(cfg, "average_from"), kl=_option(cfg, "kl") or None,
-                             kl_end=_option(cfg, "kl_end") or None)
+    fixed = feature_families(spec, X, cfg.seed)[0][1] if spec not in ("", "policy") else None
+
+    def learner(model, start, **kwargs):
+        vmap = model.features if spec == "policy" else fixed
+        adv = Advantages(cfg.beta, _option(cfg, "lam"), value_order=_option(cfg, "value_order"),
+                         horizon_terms=_option(cfg, "horizon_terms"), value_map=vmap)
+        return ProximalWLPS(model, start, weighting=adv, kappa=_option(cfg, "kappa"),
+                            average_from=_option(cfg, "average_from"), kl=_option(cfg, "kl") or None,
+                            kl_end=_option(cfg, "kl_end") or None, **kwargs)
+
+    return learner
 
 
 # ------------------------------------------------------------------------ evaluation
@@ -382,9 +616,12 @@ class Evaluation:
                 "seed": self.seed, "stochastic": self.stochastic, "returns": self.returns.tolist()}
 
 
-def evaluate(policy, env_id: str, episodes: int = 100, seed: int = 0, *, stochastic: bool = False,
-             max_steps: int | None = None) -> Evaluation:
+def evaluate(policy, env_id, episodes: int = 100, seed: int = 0, *, stochastic: bool = False,
+             max_steps: int | None = None, env_kwargs: dict | None = None) -> Evaluation:
     """Run ``episodes`` seeded episodes of ``policy`` (a bound model) on ``env_id``.
+
+    ``env_id`` is a Gymnasium id (``"module:Id"`` imports the module first; the env is made
+    with ``env_kwargs``) or a ``gymnasium.Env``, which is reset and stepped but not closed.
 
     Episode ``k`` starts from ``reset(seed=s_k)``, ``s_k`` the k-th word of
     ``SeedSequence([EVAL, seed])``: the same episodes for every policy and every call.
@@ -394,23 +631,36 @@ def evaluate(policy, env_id: str, episodes: int = 100, seed: int = 0, *, stochas
     training samplers do (:func:`~wlps.rollout.action_clip`). An episode ends at the env's own
     termination or truncation (its ``TimeLimit``), or after ``max_steps`` if given.
     """
-    import gymnasium as gym
-
     from ..envs import register_envs
     from ..rollout import action_clip
 
     check("episodes", episodes, Interval(1, None, integer=True))
     check("seed", seed, Interval(0, None, integer=True))
+    check_eval_episodes(episodes)
     register_envs()
-    env = gym.make(env_id)
+    given = not isinstance(env_id, str)
+    env = env_id if given else make_env(registered_id(env_id), **(env_kwargs or {}))
     seeds = np.random.SeedSequence([_EVAL_STREAM, seed]).generate_state(episodes)
     rng = np.random.default_rng([_EVAL_STREAM, seed, 1])
     model, p = policy.model, policy.params
-    if stochastic:
-        act = lambda x: model.sample(p, x, rng)[0]  # noqa: E731
-    else:
-        act = (lambda x: policy.greedy(x)[0]) if hasattr(policy, "greedy") else (lambda x: policy.mean(x)[0])
     discrete = hasattr(model, "n_actions")
+    start = int(getattr(env.action_space, "start", 0)) if discrete else 0  # Discrete(n, start)
+
+    def act(x):
+        with np.errstate(over="raise", invalid="raise"):  # an overflow is an error, not a warning
+            try:
+                scores = model.mean(p, x)  # the action mean, or the probabilities
+                # deterministic: the mean, or the most probable action (policy.greedy's)
+                u = model.sample(p, x, rng)[0] if stochastic else (
+                    np.argmax(scores, axis=1)[0] if discrete else scores[0])
+            except FloatingPointError:
+                scores = np.array([math.inf])
+        if not np.all(np.isfinite(scores)):
+            raise NonFiniteError(f"policy: its action {'probabilities overflow' if discrete else 'mean overflows'} "
+                                 f"at a state of the evaluation (largest |parameter| {np.max(np.abs(p)):.3g}); "
+                                 f"the parameters are not ones a run produces.")
+        return u
+
     shape = getattr(env.action_space, "shape", None)
     clip = None if discrete else action_clip(env.action_space)  # the env of training: env(clip(u))
     returns, steps = np.empty(episodes), 0
@@ -423,15 +673,25 @@ def evaluate(policy, env_id: str, episodes: int = 100, seed: int = 0, *, stochas
                 if not discrete:
                     u = np.asarray(u, dtype=float).reshape(shape)
                     u = clip(u) if clip else u
-                obs, r, te, tr, _ = env.step(int(u) if discrete else u)
+                obs, r, te, tr, _ = env.step(int(u) + start if discrete else u)
                 total += float(r)
                 t += 1
                 done = te or tr or (max_steps is not None and t >= max_steps)
             returns[k] = total
             steps += t
     finally:
-        env.close()
+        if not given:
+            env.close()
     return Evaluation(returns, steps, int(seed), bool(stochastic))
+
+
+def check_eval_episodes(episodes: int) -> None:
+    """Refuse, before any env is made, more evaluation episodes than memory holds (a seed and a
+    return per episode, 12 bytes: ``--episodes 10000000000`` needs 112 GiB)."""
+    from .._memory import check_memory
+
+    check_memory("episodes", 12.0 * episodes, f"{episodes:,} evaluation episodes (a seed and a return each)",
+                 "use fewer --episodes (100 is the default).")
 
 
 # ------------------------------------------------------------------------ training
@@ -452,8 +712,11 @@ class GymRunResult:
     env_steps : ndarray (n_iter,) of int  -- env steps counted after each iteration's sample.
     first_states : ndarray (samples, d_x)  -- the states the features were fitted on.
     stop_reason : str
-    evaluation : Evaluation
+    evaluation : Evaluation or None  -- None from a :class:`TrainingRun` not asked to evaluate.
     wall_s : float  -- training time (evaluation excluded).
+    race : RaceRecord or None
+        With ``criterion="race"``: what the race did (:class:`~wlps.search.race.RaceRecord`);
+        ``returns``, ``winners`` and ``env_steps`` are then per round (the leader's batch).
     """
 
     config: GymRunConfig
@@ -469,6 +732,7 @@ class GymRunResult:
     stop_reason: str
     evaluation: Evaluation
     wall_s: float
+    race: object = None
 
     @property
     def samples(self) -> int:
@@ -501,69 +765,253 @@ def _single_blas(fn):
     return run
 
 
+class _SamplerPool:
+    """The sampler of every race stream (:class:`~wlps.search.driver.Request` ``key``): stream
+    0 is the sampler that drew the first batch; stream ``k >= 1`` is made on its first request
+    by ``make(k)`` (its own vector env and random numbers)."""
+
+    def __init__(self, first, make):
+        self._samplers, self._make = {0: first}, make
+
+    def __call__(self, request):
+        k = request.key
+        if k not in self._samplers:
+            self._samplers[k] = self._make(k)
+        return self._samplers[k](request.policy)
+
+    @property
+    def env_steps(self) -> int:
+        """Every env step of every stream."""
+        return sum(s.env_steps for s in self._samplers.values())
+
+    def close(self) -> None:
+        for s in self._samplers.values():
+            s.envs.close()
+
+
+def _race_settings(cfg) -> dict:
+    return {"delta": _option(cfg, "race_delta"), "window": _option(cfg, "race_window"),
+            "min_batches": _option(cfg, "race_min_batches"), "deadline": _option(cfg, "race_deadline")}
+
+
+class _Until:
+    """``search`` as :func:`~wlps.search.driver.drive` sees it when it should stop once it has
+    taken ``batches`` batches (its ``batches`` count) or stopped on its own."""
+
+    def __init__(self, search, batches: int):
+        self.search, self.batches = search, int(batches)
+
+    @property
+    def done(self) -> bool:
+        return self.search.done or self.search.batches >= self.batches
+
+    @property
+    def stop_reason(self):
+        return self.search.stop_reason
+
+    def ask(self):
+        return self.search.ask()
+
+    def tell(self, batch):
+        return self.search.tell(batch)
+
+    def stop_diverged(self, why: str) -> None:
+        self.search.stop_diverged(why)
+
+    def result(self):
+        return self.search.result()
+
+
+class TrainingRun:
+    """The live state of one action-space WLPS run: :func:`train` in pieces.
+
+    Building it samples the first batch (the zero policy's; or ``start``'s), builds the
+    candidates on its states and the :class:`~wlps.search.race.Race` of their searches, and
+    tells the race that batch. :meth:`advance` drives the race with
+    :func:`~wlps.search.driver.drive` until it has taken a number of batches in all (the first
+    included) or stopped; :meth:`result` reads what it has found; :meth:`close` closes its envs.
+    :func:`train` is ``TrainingRun(cfg)``, ``advance(cfg.iterations)``, ``close()`` and
+    ``result(evaluation=True)``; advancing in several calls gives bit for bit the run of one call
+    (the same race and samplers, driven by the same loop, the pauses between calls aside).
+
+    Parameters
+    ----------
+    cfg : GymRunConfig
+        An action-space WLPS config (no ``baseline``, ``exploration="action"``).
+    env : gymnasium.Env or gymnasium.vector.VectorEnv, optional
+        Read the spaces from it (:func:`check_task`) instead of making ``cfg.env``.
+    make_envs : callable, optional
+        ``make_envs(k)``: the vector env of sampler stream ``k`` (default: ``cfg.n_envs`` copies
+        of ``cfg.env`` made with ``cfg.env_kwargs``, :func:`~wlps.rollout.make_vector_env`).
+    max_batches : int >= 1, optional
+        The planned length (default ``cfg.iterations``): the race and its searches stop there,
+        and the schedules that depend on it are planned over it (ProximalWLPS's averaging start
+        and ``kl_end`` decay, the race's confidence bounds and deadline).
+    start : tuple (model, params, name), optional
+        Start from this policy instead of the zero policy: the first batch is drawn with it
+        (with its exploration noise) and it is the one candidate.
+    stream : tuple of int
+        Words put after ``cfg.seed`` in every sampler stream: ``()`` gives :func:`train`'s
+        streams (``default_rng(cfg.seed)`` for stream 0, ``default_rng([cfg.seed, k])``).
+    progress : callable, optional
+        ``progress(k)`` after the first batch and after every round (``k`` its batches).
+    """
+
+    @_single_blas
+    def __init__(self, cfg: GymRunConfig, *, env=None, make_envs=None, max_batches=None, start=None,
+                 stream=(), progress=None):
+        from ..rollout import VectorEnvSampler, make_vector_env
+        from ..search.race import Race
+        from ..search.selecting import SelectingWLPS
+
+        if cfg.baseline is not None or cfg.exploration != "action":
+            raise ParameterError("a TrainingRun trains action-space WLPS; drop baseline and use "
+                                 "exploration='action' (train() runs the others).")
+        kind, obs, act = check_task(cfg, env)
+        self.cfg, self.kind, self.observation_space, self.action_space = cfg, kind, obs, act
+        t0 = time.perf_counter()
+        if make_envs is None:
+            env_id = registered_id(cfg.env)
+            make_envs = lambda k: make_vector_env(env_id, cfg.n_envs, **cfg.env_kwargs)  # noqa: E731
+        stream = tuple(int(w) for w in stream)
+        rng = lambda *k: np.random.default_rng([cfg.seed, *stream, *k] if stream or k else cfg.seed)  # noqa: E731
+        if start is None:
+            first_model = _zero_model(kind, obs, act, _option(cfg, "variance"))
+            first_policy = first_model.bind(first_model.initial_params())   # = ask() of every candidate at 0
+        else:
+            first_model, first_policy = start[0], start[0].bind(start[1])
+        sampler = VectorEnvSampler(make_envs(0), first_model, cfg.samples, rng())
+        self._pool = pool = _SamplerPool(sampler, lambda k: VectorEnvSampler(make_envs(k), first_model, cfg.samples,
+                                                                             rng(k)))
+        try:
+            batch = sampler(first_policy)
+            if batch is None:
+                raise ParameterError(f"env: {cfg.env} diverged on the first batch of the "
+                                     f"{'zero' if start is None else 'starting'} policy.")
+            first = batch.X.copy()
+            if start is None:
+                names, models = candidate_models(cfg, first, kind, act)
+            else:
+                names, models = (start[2],), (start[0],)
+            racing = cfg.criterion == "race"
+            planned = cfg.iterations if max_batches is None else max_batches
+
+            def search(ms, nm):
+                p0 = ms[0].initial_params() if start is None else np.asarray(start[1], dtype=float)
+                return SelectingWLPS(ms, p0, weighting=_weighting(cfg), beta=cfg.beta,
+                                     criterion="ic" if racing else cfg.criterion, learner=_learner(cfg, first),
+                                     select_every=_option(cfg, "select_every"), names=nm, max_iter=planned)
+
+            groups = [([m], [nm]) for nm, m in zip(names, models)] if racing else [(models, names)]
+            self.race = Race([search(ms, nm) for ms, nm in groups], max_batches=planned,
+                             names=names if racing else ("+".join(names),), **_race_settings(cfg))
+            self.race.tell_shared(batch)
+        except BaseException:
+            pool.close()
+            raise
+        self.names, self.models, self.first_states, self.racing = names, models, first, racing
+        self._first_steps = batch.env_steps
+        if progress is not None:
+            progress(1)
+        self.wall_s = time.perf_counter() - t0
+
+    @property
+    def batches(self) -> int:
+        """Batches taken so far, every candidate's counted (the first batch once)."""
+        return self.race.batches
+
+    @property
+    def done(self) -> bool:
+        """Whether the race has stopped (at its planned length, or a failure)."""
+        return self.race.done
+
+    @property
+    def env_steps(self) -> int:
+        """Every env step of every sampler stream so far."""
+        return self._pool.env_steps
+
+    @_single_blas
+    def advance(self, batches: int, progress=None) -> "TrainingRun":
+        """Drive the race until it has taken ``batches`` batches in all or stopped (a round is
+        never split: a race of ``K`` candidates may end up to ``K - 1`` batches past)."""
+        from ..search.driver import drive
+
+        t0 = time.perf_counter()
+        drive(_Until(self.race, batches), self._pool, progress)
+        self.wall_s += time.perf_counter() - t0
+        return self
+
+    def close(self) -> None:
+        """Close the envs of every sampler stream (the race's state stays readable)."""
+        self._pool.close()
+
+    def result(self, *, evaluation: bool = False) -> GymRunResult:
+        """What the run has found so far, as a :class:`GymRunResult` (``evaluation`` None unless
+        asked for: then :func:`evaluate` of the reported policy on ``cfg.env``, with
+        ``cfg.eval_episodes``, ``cfg.eval_seed`` and ``cfg.stochastic``)."""
+        cfg, race, models = self.cfg, self.race, self.models
+        rec = race.record()
+        res = race.result()
+        k = race.winner
+        # one row per round: the steps of the run so far, the leader's batch return and its model
+        steps = self._first_steps + rec.steps.sum(axis=1)
+        steps[-1] = self.env_steps  # a candidate whose sampling diverged took steps no batch reports
+        returns = rec.batch_return[np.arange(rec.leader.size), rec.leader]
+        if self.racing:
+            model_index, winners = k, rec.leader.copy()
+        else:
+            model_index, winners = int(res.model_index), np.asarray(res.winners[:rec.leader.size], dtype=np.int64)
+        params = np.asarray(res.params, dtype=float)
+        best = race.best_iterate() if _option(cfg, "report") == "best" else None
+        if best is not None:  # the iterate whose batch returned most, in whichever model drew it
+            model_index = next(i for i, m in enumerate(models) if m is best[1].model)
+            params = np.asarray(best[1].params, dtype=float)
+        model = models[model_index]
+        ev = None
+        if evaluation:
+            ev = evaluate(model.bind(params), cfg.env, cfg.eval_episodes, cfg.eval_seed,
+                          stochastic=cfg.stochastic, env_kwargs=cfg.env_kwargs)
+        return GymRunResult(cfg, self.names, tuple(m.n_params for m in models), int(model_index), model,
+                            params, returns, winners, steps.astype(np.int64), self.first_states,
+                            race.stop_reason or res.stop_reason, ev, self.wall_s,
+                            race=rec if self.racing else None)
+
+
 @_single_blas
 def train(cfg: GymRunConfig, progress=None) -> GymRunResult:
-    """Train on ``cfg.env`` with SelectingWLPS and evaluate the final policy (module docstring).
+    """Train on ``cfg.env`` and evaluate the final policy (module docstring).
 
-    ``progress(1)`` is called after every iteration. Bit-identical for a given ``cfg``: the
-    sampling stream is ``default_rng(cfg.seed)``, the features' draws are seeded by ``cfg.seed``
-    and the evaluation episodes by ``cfg.eval_seed``. BLAS runs on one thread meanwhile
+    The search is a :class:`~wlps.search.race.Race` driven by
+    :func:`~wlps.search.driver.drive`: with ``criterion="race"`` one candidate per model (a
+    single-model :class:`~wlps.search.selecting.SelectingWLPS` with the run's learner, each
+    on its own sampler stream after the shared zero-policy batch), otherwise one candidate,
+    the :class:`~wlps.search.selecting.SelectingWLPS` over every model with the IC or WLL
+    (Algorithm 2, reading (a)). It runs as one :class:`TrainingRun`, advanced to
+    ``cfg.iterations`` batches in one go.
+
+    ``progress(k)`` is called after every round with its number of batches. Bit-identical for
+    a given ``cfg``: stream 0 draws from ``default_rng(cfg.seed)``, stream ``k`` from
+    ``default_rng([cfg.seed, k])``, the features' draws are seeded by ``cfg.seed`` and the
+    evaluation episodes by ``cfg.eval_seed``. BLAS runs on one thread meanwhile
     (:func:`_single_blas`).
     """
-    from ..rollout import VectorEnvSampler, make_vector_env
-    from ..search.selecting import SelectingWLPS
-
     if cfg.baseline is not None:
         return train_baseline(cfg, progress)
     if cfg.exploration == "parameter":
         return train_parameter(cfg, progress)
-    kind, obs, act = check_task(cfg)
-    t0 = time.perf_counter()
-    envs = make_vector_env(cfg.env, cfg.n_envs)
+    run = TrainingRun(cfg, progress=progress)
     try:
-        zero = _zero_model(kind, obs, act, _option(cfg, "variance"))
-        sampler = VectorEnvSampler(envs, zero, cfg.samples, np.random.default_rng(cfg.seed))
-        batch = sampler(zero.bind(zero.initial_params()))    # = ask() of every candidate at 0
-        if batch is None:
-            raise ParameterError(f"env: {cfg.env} diverged on the first batch of the zero policy.")
-        first = batch.X.copy()
-        names, models = candidate_models(cfg, first, kind, act)
-        search = SelectingWLPS(models, models[0].initial_params(), weighting=_weighting(cfg),
-                               beta=cfg.beta, criterion=cfg.criterion, learner=_learner(cfg, first),
-                               select_every=_option(cfg, "select_every"), names=names,
-                               max_iter=cfg.iterations)
-        returns, steps = [], []
-        while True:
-            returns.append(float(np.mean(sampler.episode_returns)) if sampler.episode_returns else math.nan)
-            steps.append(sampler.env_steps)
-            search.tell(batch)
-            if progress is not None:
-                progress(1)
-            if search.done:
-                break
-            batch = sampler(search.ask())
-            if batch is None:
-                search.stop_diverged("sampling diverged")
-                break
+        run.advance(cfg.iterations, progress)
     finally:
-        envs.close()
-    wall = time.perf_counter() - t0
-    res = search.result()
-    model = models[res.model_index]
-    ev = evaluate(model.bind(res.params), cfg.env, cfg.eval_episodes, cfg.eval_seed,
-                  stochastic=cfg.stochastic)
-    n = len(returns)
-    return GymRunResult(cfg, names, tuple(m.n_params for m in models), int(res.model_index), model,
-                        np.asarray(res.params, dtype=float), np.array(returns),
-                        np.asarray(res.winners[:n], dtype=np.int64), np.array(steps, dtype=np.int64),
-                        first, res.stop_reason, ev, wall)
+        run.close()
+    return run.result(evaluation=True)
 
 
 def episode_length(env_id: str) -> int:
     """The time limit of ``env_id`` (its registered ``max_episode_steps``)."""
     import gymnasium as gym
 
-    H = gym.spec(env_id).max_episode_steps
+    H = gym.spec(registered_id(env_id)).max_episode_steps
     if not H:
         raise ParameterError(f"env: {env_id} has no time limit (max_episode_steps), which the episodic "
                              "baselines need; register it with one.")
@@ -584,15 +1032,17 @@ def train_baseline(cfg: GymRunConfig, progress=None) -> GymRunResult:
     iteration's ``samples`` become ``M = samples // H`` sub-environments of ``H`` steps each
     (``H`` the env's time limit), one table row each, each starting at a fresh episode
     (``VectorEnvSampler(episodic=True)``; PGPE's and CMA-ES's return of a row stops at its
-    first episode end); the others sample like :func:`train`.
+    first episode end); the others sample like :func:`train`. A softmax task (Discrete actions)
+    takes only a method registered with ``discrete=True`` (ARS).
     """
     from ..search.baselines.registry import METHODS, Settings
 
     method = METHODS[cfg.baseline]
     kind, obs, act = check_task(cfg)
-    if kind != "gaussian":
-        raise ParameterError(f"baseline: the methods of wlps bench learning act with Gaussian policies; "
-                             f"{cfg.env} has {act}. Drop --baseline.")
+    if kind != "gaussian" and not method.discrete:
+        ok = ", ".join(n for n, m in METHODS.items() if m.discrete)
+        raise ParameterError(f"baseline: {cfg.baseline} acts with Gaussian policies only; {cfg.env} has {act}. "
+                             f"Use a baseline for discrete actions ({ok}) or drop --baseline.")
     H = episode_length(cfg.env) if method.episodic else cfg.samples // cfg.n_envs
     M = cfg.samples // H if method.episodic else cfg.n_envs
     if M < 2:
@@ -602,7 +1052,13 @@ def train_baseline(cfg: GymRunConfig, progress=None) -> GymRunResult:
                         hyper=method.tuned(M, H))
 
     def make_search(model):
-        return method.per_trial(model, model.initial_params(), np.random.default_rng([cfg.seed, 1]), settings)
+        search = method.per_trial(model, model.initial_params(), np.random.default_rng([cfg.seed, 1]), settings)
+        rows = np.shape(search.ask())  # a table is drawn once per iteration: asking now changes no draw
+        if len(rows) == 2 and rows[0] != M:  # symmetric pairs (ARS, PGPE) need an even M
+            raise ParameterError(f"samples: {cfg.baseline} acts with {rows[0]} parameter vectors per iteration, one "
+                                 f"episode of {H} steps each, but samples // {H} = {M} sub-environments; use "
+                                 f"samples = {rows[0] * H} or {(rows[0] + 2) * H}.")
+        return search
 
     return _train_one_model(cfg, kind, obs, act, M, H, method.action_noise, make_search, progress,
                             episodic=method.episodic)
@@ -657,9 +1113,10 @@ def _train_one_model(cfg, kind, obs, act, M, H, action_noise, make_search, progr
     batches, each ``ask()`` a vector or a table ``(M, P)`` of one per sub-environment.
     """
     from ..rollout import VectorEnvSampler, make_vector_env
+    from ..search.driver import drive
 
     t0 = time.perf_counter()
-    envs = make_vector_env(cfg.env, M)
+    envs = make_vector_env(registered_id(cfg.env), M, **cfg.env_kwargs)
     rng = np.random.default_rng(cfg.seed)
     try:
         zero = _zero_model(kind, obs, act, _option(cfg, "variance"))
@@ -683,16 +1140,16 @@ def _train_one_model(cfg, kind, obs, act, M, H, action_noise, make_search, progr
         steps = [sampler.env_steps]
         if progress is not None:
             progress(1)
-        while cfg.iterations > 1 and not search.done:
-            batch = sampler(search.ask())
-            if batch is None:
-                search.stop_diverged("sampling diverged")
-                break
-            returns.append(float(np.mean(sampler.episode_returns)) if sampler.episode_returns else math.nan)
-            steps.append(sampler.env_steps)
-            search.tell(batch)
-            if progress is not None:
-                progress(1)
+
+        def sample(request):  # the sampler, recording each batch's returns and the steps so far
+            batch = sampler(request)
+            if batch is not None:
+                returns.append(float(np.mean(sampler.episode_returns)) if sampler.episode_returns else math.nan)
+                steps.append(sampler.env_steps)
+            return batch
+
+        if cfg.iterations > 1:
+            drive(search, sample, progress)
     finally:
         envs.close()
     wall = time.perf_counter() - t0
@@ -734,21 +1191,52 @@ def random_evaluation(env_id: str, episodes: int = 100, seed: int = 0) -> Evalua
 _POLICY_FORMAT = "wlps.policy/1"
 
 
+#: Feature maps a user registered (:func:`register_feature_map`), by class name.
+_REGISTERED_MAPS: dict = {}
+
+
+def register_feature_map(cls):
+    """Let policy files hold ``cls``, a user-defined feature map, by its class name.
+
+    ``cls`` must be a frozen dataclass subclass of :class:`~wlps.features.maps.FeatureMap`
+    whose fields are JSON values (numbers, strings, booleans, None, nested lists; a file's
+    lists come back as tuples, so convert them in ``__post_init__`` if the map needs arrays)
+    or other saveable maps. A saved policy names the class; loading it calls ``cls(**fields)``
+    on the class registered under that name in the loading process, so the user's module
+    must be imported (and register the class) before the load: the file itself never names
+    code to import or run. Returns ``cls``, so it can decorate the class definition.
+    Registering the same class again does nothing; another class of a taken name is refused.
+    """
+    from ..features.maps import FeatureMap
+
+    if not (isinstance(cls, type) and issubclass(cls, FeatureMap) and dataclasses.is_dataclass(cls)):
+        raise ParameterTypeError(f"register_feature_map needs a dataclass subclass of wlps.FeatureMap; got "
+                                 f"{cls!r}. Decorate the map with @dataclasses.dataclass(frozen=True).")
+    taken = _classes().get(cls.__name__)
+    if taken is not None and taken is not cls:
+        raise ParameterError(f"register_feature_map: the name {cls.__name__!r} is taken by "
+                             f"{taken.__module__}.{taken.__qualname__}; rename the class.")
+    _REGISTERED_MAPS[cls.__name__] = cls
+    return cls
+
+
 def _classes():
     from ..features import maps
     from ..policies.linear_gaussian import LinearGaussianPolicy
     from ..policies.softmax import SoftmaxPolicy
 
-    return {c.__name__: c for c in (LinearGaussianPolicy, SoftmaxPolicy, maps.Identity, maps.Polynomial,
-                                    maps.TotalDegreePolynomial, maps.RBF, maps.Fourier, maps.Standardized,
-                                    maps.Columns)}
+    return {**_REGISTERED_MAPS,
+            **{c.__name__: c for c in (LinearGaussianPolicy, SoftmaxPolicy, maps.Identity, maps.Polynomial,
+                                       maps.TotalDegreePolynomial, maps.RBF, maps.Fourier, maps.Standardized,
+                                       maps.Columns)}}
 
 
 def _encode(obj):
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        if type(obj).__name__ not in _classes():
+        if _classes().get(type(obj).__name__) is not type(obj):
             raise ParameterTypeError(f"cannot save a {type(obj).__name__}; policy.json holds the wlps "
-                                     f"policies and feature maps {sorted(_classes())}.")
+                                     f"policies and feature maps {sorted(_classes())}, and the maps "
+                                     f"registered with wlps.register_feature_map(cls).")
         return {"type": type(obj).__name__,
                 **{f.name: _encode(getattr(obj, f.name)) for f in dataclasses.fields(obj)}}
     if isinstance(obj, (tuple, list, np.ndarray)):
@@ -758,17 +1246,58 @@ def _encode(obj):
     return obj
 
 
-def _decode(obj):
+#: What a policy.json may be: its size on disk and the depth of its model specification (a
+#: policy of wlps run is a few kB to a few MB, nested at most ~6 deep); checked before parsing.
+MAX_POLICY_BYTES = 64 * 2**20
+MAX_POLICY_DEPTH = 32
+
+
+def _decode(obj, depth: int = 0):
+    if depth > MAX_POLICY_DEPTH:
+        raise ParameterError(f"policy: the model specification is nested more than {MAX_POLICY_DEPTH} "
+                             f"deep, deeper than any wlps policy; pass the policy.json that wlps run wrote.")
     if isinstance(obj, dict):
         classes = _classes()
         kind = obj.get("type")
-        if kind not in classes:
+        if not isinstance(kind, str) or kind not in classes:
             raise ParameterError(f"policy: unknown type {kind!r} in the model specification; expected one "
-                                 f"of {sorted(classes)} (a file of another wlps version?).")
-        return classes[kind](**{k: _decode(v) for k, v in obj.items() if k != "type"})
+                                 f"of {sorted(classes)} (a file of another wlps version, or a user's map: import its "
+                                 f"module, which calls wlps.register_feature_map, before loading).")
+        fields = {k: _decode(v, depth + 1) for k, v in obj.items() if k != "type"}
+        try:
+            return classes[kind](**fields)
+        except ParameterError as e:
+            raise type(e)(f"policy: {kind}: {e}") from None
+        except (TypeError, ValueError) as e:  # an unknown or missing field, a value of the wrong kind
+            raise ParameterError(f"policy: the {kind} in the model specification is malformed "
+                                 f"({' '.join(str(e).split())}).") from None
     if isinstance(obj, list):
-        return tuple(_decode(v) for v in obj)
+        return tuple(_decode(v, depth + 1) for v in obj)
     return obj
+
+
+def _finite_params(raw, model) -> np.ndarray:
+    """The ``params`` of a policy file as a finite float vector of the model's size, or a
+    one-line ParameterError (a string, ragged lists, null, NaN, inf, booleans)."""
+    if not isinstance(raw, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                            for v in raw):
+        got = type(raw).__name__ if not isinstance(raw, list) else next(
+            type(v).__name__ if v is not None else "null" for v in raw
+            if not isinstance(v, (int, float)) or isinstance(v, bool))
+        raise ParameterError(f"policy: params must be a flat list of numbers; got {got} "
+                             f"(pass the policy.json that wlps run wrote).")
+    try:
+        p = np.array(raw, dtype=float)
+    except OverflowError:  # an integer beyond float
+        p = np.array([math.inf])
+    if not np.isfinite(p).all():
+        bad = np.flatnonzero(~np.isfinite(p))
+        raise ParameterError(f"policy: params must be finite; {bad.size} of {p.size} are nan or inf "
+                             f"(first at index {bad[0]}), so the policy would act on no number.")
+    if p.size != model.n_params:
+        raise ParameterError(f"policy: params has {p.size} values but the model takes {model.n_params}; "
+                             f"the file is edited or truncated.")
+    return p
 
 
 def policy_to_dict(model, params, **extra) -> dict:
@@ -783,9 +1312,18 @@ def policy_from_dict(data: dict):
         got = data.get("format") if isinstance(data, dict) else type(data).__name__
         raise ParameterError(f"policy: not a wlps policy file (format {got!r}, expected "
                              f"{_POLICY_FORMAT!r}); pass the policy.json that wlps run wrote.")
+    for key in ("model", "params"):
+        if key not in data:
+            raise ParameterError(f"policy: the file has no {key!r}; pass the policy.json that wlps run wrote.")
+    if not isinstance(data["model"], dict):
+        raise ParameterError(f"policy: model must be an object with a 'type' (the policy class); got a "
+                             f"{type(data['model']).__name__}.")
+    model = _decode(data["model"])
+    if not hasattr(model, "bind") or not hasattr(model, "n_params"):
+        raise ParameterError(f"policy: model is a {type(model).__name__}, not a policy (LinearGaussianPolicy "
+                             f"or SoftmaxPolicy).")
     try:
-        model = _decode(data["model"])
-        return model.bind(np.asarray(data["params"], dtype=float))
+        return model.bind(_finite_params(data["params"], model))
     except (KeyError, TypeError) as e:
         raise ParameterError(f"policy: the model specification is incomplete or malformed ({e}).") from None
 
@@ -799,14 +1337,38 @@ def save_policy(path, model, params, **extra) -> Path:
 
 def load_policy(path):
     """The policy saved by :func:`save_policy` / ``wlps run``, as a bound model that acts."""
+    return policy_from_dict(read_policy_file(path))
+
+
+def read_policy_file(path):
+    """The JSON data of a policy file (policy.json, or an Agent save), checked before and while
+    it is parsed: its size, UTF-8, no NaN/Infinity constants, its nesting; a one-line
+    ParameterError for each."""
     import json
+
+    size = Path(path).stat().st_size
+    if size > MAX_POLICY_BYTES:
+        raise ParameterError(f"policy: {path} holds {size:,} bytes, more than the limit of "
+                             f"{MAX_POLICY_BYTES // 2**20} MiB for a policy file (a wlps policy is a few kB "
+                             f"to a few MB); pass the policy.json that wlps run wrote.")
+
+    def no_constant(name):  # NaN, Infinity: not JSON, and no policy of wlps run holds them
+        raise ValueError(f"{name} is not a JSON number")
 
     try:
         with open(path, "rb") as f:
-            data = json.loads(f.read())
+            data = json.loads(f.read().decode("utf-8"), parse_constant=no_constant)
     except json.JSONDecodeError as e:
         raise ParameterError(f"policy: {path} is not JSON ({e.msg} at line {e.lineno}).") from None
-    return policy_from_dict(data)
+    except UnicodeDecodeError as e:
+        raise ParameterError(f"policy: {path} is not UTF-8 text (byte {e.start}); pass the policy.json "
+                             f"that wlps run wrote.") from None
+    except RecursionError:
+        raise ParameterError(f"policy: {path} is nested deeper than any wlps policy (more than "
+                             f"{MAX_POLICY_DEPTH} levels); pass the policy.json that wlps run wrote.") from None
+    except ValueError as e:
+        raise ParameterError(f"policy: {path}: {e}; pass the policy.json that wlps run wrote.") from None
+    return data
 
 
 # ------------------------------------------------------------------------ run records
@@ -816,6 +1378,8 @@ def method_label(config: dict) -> str:
         return f"baseline {config['baseline']} (no selection: the first family)"
     if config.get("exploration") == "parameter":
         return f"parameter-space WLPS (ours), {config['learner']} learner, one model"
+    if config.get("criterion") == "race":
+        return f"learner {config['learner']}, race of the candidates on their own returns (ours)"
     return f"learner {config['learner']}, criterion {config['criterion']}"
 
 
@@ -838,6 +1402,7 @@ def run_record(res: GymRunResult) -> dict:
         "iterations": [{"iteration": t, "env_steps": int(s), "mean_episode_return": r,
                         "selected": nm} for t, (s, r, nm) in enumerate(zip(res.env_steps, res.returns, sel))],
         "wall_s": res.wall_s,
+        **({"race": res.race.to_dict()} if res.race is not None else {}),
     }
 
 
@@ -884,8 +1449,39 @@ def gym_trials(config: SweepConfig, trials: range, *, n_threads=None) -> dict:
             "model_index": np.int64(res.model_index), "first_states": res.first_states,
             "stop": np.int64(_STOPS.index(res.stop_reason)), "wall_s": np.float64(res.wall_s),
             "eval_returns": res.evaluation.returns, "eval_steps": np.int64(res.evaluation.steps),
+            **(_race_arrays(res.race, I) if res.race is not None else {}),
         })
     return {k: np.stack([o[k] for o in out]) for k in out[0]}
+
+
+
+
+def _race_arrays(rec, I: int) -> dict:
+    """A :class:`~wlps.search.race.RaceRecord` as fixed-shape arrays of one trial (rounds
+    padded to ``I`` with NaN, -1)."""
+    from ..search.race import DROP_REASONS
+
+    R = rec.leader.size
+    pad = lambda a, v, dt: np.concatenate([a, np.full((I - R,) + a.shape[1:], v, dtype=dt)]).astype(dt)  # noqa: E731
+    return {"race_mean": pad(rec.mean, np.nan, float), "race_se": pad(rec.se, np.nan, float),
+            "race_n": pad(rec.n, -1, np.int64), "race_steps": pad(rec.steps, -1, np.int64),
+            "race_batch_return": pad(rec.batch_return, np.nan, float),
+            "race_leader": pad(rec.leader, -1, np.int64), "race_dropped_round": rec.dropped_round,
+            "race_dropped_reason": np.array([DROP_REASONS.index(w) for w in rec.dropped_reason], dtype=np.int64),
+            "race_dropped_steps": rec.dropped_steps, "race_decided": np.int64(rec.decided_steps),
+            "race_winner": np.int64(rec.winner), "race_z": np.float64(rec.z), "race_delta": np.float64(rec.delta)}
+
+
+def _race_from_arrays(names, a: dict, i: int):
+    from ..search.race import DROP_REASONS, RaceRecord
+
+    R = int(np.sum(a["race_leader"][i] >= 0))
+    return RaceRecord(tuple(names), a["race_mean"][i][:R], a["race_se"][i][:R], a["race_n"][i][:R],
+                      a["race_steps"][i][:R], a["race_batch_return"][i][:R], a["race_leader"][i][:R],
+                      np.asarray(a["race_dropped_round"][i]),
+                      tuple(DROP_REASONS[int(c)] for c in a["race_dropped_reason"][i]),
+                      np.asarray(a["race_dropped_steps"][i]), int(a["race_decided"][i]), int(a["race_winner"][i]),
+                      float(a["race_z"][i]), float(a["race_delta"][i]))
 
 
 def result_from_arrays(cfg: GymRunConfig, a: dict, i: int) -> GymRunResult:
@@ -901,23 +1497,50 @@ def result_from_arrays(cfg: GymRunConfig, a: dict, i: int) -> GymRunResult:
                         np.asarray(a["params"][i][: models[k].n_params], dtype=float),
                         np.asarray(a["returns"][i][:n], dtype=float), np.asarray(a["winners"][i][:n]),
                         np.asarray(a["env_steps"][i][:n]), np.asarray(a["first_states"][i]),
-                        _STOPS[int(a["stop"][i])], ev, float(a["wall_s"][i]))
+                        _STOPS[int(a["stop"][i])], ev, float(a["wall_s"][i]),
+                        race=_race_from_arrays(names, a, i) if "race_leader" in a else None)
+
+
+def seed_statistics(means, *, confidence: float = 0.95, seed: int = 0) -> dict:
+    """Across-seed statistics of per-seed mean returns: the mean, the interquartile mean (the
+    mean of the middle 50 %, ``scipy.stats.trim_mean(x, 0.25)``, rliable's IQM) and a
+    percentile-bootstrap confidence interval of the mean (``scipy.stats.bootstrap``, 9999
+    resamples from ``default_rng(seed)``; None with fewer than 2 seeds)."""
+    from scipy import stats
+
+    x = np.asarray(means, dtype=float)
+    out = {"mean": float(x.mean()), "iqm": float(stats.trim_mean(x, 0.25)), "min": float(x.min()),
+           "max": float(x.max()), "n_seeds": int(x.size), "confidence": confidence, "ci": None}
+    if x.size >= 2 and np.ptp(x) > 0:
+        ci = stats.bootstrap((x,), np.mean, confidence_level=confidence, n_resamples=9999, method="percentile",
+                             rng=np.random.default_rng(seed)).confidence_interval
+        out["ci"] = [float(ci.low), float(ci.high)]
+    elif x.size >= 2:
+        out["ci"] = [float(x[0]), float(x[0])]
+    return out
 
 
 def summary_table(records: list[dict]) -> tuple[dict, str]:
-    """summary.json data and summary.md text across the seeds' run records."""
+    """summary.json data and summary.md text across the seeds' run records: the per-seed
+    table, then the mean, IQM and a bootstrap interval of the mean across seeds
+    (:func:`seed_statistics`); for a race, how often each candidate won and the env steps the
+    race spent before one was left."""
     rows = []
     for r in records:
         e = r["evaluation"]
+        race = r.get("race")
         rows.append({"seed": r["config"]["seed"], "mean_return": e["mean_return"], "std_return": e["std_return"],
                      "episodes": e["episodes"], "samples": r["samples"], "final_model": r["final_model"],
                      "selected_counts": r["selected_counts"], "stop_reason": r["stop_reason"],
-                     "wall_s": r["wall_s"]})
+                     "wall_s": r["wall_s"],
+                     **({"race_decided_at_env_steps": race["decided_at_env_steps"]} if race else {})})
     means = np.array([r["mean_return"] for r in rows])
+    stat = seed_statistics(means)
     data = {"env": records[0]["env"], "config": {**records[0]["config"], "seed": None},
             "seeds": [r["seed"] for r in rows], "rows": rows,
-            "across_seeds": {"mean_of_means": float(means.mean()), "min_mean": float(means.min()),
-                             "max_mean": float(means.max()), "max_samples": max(r["samples"] for r in rows)}}
+            "across_seeds": {"mean_of_means": stat["mean"], "iqm": stat["iqm"], "bootstrap_ci": stat["ci"],
+                             "confidence": stat["confidence"], "min_mean": stat["min"], "max_mean": stat["max"],
+                             "max_samples": max(r["samples"] for r in rows)}}
     c = records[0]["config"]
     lines = [f"# {data['env']}: {len(rows)} seeds", "",
              f"{method_label(c)}, features `{c['features']}`, "
@@ -931,24 +1554,33 @@ def summary_table(records: list[dict]) -> tuple[dict, str]:
         lines.append(f"| {r['seed']} | {r['mean_return']:.1f} ± {r['std_return']:.1f} | {r['samples']} | "
                      f"{r['final_model']} | {sel} | {r['stop_reason']} | {r['wall_s']:.1f} |")
     a = data["across_seeds"]
-    lines += ["", f"Across seeds: mean of means {a['mean_of_means']:.1f}, lowest {a['min_mean']:.1f}, "
-              f"highest {a['max_mean']:.1f}; at most {a['max_samples']} env steps.", ""]
+    ci = (f"; {100 * a['confidence']:.0f} % bootstrap interval of the mean {a['bootstrap_ci'][0]:.1f} to "
+          f"{a['bootstrap_ci'][1]:.1f}" if a["bootstrap_ci"] else "")
+    lines += ["", f"Across seeds: mean of means {a['mean_of_means']:.1f}, IQM {a['iqm']:.1f}{ci}; lowest "
+              f"{a['min_mean']:.1f}, highest {a['max_mean']:.1f}; at most {a['max_samples']} env steps.", ""]
+    races = [r.get("race") for r in records]
+    if all(races):
+        won = {}
+        for rc in races:
+            won[rc["winner"]] = won.get(rc["winner"], 0) + 1
+        spent = [rc["decided_at_env_steps"] for rc in races]
+        data["race"] = {"winners": won, "decided_at_env_steps": spent}
+        lines += [f"Race: won by {', '.join(f'{k} ({v} of {len(races)})' for k, v in won.items())}; one candidate "
+                  f"left after {', '.join(str(v) if v >= 0 else 'never' for v in spent)} env steps.", ""]
     return data, "\n".join(lines)
 
 
+#: The most seeds of one sweep (``wlps run --seeds``).
+MAX_SEEDS = 100_000
+
+
 def parse_seeds(text: str) -> tuple:
-    """'0-4' -> (0, 1, 2, 3, 4); '0,3,7' -> (0, 3, 7)."""
-    try:
-        if "-" in text.strip():
-            lo, hi = (int(v) for v in text.split("-", 1))
-            seeds = tuple(range(lo, hi + 1))
-        else:
-            seeds = tuple(int(v) for v in text.split(","))
-    except ValueError:
-        raise ParameterError(f"seeds must be a range such as 0-4 or a list such as 0,3,7; got {text!r}.") from None
-    if not seeds:
-        raise ParameterError(f"seeds: the range {text!r} is empty; write it low-high, e.g. 0-4.")
-    return seeds
+    """'0-4' -> (0, 1, 2, 3, 4); '0,3,7' -> (0, 3, 7) (:func:`wlps._validation.parse_int_list`,
+    at most ``MAX_SEEDS``: each is a whole run)."""
+    from .._validation import parse_int_list
+
+    return parse_int_list("seeds", text, example="0-4", list_example="0,3,7", limit=MAX_SEEDS,
+                          limit_why=" for a sweep (each is a whole run)")
 
 
 # ------------------------------------------------------------------------ files of a run
@@ -961,7 +1593,8 @@ def write_run(res: GymRunResult, folder) -> list:
     folder = Path(folder)
     run = write_json(folder / "run.json", run_record(res))
     pol = save_policy(folder / "policy.json", res.model, res.params, env=res.config.env,
-                      model_name=res.model_name, evaluation=res.evaluation.to_dict() | {"returns": None})
+                      model_name=res.model_name, evaluation=res.evaluation.to_dict() | {"returns": None},
+                      **({"env_kwargs": res.config.env_kwargs} if res.config.env_kwargs else {}))
     plot_gym_run(read_json(run), folder / "run.png")
     return [run, pol, folder / "run.png"]
 
