@@ -153,7 +153,7 @@ def test_learn_continues_the_live_search_rather_than_replaying_it():
 @pytest.mark.parametrize("settings", [{"criterion": "ic"}, {"criterion": "ic", "learner": "recommended"},
                                       {"criterion": "race"}], ids=["ic", "recommended", "race"])
 def test_learn_equals_train_of_the_cli(settings):
-    from wlps.experiments.gym_run import GymRunConfig, train
+    from wlps.training import GymRunConfig, train
 
     cfg = GymRunConfig.for_task("CartPole-v1", samples=200, iterations=4, features="poly:1-2", seed=1,
                                 eval_episodes=1, **settings)
@@ -233,7 +233,7 @@ class Cubes(FeatureMap):
 
 
 def test_a_registered_feature_map_saves_and_loads_by_name(tmp_path):
-    from wlps.experiments.gym_run import load_policy, save_policy
+    from wlps.training import load_policy, save_policy
 
     model = wlps.SoftmaxPolicy(Cubes(d_x=4), 2)
     params = np.linspace(-1, 1, model.n_params)

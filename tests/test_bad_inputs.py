@@ -59,7 +59,7 @@ def test_a_size_is_refused_before_any_work(case, argv, needle, X, capsys):
 
 
 def test_a_memory_error_anywhere_is_one_line_exit_1(X, monkeypatch, capsys):
-    import wlps.experiments.gym_run as gr
+    import wlps.training as gr
 
     def oom(*a, **k):
         raise MemoryError
@@ -77,7 +77,7 @@ def _edit(path, data, change):
 
 
 def _rbf_policy(path):
-    from wlps.experiments.gym_run import policy_to_dict
+    from wlps.training import policy_to_dict
     from wlps.features import RBF, Standardized
     from wlps.policies import SoftmaxPolicy
 
@@ -234,7 +234,7 @@ class _Shifted(gym.Env):
 
 
 def test_discrete_actions_are_offset_by_the_space_start():
-    from wlps.experiments.gym_run import evaluate
+    from wlps.training import evaluate
     from wlps.features import Identity
     from wlps.policies import SoftmaxPolicy
     from wlps.rollout import VectorEnvSampler, rollout

@@ -57,12 +57,12 @@ def test_skipped_blocks_are_few_and_visible():
 
 
 def test_the_options_table_of_the_docs_is_generated():
-    # docs/gymnasium.md carries gym_run.options_table() between its markers, unedited
-    from wlps.experiments.gym_run import options_table
+    # docs/gymnasium.md carries wlps.training.options_table() between its markers, unedited
+    from wlps.training import options_table
 
     text = (ROOT / "docs" / "gymnasium.md").read_text()
     m = re.search(r"<!-- options-table:[^\n]*-->\n(.*?)\n<!-- /options-table -->", text, re.S)
     assert m, "docs/gymnasium.md lost its options-table markers"
     assert m.group(1) == options_table(), (
-        "docs/gymnasium.md's options table differs from gym_run.options_table(); paste the "
-        "output of: python -c 'from wlps.experiments.gym_run import options_table as t; print(t())'")
+        "docs/gymnasium.md's options table differs from wlps.training.options_table(); paste the "
+        "output of: python -c 'from wlps.training import options_table as t; print(t())'")

@@ -213,7 +213,7 @@ def test_a_single_run_over_a_sweep_replaces_the_whole_folder(sweep, tmp_path, ca
 
 
 def test_an_overwrite_that_fails_on_its_first_trial_keeps_the_old_chunks(sweep, tmp_path, monkeypatch, capsys):
-    import wlps.experiments.gym_run as gr
+    import wlps.training as gr
 
     S = tmp_path / "S"
     shutil.copytree(sweep, S)
@@ -221,7 +221,7 @@ def test_an_overwrite_that_fails_on_its_first_trial_keeps_the_old_chunks(sweep, 
     def broken(*a, **k):
         raise OSError(errno.EIO, os.strerror(errno.EIO), "a sub-environment")
 
-    monkeypatch.setattr(gr, "train", broken)
+    monkeypatch.setattr(gr.sweeps, "train", broken)
     _case("an --overwrite sweep that fails on its first trial", TINY + ["--seeds", "0-1", "--overwrite",
           "--out", str(S)], S, capsys, 1, "Input/output error")
     monkeypatch.undo()
@@ -244,7 +244,7 @@ def test_resume_of_a_single_run_folder_says_so(X, capsys):
 
 
 def test_an_interrupted_single_run_does_not_suggest_resume(X, monkeypatch, capsys):
-    import wlps.experiments.gym_run as gr
+    import wlps.training as gr
 
     def interrupted(*a, **k):
         raise KeyboardInterrupt
@@ -256,10 +256,10 @@ def test_an_interrupted_single_run_does_not_suggest_resume(X, monkeypatch, capsy
 
 
 def test_an_interrupt_with_the_default_out_names_it(tmp_path, monkeypatch, capsys):
-    import wlps.experiments.gym_run as gr
+    import wlps.training as gr
 
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(gr, "gym_trials", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))
+    monkeypatch.setattr(gr.sweeps, "gym_trials", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))
     code, _, err = run(TINY + ["--seeds", "0-1"], capsys)
     assert code == 130 and "for results/run-CartPole-v1" in err and "None" not in err, err
 

@@ -12,7 +12,7 @@ r"""The public estimator: an env in, then ``learn`` / ``predict`` / ``save`` / `
 ``model``, scikit-learn's estimator); ``wlps.WLPS`` is Algorithm 1's search class, which
 ``Agent`` runs inside the selection of Algorithm 2. One ``Agent`` trains action-space WLPS with
 model selection exactly as ``wlps run`` does: the two build the same
-:class:`~wlps.experiments.gym_run.TrainingRun` (the first batch of the zero policy, the candidate
+:class:`~wlps.training.trainer.TrainingRun` (the first batch of the zero policy, the candidate
 models fitted on its states, a :class:`~wlps.search.race.Race` of
 :class:`~wlps.search.selecting.SelectingWLPS` searches, one driver loop), so
 ``Agent(id, seed=s).learn(iterations * samples)`` gives the parameters and records of ``wlps run
@@ -54,12 +54,12 @@ _SETTINGS = {"policy": None, "features": None, "criterion": None, "learner": Non
 def register_feature_map(cls):
     """Let :meth:`Agent.save` files (and policy.json) hold the user-defined feature map ``cls``.
 
-    See :func:`wlps.experiments.gym_run.register_feature_map`: ``cls`` is a frozen dataclass
+    See :func:`wlps.training.policy_files.register_feature_map`: ``cls`` is a frozen dataclass
     subclass of :class:`~wlps.features.maps.FeatureMap` with JSON-valued fields; a file names the
     class, and loading builds it from the class registered under that name in the loading
     process (import the module that registers it first). Returns ``cls`` (a decorator).
     """
-    from .experiments.gym_run import register_feature_map as register
+    from .training import register_feature_map as register
 
     return register(cls)
 
@@ -79,7 +79,7 @@ class Agent:
     env : str, gymnasium.Env, callable or gymnasium.vector.VectorEnv
         - a Gymnasium id (``"CartPole-v1"``; ``"module:Id"`` imports ``module`` first, as
           ``gymnasium.make`` does), made with ``env_kwargs``. Its tuned settings
-          (:data:`~wlps.experiments.gym_defaults.TASK_DEFAULTS`) are the defaults of every
+          (:data:`~wlps.training.defaults.TASK_DEFAULTS`) are the defaults of every
           setting left None;
         - an ``Env`` instance, wrappers included: it is sub-environment 0 of a
           ``gymnasium.vector.SyncVectorEnv`` (``autoreset_mode=SAME_STEP``), and the other
@@ -93,7 +93,7 @@ class Agent:
           candidates needs one vector env per candidate, so it needs an id or a factory instead.
 
         An instance, a factory or a vector env trains with the generic defaults
-        (:data:`~wlps.experiments.gym_defaults.GENERIC`), whatever it wraps, and needs no
+        (:data:`~wlps.training.defaults.GENERIC`), whatever it wraps, and needs no
         registration. The agent owns the envs it steps: :meth:`close` closes them.
     policy : {"auto", "gaussian", "softmax"}, optional
     features : str, optional
@@ -118,7 +118,7 @@ class Agent:
     seed : int >= 0
         Every random number of training derives from it (the sampler streams, the features' draws).
     options : dict, optional
-        Learner options (:data:`~wlps.experiments.gym_run.OPTIONS`), updating the task's.
+        Learner options (:data:`~wlps.training.options.OPTIONS`), updating the task's.
     env_kwargs : dict, optional
         Keyword arguments of ``gymnasium.make`` (an id only).
 
@@ -170,7 +170,7 @@ class Agent:
 
     # ------------------------------------------------------------------ settings
     def _resolve(self, given):
-        from .experiments.gym_run import GymRunConfig
+        from .training import GymRunConfig
 
         if given["options"] is not None and not isinstance(given["options"], dict):
             raise ParameterTypeError(f"options must be a dict of learner options, e.g. {{'kappa': 2.0}}; "
@@ -212,7 +212,7 @@ class Agent:
 
     @property
     def config(self):
-        """The resolved settings, a :class:`~wlps.experiments.gym_run.GymRunConfig`."""
+        """The resolved settings, a :class:`~wlps.training.config.GymRunConfig`."""
         return self._config
 
     def _reset_state(self):
@@ -233,7 +233,7 @@ class Agent:
         """A fresh single env like the training one (caller closes it)."""
         import gymnasium as gym
 
-        from .experiments.gym_run import registered_id
+        from .training import registered_id
 
         if self._source == "id":
             return gym.make(registered_id(self._config.env), **self._config.env_kwargs)
@@ -294,7 +294,8 @@ class Agent:
             True prints the batches done to stderr; a callable is called as ``progress(k)``
             after every round with its number of batches.
         """
-        from .experiments.gym_run import TrainingRun, _check_features
+        from .training import TrainingRun
+        from .training.options import _check_features
 
         if isinstance(total_env_steps, bool) or not isinstance(total_env_steps, (int, np.integer)):
             raise ParameterTypeError(f"total_env_steps must be an integer number of env steps, e.g. 48_000; "
@@ -417,16 +418,16 @@ class Agent:
         return (u[0] if single else u), state
 
     def evaluate(self, env=None, episodes: int = 100, seed: int = 0, *, stochastic: bool = False):
-        """Seeded evaluation episodes of the policy (:func:`~wlps.experiments.gym_run.evaluate`).
+        """Seeded evaluation episodes of the policy (:func:`~wlps.training.evaluation.evaluate`).
 
         ``env``: an id or an ``Env`` (None: a fresh env like the training one: the id made again,
         a factory's new env, or a copy of the instance). Deterministic actions by default, the
-        ones :meth:`predict` gives. Returns an :class:`~wlps.experiments.gym_run.Evaluation`; its
+        ones :meth:`predict` gives. Returns an :class:`~wlps.training.evaluation.Evaluation`; its
         steps are never counted in ``env_steps_``, and the live search is not touched.
         """
         import gymnasium as gym
 
-        from .experiments.gym_run import evaluate, registered_id
+        from .training import evaluate, registered_id
         from .rollout import check_spaces
 
         pol = self._policy()
@@ -455,7 +456,7 @@ class Agent:
         pickle: loading never executes code from the file. The live search is not saved (class
         Notes). Returns the path."""
         from . import __version__
-        from .experiments.gym_run import policy_to_dict
+        from .training import policy_to_dict
         from .store import write_json
 
         pol = self._policy()
@@ -495,7 +496,7 @@ class Agent:
         (not recomputed from the task's current defaults). User-defined feature maps must be
         registered (:func:`register_feature_map`) before the load.
         """
-        from .experiments.gym_run import GymRunConfig, policy_from_dict, read_policy_file
+        from .training import GymRunConfig, policy_from_dict, read_policy_file
 
         if not Path(path).is_file():
             raise ParameterError(f"agent: no file {path}; pass a file that Agent.save wrote.")

@@ -459,7 +459,7 @@ def _bench_model_based(args) -> None:
 
 def _gym_options(pairs) -> dict:
     """--option KEY=VALUE pairs as learner options, each value typed by its constraint."""
-    from .experiments.gym_run import OPTIONS
+    from .training import OPTIONS
 
     out = {}
     for text in pairs or ():
@@ -503,8 +503,8 @@ def _env_kwargs(groups) -> dict:
 
 
 def cmd_run(args) -> int:
-    """``wlps run``: WLPS with model selection on a Gymnasium task (wlps.experiments.gym_run)."""
-    from .experiments import gym_run as gr
+    """``wlps run``: WLPS with model selection on a Gymnasium task (wlps.training)."""
+    from . import training as gr
     from .store import manifest, write_json
 
     cfg = gr.GymRunConfig.for_task(
@@ -574,7 +574,7 @@ def cmd_eval(args) -> int:
     """``wlps eval``: a saved policy (policy.json of wlps run, or an Agent.save file) on seeded
     episodes; prints mean ± sd. Without --env, the env id (and env kwargs) the file records."""
     from .agent import AGENT_FORMAT
-    from .experiments import gym_run as gr
+    from . import training as gr
 
     check("episodes", args.episodes, Interval(1, None, integer=True))
     check("seed", args.seed, Interval(0, None, integer=True))

@@ -102,3 +102,24 @@ def test_bench_model_based_runs_from_the_command_line(tmp_path, monkeypatch, cap
     assert "wlps bench model-based: 2 seeds x 3 learners x 2 cases" in out
     assert {p.name for p in (tmp_path / "mb").iterdir()} >= {"model_based.json", "model_based.md",
                                                               "model_based.png"}
+
+
+def test_race_overhead_weighs_each_candidates_own_rate_by_its_steps_in_the_race():
+    """The race-overhead benchmark's expected time is the sum over the candidates of the env
+    steps each took in the race times its own per-step wall time alone (the shared first batch at
+    the first candidate's rate), and its ratio is the race's wall time over that."""
+    from wlps.experiments.bench_gym import race_overhead
+
+    lines = []
+    got = race_overhead("CartPole-v1", "poly:1,poly:2", iterations=6, samples=400, n_envs=2, repeats=1,
+                        out=lines.append)
+    (row,) = got["rows"]
+    steps, rate = row["candidate_steps"], row["per_step_us"]
+    assert set(steps) == set(rate) == {"poly:1", "poly:2"}
+    assert row["first_batch_steps"] + sum(steps.values()) == row["samples"]
+    assert all(n > 0 for n in steps.values())  # both raced for at least their first own batch
+    expected = 1e-6 * (row["first_batch_steps"] * rate["poly:1"] + sum(steps[k] * rate[k] for k in steps))
+    assert row["expected_s"] == pytest.approx(expected, rel=1e-12)
+    assert got["ratio"] == pytest.approx(row["race_wall_s"] / row["expected_s"], rel=1e-12)
+    assert got["cpu_ratio"] == pytest.approx(row["race_cpu_s"] / row["expected_cpu_s"], rel=1e-12)
+    assert lines[-1].startswith("race / candidates alone, per env step: median")

@@ -18,7 +18,7 @@ from scipy.optimize import minimize
 from scipy.special import logsumexp
 
 from wlps.cli import main
-from wlps.experiments import gym_run as gr
+from wlps import training as gr
 from wlps.features import Fourier, Identity, RBF, Standardized, TotalDegreePolynomial
 from wlps.policies import SoftmaxPolicy
 from wlps.policies.linear_gaussian import LinearGaussianPolicy
@@ -124,7 +124,8 @@ def test_softmax_kl_target_sets_the_step_kl_and_reaches_the_learner():
 
 
 def test_the_kl_end_option_reaches_the_learner():
-    from wlps.experiments.gym_run import GymRunConfig, _learner
+    from wlps.training import GymRunConfig
+    from wlps.training.learners import _learner
     from wlps.policies import LinearGaussianPolicy
 
     cfg = GymRunConfig(env="Pendulum-v1", learner="recommended", options={"kl": 0.02, "kl_end": 0.002})
@@ -335,7 +336,7 @@ def test_the_zero_policy_batch_is_the_first_ask_of_every_candidate(env_id, optio
         envs.close()
         return b
 
-    b0 = first(gr._zero_model(kind, obs, act, gr._option(cfg, "variance")))
+    b0 = first(gr.learners._zero_model(kind, obs, act, gr.options._option(cfg, "variance")))
     for model in gr.candidate_models(cfg, b0.X, kind, act)[1]:
         b = first(model)
         np.testing.assert_array_equal(b.X, b0.X)
@@ -355,7 +356,7 @@ def test_evaluation_clips_box_actions_as_training_does():
 def test_a_tasks_sub_env_count_is_part_of_its_defaults_and_a_flag_overrides_it():
     # the continuous tasks were tuned on 4 (Swimmer 8) sub-envs; at 1, InvertedPendulum's
     # seeds 0-1 ended near 90 instead of 1000, so the count belongs to the task's defaults
-    from wlps.experiments.gym_defaults import TASK_DEFAULTS, TaskDefaults
+    from wlps.training.defaults import TASK_DEFAULTS, TaskDefaults
 
     settings = [f.name for f in dataclasses.fields(TaskDefaults) if f.name not in ("tuning_seeds", "note")]
     for env_id, d in TASK_DEFAULTS.items():
@@ -463,7 +464,7 @@ def test_a_run_keeps_blas_on_one_thread_and_restores_the_callers_limit(monkeypat
         return {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
 
     seen, real = [], gr.evaluate
-    monkeypatch.setattr(gr, "evaluate", lambda *a, **k: seen.append(blas_threads()) or real(*a, **k))
+    monkeypatch.setattr(gr.trainer, "evaluate", lambda *a, **k: seen.append(blas_threads()) or real(*a, **k))
     cfg = gr.GymRunConfig.for_task("Pendulum-v1", features="poly:1", iterations=2, samples=400, n_envs=2,
                                    eval_episodes=1)
     with threadpool_limits(limits=2, user_api="blas"):

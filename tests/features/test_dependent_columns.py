@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from wlps._validation import ParameterError, ParameterTypeError, ShapeError
-from wlps.experiments import gym_run as gr
+from wlps import training as gr
 from wlps.features import Columns, Standardized, TotalDegreePolynomial, drop_dependent_columns, feature_families
 from wlps.features.maps import DEPENDENCE_RTOL, independent_columns
 from wlps.linalg import weighted_solve

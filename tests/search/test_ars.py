@@ -223,7 +223,7 @@ def _counting(monkeypatch):
 def test_ars_runs_through_the_driver_counts_every_step_and_is_reproducible(env_id, samples, monkeypatch):
     """Discrete (argmax of the linear outputs) and Box actions: the zero-policy batch is the
     first iteration, then 2 ARS iterations of M = samples // H episodes; every step counted."""
-    from wlps.experiments.gym_run import GymRunConfig, train
+    from wlps.training import GymRunConfig, train
 
     count = _counting(monkeypatch)
     cfg = GymRunConfig.for_task(env_id, baseline="ars", iterations=3, samples=samples, features="poly:1",
@@ -239,7 +239,7 @@ def test_ars_runs_through_the_driver_counts_every_step_and_is_reproducible(env_i
 
 
 def test_a_gaussian_only_baseline_still_refuses_discrete_actions():
-    from wlps.experiments.gym_run import GymRunConfig, train
+    from wlps.training import GymRunConfig, train
 
     with pytest.raises(ParameterError, match="pgpe acts with Gaussian policies only.*ars"):
         train(GymRunConfig.for_task("CartPole-v1", baseline="pgpe", iterations=2, samples=1000))
@@ -248,7 +248,7 @@ def test_a_gaussian_only_baseline_still_refuses_discrete_actions():
 def test_an_odd_number_of_episodes_is_refused_by_name():
     """2N episodes of N symmetric pairs cannot fill 3 sub-environments: a ParameterError that
     says which samples would, not a shape error from the sampler."""
-    from wlps.experiments.gym_run import GymRunConfig, train
+    from wlps.training import GymRunConfig, train
 
     with pytest.raises(ParameterError, match="samples: ars acts with 2 parameter vectors.*samples = 1000 or 2000"):
         train(GymRunConfig.for_task("CartPole-v1", baseline="ars", iterations=2, samples=1500))

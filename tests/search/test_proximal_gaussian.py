@@ -171,7 +171,7 @@ def test_kl_end_decreases_the_step_kl_geometrically_over_the_run():
 
 def test_inverted_pendulum_short_run_improves_by_more_than_its_evaluation_se():
     pytest.importorskip("mujoco", reason="InvertedPendulum-v5 needs the mujoco extra: pip install 'wlps[mujoco]'")
-    from wlps.experiments.gym_run import evaluate
+    from wlps.training import evaluate
     from wlps.rollout import VectorEnvSampler, make_vector_env
 
     model = LinearGaussianPolicy(Identity(d_x=4), variance=0.5, learn_variance=True, variance_floor=1e-3)

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
-from wlps.experiments import gym_run as gr
+from wlps import training as gr
 from wlps.rollout import Batch
 from wlps.search.driver import Request, drive
 from wlps.search.race import Race, race_z
@@ -356,14 +356,14 @@ def _plain_run(cfg):
     from wlps.search.selecting import SelectingWLPS
 
     kind, obs, act = gr.check_task(cfg)
-    zero = gr._zero_model(kind, obs, act, gr._option(cfg, "variance"))
+    zero = gr.learners._zero_model(kind, obs, act, gr.options._option(cfg, "variance"))
     sampler = VectorEnvSampler(make_vector_env(cfg.env, cfg.n_envs), zero, cfg.samples,
                                np.random.default_rng(cfg.seed))
     batch = sampler(zero.bind(zero.initial_params()))
     names, models = gr.candidate_models(cfg, batch.X, kind, act)
-    search = SelectingWLPS(models, models[0].initial_params(), weighting=gr._weighting(cfg), beta=cfg.beta,
-                           criterion=cfg.criterion, learner=gr._learner(cfg, batch.X.copy()),
-                           select_every=gr._option(cfg, "select_every"), names=names, max_iter=cfg.iterations)
+    search = SelectingWLPS(models, models[0].initial_params(), weighting=gr.learners._weighting(cfg), beta=cfg.beta,
+                           criterion=cfg.criterion, learner=gr.learners._learner(cfg, batch.X.copy()),
+                           select_every=gr.options._option(cfg, "select_every"), names=names, max_iter=cfg.iterations)
     returns, steps = [], []
     try:
         while True:

@@ -240,7 +240,7 @@ def race_overhead(env_id: str, features: str, *, iterations: int = 20, samples: 
     that: what racing adds per env step beyond the candidates' own sampling and updates
     (separate samplers, the race's bookkeeping). Medians over ``repeats``.
     """
-    from .gym_run import GymRunConfig, train
+    from ..training import GymRunConfig, train
 
     check("repeats", repeats, Interval(1, None, integer=True))
     base = dict(iterations=iterations, samples=samples, n_envs=n_envs, seed=seed, eval_episodes=1)
@@ -274,7 +274,8 @@ def race_overhead(env_id: str, features: str, *, iterations: int = 20, samples: 
         ratios.append(race.wall_s / expected)
         cpu_ratios.append(race_cpu / expected_cpu)
         rows.append({"race_wall_s": race.wall_s, "expected_s": expected, "race_cpu_s": race_cpu,
-                     "expected_cpu_s": expected_cpu, "samples": race.samples,
+                     "expected_cpu_s": expected_cpu, "samples": race.samples, "first_batch_steps": first,
+                     "candidate_steps": {nm: int(cand[k]) for k, nm in enumerate(names)},
                      "per_step_us": {nm: 1e6 * t for nm, t in alone.items()}})
         out(f"repeat {rep}: race {race.wall_s:.2f} s wall, {race_cpu:.2f} s cpu for {race.samples} env steps "
             f"({race.samples / race.wall_s:.0f} steps/s); the same steps at the candidates' own rates "

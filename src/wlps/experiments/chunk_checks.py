@@ -9,7 +9,7 @@ exist, NaN where a trial that did not stop has a policy. An edit that keeps ever
 possible (moving trials from k=1 to k=3) is not detectable without recomputing the trials.
 
 The rules mirror the arrays built by :func:`wlps.experiments.figure1.figure1_trials`,
-:func:`wlps.experiments.learn.learn_trials` and :func:`wlps.experiments.gym_run.gym_trials` (a
+:func:`wlps.experiments.learn.learn_trials` and :func:`wlps.training.sweeps.gym_trials` (a
 seed of ``wlps run --seeds``: its model index, winners and stop code in range, its parameters
 finite for exactly the final model's size); tests/test_store.py and tests/test_failures.py run
 them on real output.
@@ -110,10 +110,10 @@ def _learn_values(cfg, a) -> str | None:
 
 
 def _gym_values(sweep, a) -> str | None:
-    """The values no seed of :func:`~wlps.experiments.gym_run.gym_trials` can hold (its
+    """The values no seed of :func:`~wlps.training.sweeps.gym_trials` can hold (its
     shapes depend on the first batch, so the recorded schema is checked, not one derived)."""
     from ..features.maps import family_sizes
-    from . import gym_run as gr
+    from .. import training as gr
 
     run = sweep.run
     n_cand = len(family_sizes(run.features, None))
@@ -128,8 +128,8 @@ def _gym_values(sweep, a) -> str | None:
             return f"seed holds {int(a['seed'][j])}, not the seed {sweep.seeds[i] if 0 <= i < len(sweep.seeds) else '?'} of trial {i}"
         if not 0 <= k < n_cand:
             return f"model_index holds {k}, not one of the {n_cand} candidates"
-        if not 0 <= int(a["stop"][j]) < len(gr._STOPS):
-            return f"stop holds {int(a['stop'][j])}, not a stop code in [0, {len(gr._STOPS)})"
+        if not 0 <= int(a["stop"][j]) < len(gr.sweeps._STOPS):
+            return f"stop holds {int(a['stop'][j])}, not a stop code in [0, {len(gr.sweeps._STOPS)})"
         w, steps = np.asarray(a["winners"][j]), np.asarray(a["env_steps"][j])
         if w.shape != (I,) or np.any((w < -1) | (w >= n_cand)):
             return f"winners holds a model outside [-1, {n_cand})"
@@ -157,7 +157,7 @@ def _gym_values(sweep, a) -> str | None:
 
 
 _RULES = {
-    "wlps.experiments.gym_run.gym_trials": (None, _gym_values),
+    "wlps.training.sweeps.gym_trials": (None, _gym_values),
     "wlps.experiments.figure1.figure1_trials": (_figure1_schema, _figure1_values),
     "wlps.experiments.learn.learn_trials": (_learn_schema, _learn_values),
 }

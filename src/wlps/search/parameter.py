@@ -31,7 +31,7 @@ PGPE (Sehnke et al. 2010) and PoWER (Kober and Peters 2009) do, and keeps WLPS's
 This is *our* variant: the paper explores in action space only, and its model selection
 (Algorithm 2) does not carry over (candidate controllers of different sizes have search
 distributions on different spaces, so their weighted likelihoods of one sample of ``theta``
-do not compare); :func:`wlps.experiments.gym_run.train` refuses a parameter-space run over
+do not compare); :func:`wlps.training.trainer.train` refuses a parameter-space run over
 several candidate models. The reported parameters are the search distribution's mean (its
 iterate average with the recommended learner), the controller that evaluation runs.
 """

@@ -2,7 +2,7 @@
 
 Every entry was chosen on *tuning* seeds and records them; the evaluation seeds 0-4 (the ones
 ``docs/gymnasium.md`` reports) are never used to choose anything. A flag given on the command
-line (or a field given to :meth:`wlps.experiments.gym_run.GymRunConfig.for_task`) overrides the
+line (or a field given to :meth:`wlps.training.config.GymRunConfig.for_task`) overrides the
 entry; a task without an entry trains with :data:`GENERIC`.
 
 Adding a task is one entry in :data:`TASK_DEFAULTS`, keyed by its Gymnasium id::
@@ -14,7 +14,7 @@ Adding a task is one entry in :data:`TASK_DEFAULTS`, keyed by its Gymnasium id::
         tuning_seeds=(100, 101, 102, 103, 104),
         note="how it was chosen, in one line (the grid and the rule)"),
 
-``options`` are the learner options of :data:`wlps.experiments.gym_run.OPTIONS` (the driver
+``options`` are the learner options of :data:`wlps.training.options.OPTIONS` (the driver
 refuses any other key); ``samples * iterations`` is the training budget in env steps (the
 driver counts every step, autoreset steps of a vector env included).
 """
@@ -48,7 +48,7 @@ class TaskDefaults:
     beta : float
         Discount of Q^beta.
     options : dict
-        Learner options (:data:`wlps.experiments.gym_run.OPTIONS`).
+        Learner options (:data:`wlps.training.options.OPTIONS`).
     tuning_seeds : tuple of int
         The training seeds the choice was made on (never 0-4).
     note : str

@@ -1,0 +1,161 @@
+"""The settings of one run (:class:`GymRunConfig`, recorded in run.json): the task's defaults
+(:mod:`wlps.training.defaults`) updated by what the caller gives, checked before any env is made."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from .._validation import (
+    Interval,
+    OneOf,
+    ParameterError,
+    ParameterTypeError,
+    check,
+    check_beta,
+    check_kwargs,
+)
+from .defaults import GENERIC, defaults_for
+from .options import OPTIONS, _check_features, _option, _refuse_unused_options
+from .task import _action_kind
+
+
+@dataclass(frozen=True)
+class GymRunConfig:
+    """Everything a ``wlps run`` depends on (recorded in run.json).
+
+    ``policy="auto"`` takes softmax for a Discrete action space and Gaussian for a Box one.
+    ``samples`` is the number of env steps per iteration (a multiple of ``n_envs``);
+    ``eval_episodes`` seeded episodes of ``eval_seed`` score the final policy with its
+    deterministic action (``stochastic=False``: the mean, or the most probable action).
+    ``baseline`` (a name of :data:`~wlps.search.baselines.registry.METHODS`) trains that method
+    instead of WLPS, through the same sampling, budget and evaluation (:func:`train_baseline`).
+    ``env`` is a Gymnasium id, or ``"module:Id"`` (the module is imported first, as
+    ``gymnasium.make`` does, so that it registers ``Id``); ``env_kwargs`` are passed to
+    ``gymnasium.make`` for the training and the evaluation envs.
+    """
+
+    env: str
+    # a field that a task's entry also sets defaults to the generic entry's value (one source)
+    policy: str = GENERIC.policy
+    features: str = GENERIC.features
+    criterion: str = GENERIC.criterion
+    learner: str = GENERIC.learner
+    iterations: int = GENERIC.iterations
+    samples: int = GENERIC.samples
+    seed: int = 0
+    beta: float = GENERIC.beta
+    n_envs: int = GENERIC.n_envs
+    options: dict = field(default_factory=dict)
+    eval_episodes: int = 100
+    eval_seed: int = 0
+    stochastic: bool = False
+    baseline: str | None = None
+    exploration: str = GENERIC.exploration
+    env_kwargs: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if not isinstance(self.env, str) or not self.env:
+            raise ParameterTypeError(f"env must be a Gymnasium id such as 'CartPole-v1'; got {self.env!r}.")
+        if not isinstance(self.env_kwargs, dict) or not all(isinstance(k, str) for k in self.env_kwargs):
+            raise ParameterTypeError(f"env_kwargs must be a dict of keyword arguments of gymnasium.make, e.g. "
+                                     f"{{'g': 9.81}}; got {self.env_kwargs!r}.")
+        object.__setattr__(self, "env_kwargs", dict(self.env_kwargs))
+        check("policy", self.policy, OneOf(("auto", "gaussian", "softmax")))
+        check("criterion", self.criterion, OneOf(("ic", "wll", "race")))
+        check("learner", self.learner, OneOf(("paper", "recommended")))
+        check("exploration", self.exploration, OneOf(("action", "parameter")))
+        check("iterations", self.iterations, Interval(1, None, integer=True))
+        check("samples", self.samples, Interval(2, None, integer=True))
+        check("seed", self.seed, Interval(0, None, integer=True))
+        if self.exploration == "parameter":  # the discount of each episode's return: 1 is undiscounted
+            check_beta(self.beta, episodic=True)
+        else:
+            check_beta(self.beta)
+        check("n_envs", self.n_envs, Interval(1, None, integer=True))
+        check("eval_episodes", self.eval_episodes, Interval(1, None, integer=True))
+        check("eval_seed", self.eval_seed, Interval(0, None, integer=True))
+        if self.samples % self.n_envs:
+            raise ParameterError(f"samples must be a multiple of n_envs = {self.n_envs}; got {self.samples}.")
+        check_kwargs("options", dict(self.options), list(OPTIONS))
+        for k, v in self.options.items():
+            check(k, v, OPTIONS[k].constraint)
+        if _option(self, "kl_end") and not _option(self, "kl"):
+            raise ParameterError("option kl_end needs a kl target to decrease from; add kl=0.02 (say) "
+                                 "or drop kl_end.")
+        from ..policies.linear_gaussian import (
+            check_variance_start,  # before any env is made
+        )
+
+        for start, floor in (("param_variance", "param_variance_floor"), ("variance", "variance_floor")):
+            if floor == "variance_floor" and not _option(self, "learn_variance"):
+                continue  # a fixed variance has no floor
+            check_variance_start(_option(self, start), _option(self, floor), start, floor, prefix="option ")
+        n_candidates = _check_features(self.features)
+        if self.exploration == "parameter":
+            if self.baseline is not None:
+                raise ParameterError("exploration: a baseline explores by its own rule; drop --baseline or "
+                                     "--exploration parameter.")
+            if n_candidates > 1:
+                raise ParameterError(f"features: a parameter-space run searches one model (candidates of other "
+                                     f"sizes have search distributions on other spaces, so the IC cannot "
+                                     f"compare them); name one family:size such as --features poly:1, "
+                                     f"not {self.features!r}.")
+            if _option(self, "param_mirrored") and self.n_envs % 2:
+                raise ParameterError(f"n_envs: mirrored controllers come in pairs, one per sub-environment, so "
+                                     f"n_envs must be even; got {self.n_envs}. Use --n-envs {self.n_envs + 1} "
+                                     f"or --option param_mirrored=false.")
+        if self.baseline is not None:
+            from ..search.baselines.registry import METHODS
+
+            check("baseline", self.baseline, OneOf(tuple(METHODS)),
+                  "Use a method of wlps bench learning, e.g. pgpe.")
+        object.__setattr__(self, "options", dict(self.options))
+
+    @classmethod
+    def for_task(cls, env: str, *, kind: str | None = None, **given) -> "GymRunConfig":
+        """The config of ``env``: its :data:`~wlps.training.defaults.TASK_DEFAULTS` entry
+        (a task without one: the generic defaults of its policy ``kind``, "softmax" or
+        "gaussian", read from the env's action space when not given), then every field of
+        ``given`` that is not None (``options`` update the entry's). A ``baseline`` explores by
+        its own rule: it runs with ``exploration="action"`` unless ``exploration`` is given (and
+        then refused if it is "parameter"). ``exploration="parameter"`` on a task whose entry
+        explores in action space searches one model: the first of the entry's candidates
+        (``poly:1`` of the generic set) unless ``features`` is given."""
+        if kind is None and given.get("policy") in ("softmax", "gaussian"):
+            kind = given["policy"]
+        d = defaults_for(env, kind if kind is not None else _action_kind(env))
+        # every setting of the entry that is a config field (not its provenance: tuning_seeds,
+        # note), derived rather than listed, so a new TaskDefaults field cannot be dropped here
+        ours = {f.name for f in dataclasses.fields(cls)}
+        base = {f.name: getattr(d, f.name) for f in dataclasses.fields(d) if f.name in ours}
+        base["options"] = dict(d.options)
+        opts = given.pop("options", None) or {}
+        if given.get("baseline") is not None and given.get("exploration") is None:
+            base["exploration"] = "action"  # a baseline explores by its own rule, not by the task's
+        if (given.get("exploration") == "parameter" and given.get("features") is None
+                and base["exploration"] != "parameter"):
+            # a parameter-space run searches one model: the first of the task's candidates
+            base["features"] = _first_family(base["features"])
+        base.update({k: v for k, v in given.items() if v is not None})
+        base["options"] = {**base["options"], **opts}
+        cfg = cls(env=env, **base)
+        _refuse_unused_options(cfg, opts)
+        return cfg
+
+    def with_seed(self, seed: int) -> "GymRunConfig":
+        return dataclasses.replace(self, seed=int(seed))
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "GymRunConfig":
+        return cls(**d)
+
+
+def _first_family(spec: str) -> str:
+    """The first family:size of a features spec ('poly:1-3,rbf:32' -> 'poly:1')."""
+    head = spec.split(",")[0]
+    family, _, sizes = head.partition(":")
+    return f"{family}:{sizes.split('-')[0]}" if sizes else head
