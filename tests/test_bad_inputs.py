@@ -165,10 +165,11 @@ def test_an_env_whose_extra_is_missing_is_one_line_naming_the_pip_install(comman
         pytest.skip(f"{module} is installed here")
     argv = (TINY[:1] + ["--env", env] + TINY[3:] + ["--overwrite", "--out", str(X)] if command == "run" else
             ["eval", "--env", env, "--policy", str(X / "policy.json")])
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")  # a warning (Hopper-v2 "is out of date") would be a second line
+    with warnings.catch_warnings(record=True) as shown:
+        warnings.simplefilter("always")  # a warning (Hopper-v2 "is out of date") would be a second line
         line, seconds = _run_case(f"{command} --env {env} without {module}", argv, X, capsys, 2, "pip install")
     assert needle in line and seconds < 2
+    assert [str(w.message) for w in shown] == []  # the command line would print them
 
 
 # ------------------------------------------------------------------ sweep chunks: redone and reported

@@ -22,13 +22,17 @@ def _action_kind(env_id) -> str | None:
     if not isinstance(env_id, str) or env_id in TASK_DEFAULTS:
         return None
     try:
+        import warnings
+
         import gymnasium as gym
         from gymnasium import spaces
 
         from ..envs import register_envs
 
         register_envs()
-        env = gym.make(registered_id(env_id))
+        with warnings.catch_warnings():  # a probe: make_env shows the env's warnings when check_task makes it
+            warnings.simplefilter("ignore")
+            env = gym.make(registered_id(env_id))
         try:
             return "softmax" if isinstance(env.action_space, spaces.Discrete) else "gaussian"
         finally:
