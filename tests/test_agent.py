@@ -367,3 +367,59 @@ def test_predict_refuses_a_wrong_shape():
     agent = Agent("CartPole-v1", samples=200, features="poly:1").learn(200)
     with pytest.raises(ShapeError, match=r"\(4,\) or \(n, 4\)"):
         agent.predict(np.zeros(3))
+
+
+# ---------------------------------------------------------------------- episodes without an end
+class Endless(PointMass):
+    """PointMass whose episodes never end on their own (no truncation, never registered)."""
+
+    def step(self, u):
+        obs, r, _, _, info = super().step(u)
+        return obs, r, False, False, info
+
+
+def test_an_episode_no_env_ends_is_an_error_not_a_hang_and_max_steps_bounds_it(monkeypatch):
+    """An evaluation episode that the env never ends (no time limit) would run forever: after
+    the stated cap, a one-line error naming max_steps; with max_steps, the same episodes as under
+    a TimeLimit of that length; an env that ends its own episodes needs neither."""
+    import wlps.training.evaluation as ev
+
+    monkeypatch.setattr(ev, "UNLIMITED_EPISODE_STEPS", 500)
+    agent = Agent(Endless(), samples=80, seed=0).learn(160)  # training needs no episode end
+    with pytest.raises(ParameterError, match="ran 500 steps and the env did not end it.*max_steps=N") as e:
+        agent.evaluate(episodes=3)
+    assert "\n" not in str(e.value)
+    bounded = agent.evaluate(episodes=3, max_steps=40)
+    limited = agent.evaluate(gym.wrappers.TimeLimit(Endless(), 40), episodes=3)
+    np.testing.assert_array_equal(bounded.returns, limited.returns)
+    assert bounded.steps == limited.steps == 3 * 40
+    own = agent.evaluate(PointMass(), episodes=3)  # no TimeLimit, but it truncates at 40 itself
+    assert own.steps == 3 * 40 and ev.time_limit(PointMass()) is None
+
+
+ENDLESS_MODULE = """
+import gymnasium as gym
+from test_agent import Endless
+
+gym.register("Endless-v0", entry_point=Endless)
+"""
+
+
+def test_wlps_run_on_an_id_whose_episodes_never_end_fails_in_one_line_and_writes_nothing(tmp_path, monkeypatch,
+                                                                                         capsys):
+    import wlps.training.evaluation as ev
+    from wlps.cli import main
+
+    monkeypatch.setattr(ev, "UNLIMITED_EPISODE_STEPS", 500)
+    (tmp_path / "endless_module.py").write_text(ENDLESS_MODULE)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.syspath_prepend(str(Path(__file__).parent))
+    out = tmp_path / "run"
+    argv = ["run", "--env", "endless_module:Endless-v0", "--iterations", "2", "--samples", "80", "--features",
+            "poly:1", "--episodes", "2", "--out", str(out)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "did not end it" in err and "--env-kwargs max_episode_steps=N" in err and "\n" not in err
+    assert not out.exists()
+    assert main(argv + ["--env-kwargs", "max_episode_steps=40"]) == 0, capsys.readouterr().err
+    assert json.loads((out / "run.json").read_text())["evaluation"]["steps"] == 2 * 40

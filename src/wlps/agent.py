@@ -417,13 +417,16 @@ class Agent:
             u = clip(u) if clip else u
         return (u[0] if single else u), state
 
-    def evaluate(self, env=None, episodes: int = 100, seed: int = 0, *, stochastic: bool = False):
+    def evaluate(self, env=None, episodes: int = 100, seed: int = 0, *, stochastic: bool = False,
+                 max_steps: int | None = None):
         """Seeded evaluation episodes of the policy (:func:`~wlps.training.evaluation.evaluate`).
 
         ``env``: an id or an ``Env`` (None: a fresh env like the training one: the id made again,
         a factory's new env, or a copy of the instance). Deterministic actions by default, the
-        ones :meth:`predict` gives. Returns an :class:`~wlps.training.evaluation.Evaluation`; its
-        steps are never counted in ``env_steps_``, and the live search is not touched.
+        ones :meth:`predict` gives. ``max_steps`` ends an episode after that many steps (an env
+        with no time limit whose episodes do not end on their own needs it).
+        Returns an :class:`~wlps.training.evaluation.Evaluation`; its steps are never counted in
+        ``env_steps_``, and the live search is not touched.
         """
         import gymnasium as gym
 
@@ -443,7 +446,7 @@ class Agent:
         target = env if made is None else made
         try:
             check_spaces(target, pol.model, "Agent.evaluate")
-            return evaluate(pol, target, episodes, seed, stochastic=stochastic)
+            return evaluate(pol, target, episodes, seed, stochastic=stochastic, max_steps=max_steps)
         finally:
             if made is not None:
                 made.close()

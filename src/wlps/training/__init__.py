@@ -14,7 +14,7 @@
 """
 
 from .config import GymRunConfig
-from .evaluation import Evaluation, evaluate, random_evaluation
+from .evaluation import Evaluation, evaluate, random_evaluation, time_limit
 from .learners import candidate_models
 from .options import OPTIONS, Option, options_table
 from .policy_files import (load_policy, policy_from_dict, policy_to_dict, read_policy_file, register_feature_map,
@@ -26,7 +26,7 @@ from .trainer import GymRunResult, TrainingRun, train, train_baseline, train_par
 
 __all__ = ["GymRunConfig", "GymRunResult", "Evaluation", "SweepConfig", "OPTIONS", "Option", "options_table",
            "train", "TrainingRun", "train_baseline", "train_parameter", "registered_id", "make_env",
-           "check_task", "check_eval_episodes", "episode_length", "register_feature_map", "evaluate", "random_evaluation",
+           "check_task", "check_eval_episodes", "episode_length", "register_feature_map", "evaluate", "random_evaluation", "time_limit",
            "candidate_models", "policy_to_dict", "policy_from_dict", "save_policy", "load_policy",
            "read_policy_file", "run_record", "write_run", "gym_trials", "result_from_arrays", "run_sweep",
            "summary_table", "seed_statistics", "parse_seeds", "method_label"]

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._validation import Interval, NonFiniteError, check
+from .._validation import Interval, NonFiniteError, ParameterError, check
 from .task import check_eval_episodes, make_env, registered_id
 
 #: The stream of the evaluation episodes (apart from any training stream).
@@ -51,7 +51,10 @@ def evaluate(policy, env_id, episodes: int = 100, seed: int = 0, *, stochastic: 
     a softmax one); ``stochastic=True`` samples the policy from ``default_rng([EVAL, seed, 1])``.
     A Box action is clipped to the action space's finite bounds before ``env.step``, as the
     training samplers do (:func:`~wlps.rollout.action_clip`). An episode ends at the env's own
-    termination or truncation (its ``TimeLimit``), or after ``max_steps`` if given.
+    termination or truncation (its ``TimeLimit``), or after ``max_steps`` if given. An env with
+    no time limit (:func:`time_limit` None) and no ``max_steps`` may end its own episodes; one
+    that runs :data:`UNLIMITED_EPISODE_STEPS` steps without ending raises a ParameterError
+    naming the fix, rather than running forever.
     """
     from ..envs import register_envs
     from ..rollout import action_clip
@@ -60,8 +63,14 @@ def evaluate(policy, env_id, episodes: int = 100, seed: int = 0, *, stochastic: 
     check("seed", seed, Interval(0, None, integer=True))
     check_eval_episodes(episodes)
     register_envs()
+    if max_steps is not None:
+        check("max_steps", max_steps, Interval(1, None, integer=True))
     given = not isinstance(env_id, str)
     env = env_id if given else make_env(registered_id(env_id), **(env_kwargs or {}))
+    # an env with no step limit may still end its own episodes; one that does not is stopped
+    # at UNLIMITED_EPISODE_STEPS, with an error rather than a number
+    unbounded = max_steps is None and time_limit(env) is None
+    limit = UNLIMITED_EPISODE_STEPS if unbounded else max_steps
     seeds = np.random.SeedSequence([_EVAL_STREAM, seed]).generate_state(episodes)
     rng = np.random.default_rng([_EVAL_STREAM, seed, 1])
     model, p = policy.model, policy.params
@@ -98,13 +107,35 @@ def evaluate(policy, env_id, episodes: int = 100, seed: int = 0, *, stochastic: 
                 obs, r, te, tr, _ = env.step(int(u) + start if discrete else u)
                 total += float(r)
                 t += 1
-                done = te or tr or (max_steps is not None and t >= max_steps)
+                done = te or tr or (limit is not None and t >= limit)
+            if unbounded and not (te or tr):
+                raise ParameterError(
+                    f"env: evaluation episode {k} ran {limit:,} steps and the env did not end it; it has no time "
+                    "limit (no TimeLimit wrapper, no max_episode_steps): pass max_steps=N, wrap it in "
+                    "gymnasium.wrappers.TimeLimit(env, N), or on the command line --env-kwargs max_episode_steps=N.")
             returns[k] = total
             steps += t
     finally:
         if not given:
             env.close()
     return Evaluation(returns, steps, int(seed), bool(stochastic))
+
+
+#: The longest evaluation episode of an env with no time limit of its own (an error, not a score).
+UNLIMITED_EPISODE_STEPS = 100_000
+
+
+def time_limit(env) -> int | None:
+    """The step limit of an episode of ``env``: its outermost ``TimeLimit`` wrapper's, else its
+    spec's ``max_episode_steps``; None if it has neither (an episode ends only if the env ends it)."""
+    from gymnasium.wrappers import TimeLimit
+
+    e = env
+    while e is not None:
+        if isinstance(e, TimeLimit):
+            return int(e._max_episode_steps)
+        e = getattr(e, "env", None)
+    return getattr(getattr(env, "spec", None), "max_episode_steps", None)
 
 
 def random_evaluation(env_id: str, episodes: int = 100, seed: int = 0) -> Evaluation:
