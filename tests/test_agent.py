@@ -423,3 +423,43 @@ def test_wlps_run_on_an_id_whose_episodes_never_end_fails_in_one_line_and_writes
     assert not out.exists()
     assert main(argv + ["--env-kwargs", "max_episode_steps=40"]) == 0, capsys.readouterr().err
     assert json.loads((out / "run.json").read_text())["evaluation"]["steps"] == 2 * 40
+
+
+# ---------------------------------------------------------------------- the CLI over the Agent
+@pytest.mark.parametrize("extra", [["--criterion", "race", "--features", "poly:1,poly:2"],
+                                   ["--criterion", "ic", "--learner", "paper", "--features", "poly:1-2"]])
+def test_wlps_run_trains_the_agent_of_its_config_as_train_does(extra, tmp_path, monkeypatch, capsys):
+    """A single `wlps run` of action-space WLPS is Agent.from_config(cfg).learn(budget) then
+    evaluate: the policy, the records and the stop reason of wlps.training.train(cfg)."""
+    from wlps import training as gr
+    from wlps.cli import main
+
+    calls = []
+    real = Agent.learn
+    monkeypatch.setattr(Agent, "learn", lambda self, *a, **k: calls.append(a) or real(self, *a, **k))
+    argv = ["run", "--env", "CartPole-v1", "--iterations", "5", "--samples", "200", "--episodes", "3",
+            "--out", str(tmp_path / "run")] + extra
+    assert main(argv) == 0, capsys.readouterr().err
+    assert calls == [(5 * 200,)]
+    run = json.loads((tmp_path / "run" / "run.json").read_text())
+    policy = json.loads((tmp_path / "run" / "policy.json").read_text())
+    res = gr.train(gr.GymRunConfig.from_dict(run["config"]))
+    assert policy["params"] == res.params.tolist()
+    record = json.loads(json.dumps(gr.run_record(res)))  # as run.json holds it
+
+    def timeless(d):
+        return {k: timeless(v) if isinstance(v, dict) else v for k, v in d.items() if "wall" not in k}
+
+    assert timeless(run) == timeless(record)
+    assert run["stop_reason"] == "max_iter"
+
+
+def test_from_config_refuses_what_the_agent_does_not_train():
+    from wlps import training as gr
+
+    for cfg in (gr.GymRunConfig.for_task("CartPole-v1", baseline="ars"),
+                gr.GymRunConfig.for_task("Swimmer-v5")):
+        with pytest.raises(ParameterError, match="wlps.training.train"):
+            Agent.from_config(cfg)
+    with pytest.raises(ParameterTypeError, match="GymRunConfig"):
+        Agent.from_config({"env": "CartPole-v1"})

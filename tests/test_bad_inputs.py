@@ -64,7 +64,7 @@ def test_a_memory_error_anywhere_is_one_line_exit_1(X, monkeypatch, capsys):
     def oom(*a, **k):
         raise MemoryError
 
-    monkeypatch.setattr(gr, "train", oom)
+    monkeypatch.setattr(gr.TrainingRun, "advance", oom)  # in the middle of the training
     _run_case("MemoryError during training", TINY + ["--overwrite", "--out", str(X)], X, capsys, 1,
               "out of memory")
 

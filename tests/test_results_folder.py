@@ -249,7 +249,7 @@ def test_an_interrupted_single_run_does_not_suggest_resume(X, monkeypatch, capsy
     def interrupted(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(gr, "train", interrupted)
+    monkeypatch.setattr(gr.TrainingRun, "advance", interrupted)  # in the middle of the training
     line, _ = _case("Ctrl-C of a single run", TINY + ["--overwrite", "--out", str(X)], X, capsys, 130,
                     "is as it was")
     assert "--resume" not in line

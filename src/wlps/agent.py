@@ -16,8 +16,9 @@ model selection exactly as ``wlps run`` does: the two build the same
 models fitted on its states, a :class:`~wlps.search.race.Race` of
 :class:`~wlps.search.selecting.SelectingWLPS` searches, one driver loop), so
 ``Agent(id, seed=s).learn(iterations * samples)`` gives the parameters and records of ``wlps run
---env id --seed s`` bit for bit (with the task's ``iterations`` and ``samples``). ``learn`` never
-evaluates: :meth:`Agent.evaluate` does, apart.
+--env id --seed s`` bit for bit (with the task's ``iterations`` and ``samples``); a single ``wlps
+run`` of action-space WLPS is in fact :meth:`Agent.from_config` of its config, learned and
+evaluated. ``learn`` never evaluates: :meth:`Agent.evaluate` does, apart.
 """
 
 from __future__ import annotations
@@ -224,6 +225,7 @@ class Agent:
         self._steps_before = 0
         self._template = None         # a pristine copy of an Env instance
         self._predict_rng = None
+        self._planned_by_config = False  # from_config: the run is planned over config.iterations
 
     def _schedules_depend_on_budget(self) -> bool:
         return self._config.learner == "recommended" or self._config.criterion == "race"
@@ -319,7 +321,7 @@ class Agent:
         report = _progress(progress, target)
         if self._run is None:
             planned = _OPEN
-            if self._schedules_depend_on_budget():
+            if self._schedules_depend_on_budget() or self._planned_by_config:
                 planned = n if self.iterations is None else int(self.iterations) - self._batches_before
                 if target > planned:
                     raise ParameterError(
@@ -355,11 +357,13 @@ class Agent:
         :meth:`learn` starts a new search from the current policy, as after :meth:`load`."""
         if self._run is None:
             return
-        self._run.close()
-        self._batches_before += self._run.batches
-        self._steps_before += self._run.env_steps
-        self._start = (self.policy_.model, np.asarray(self.policy_.params), self.model_name_)
-        self._run, self._run_target, self._run_planned = None, 0, None
+        run, self._run = self._run, None
+        run.close()
+        self._batches_before += run.batches
+        self._steps_before += run.env_steps
+        if getattr(self, "policy_", None) is not None:  # None if the first learn was interrupted
+            self._start = (self.policy_.model, np.asarray(self.policy_.params), self.model_name_)
+        self._run_target, self._run_planned = 0, None
 
     # ------------------------------------------------------------------ acting
     def _policy(self):
@@ -538,6 +542,29 @@ class Agent:
         self.env_steps_ = self._steps_before = int(training.get("env_steps", 0))
         self._batches_before = int(training.get("batches", 0))
         self._start = (pol.model, np.asarray(pol.params), self.model_name_)
+        return self
+
+    @classmethod
+    def from_config(cls, config) -> "Agent":
+        """The agent of a resolved :class:`~wlps.training.config.GymRunConfig` whose env is an id,
+        taken as it is (not resolved again from the task's defaults): how ``wlps run`` builds
+        its agent. Action-space WLPS only; a baseline or ``exploration="parameter"`` run is
+        :func:`wlps.training.train` of the config."""
+        from .training import GymRunConfig
+
+        if not isinstance(config, GymRunConfig):
+            raise ParameterTypeError(f"config must be a wlps.training.GymRunConfig; got {type(config).__name__}.")
+        if config.baseline is not None or config.exploration != "action":
+            raise ParameterError("config: an Agent trains action-space WLPS; train a baseline or "
+                                 "exploration='parameter' with wlps.training.train(config).")
+        self = cls.__new__(cls)
+        self._source, self._label = _classify(config.env)
+        self.env = config.env
+        for k in _SETTINGS:
+            setattr(self, k, getattr(config, k))
+        self._config = config
+        self._reset_state()
+        self._planned_by_config = True  # it stops at max_iter, as wlps.training.train does
         return self
 
     def __repr__(self) -> str:

@@ -556,7 +556,7 @@ def cmd_run(args) -> int:
     with _results(args, out, resumable=False) as work:  # checked before the training, not after
         step, close = _progress(cfg.iterations, "wlps run")
         try:
-            res = gr.train(cfg, progress=step)
+            res = _train_single(cfg, step)
         finally:
             close()
         gr.write_run(res, work)
@@ -568,6 +568,26 @@ def cmd_run(args) -> int:
           f"env steps in {res.wall_s:.1f} s; final model {res.model_name} ({res.stop_reason}); wrote "
           f"run.json, policy.json, run.png to {out}")
     return 0
+
+
+def _train_single(cfg, progress):
+    """One run of ``wlps run``: the :class:`wlps.Agent` of the config learns its budget and is
+    evaluated (the same parameters and records as ``wlps.training.train``, bit for bit); a
+    baseline or a parameter-space run, which the Agent does not train, is ``train`` itself."""
+    import dataclasses
+
+    from . import training as gr
+    from .agent import Agent
+
+    if cfg.baseline is not None or cfg.exploration != "action":
+        return gr.train(cfg, progress=progress)
+    agent = Agent.from_config(cfg)
+    try:
+        agent.learn(cfg.iterations * cfg.samples, progress=progress)
+        ev = agent.evaluate(episodes=cfg.eval_episodes, seed=cfg.eval_seed, stochastic=cfg.stochastic)
+    finally:
+        agent.close()
+    return dataclasses.replace(agent.result_, evaluation=ev)
 
 
 def cmd_eval(args) -> int:
