@@ -15,6 +15,7 @@ lives in functions with a leading axis (``poly_features``, ``total_degree_featur
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import dataclass, replace
@@ -150,11 +151,20 @@ def monomial_exponents(d_x: int, degree: int) -> np.ndarray:
     """
     check("d_x", d_x, Interval(1, None, integer=True))
     check("degree", degree, Interval(0, None, integer=True))
+    return _exponents(int(d_x), int(degree)).copy()
+
+
+@functools.lru_cache(maxsize=64)
+def _exponents(d_x: int, degree: int) -> np.ndarray:
+    """:func:`monomial_exponents`, computed once per ``(d_x, degree)`` and kept read-only: a
+    policy's features are built on every step of an evaluation or a ``predict``."""
     rows = []
     for t in range(degree + 1):
         for combo in itertools.combinations_with_replacement(range(d_x), t):
             rows.append(np.bincount(np.asarray(combo, dtype=np.int64), minlength=d_x))
-    return np.array(rows, dtype=np.int64).reshape(-1, d_x)
+    out = np.array(rows, dtype=np.int64).reshape(-1, d_x)
+    out.setflags(write=False)
+    return out
 
 
 def total_degree_features(X, degree: int) -> np.ndarray:
@@ -165,7 +175,9 @@ def total_degree_features(X, degree: int) -> np.ndarray:
     """
     X = np.asarray(X, dtype=float)
     d = X.shape[-1]
-    E = monomial_exponents(d, degree)
+    check("d_x", d, Interval(1, None, integer=True))
+    check("degree", degree, Interval(0, None, integer=True))
+    E = _exponents(d, int(degree))  # once per (d_x, degree): the same exponents as monomial_exponents
     P = poly_features(X, degree)  # (..., d, k+1)
     return np.prod(P[..., np.arange(d)[None, :], E], axis=-1)
 
