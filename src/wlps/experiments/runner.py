@@ -103,8 +103,14 @@ def _backend(backend: str, n_jobs: int, address: str | None):
             if started:
                 ray.shutdown()
     else:
-        with parallel_config(backend=backend, n_jobs=n_jobs):
-            yield
+        try:
+            with parallel_config(backend=backend, n_jobs=n_jobs):
+                yield
+        finally:
+            if backend == "loky":  # else the process waited out the idle workers' 300 s timeout at exit
+                from joblib.externals.loky import get_reusable_executor
+
+                get_reusable_executor().shutdown(wait=True, kill_workers=True)
 
 
 def _check_backend(backend: str, address: str | None) -> None:
