@@ -21,7 +21,8 @@ from scipy.stats import norm
 from wlps import training as gr
 from wlps.rollout import Batch
 from wlps.search.driver import Request, drive
-from wlps.search.race import Race, race_z
+from wlps._validation import ParameterError
+from wlps.search.race import Race, one_se_choice, race_z
 from wlps.store import read_json, to_jsonable
 
 
@@ -199,6 +200,103 @@ def test_a_clearly_worse_candidate_is_dropped_in_the_round_the_bound_predicts():
         r = rec.dropped_round[1]
         assert rec.n[r, 1] == n * min(r, w)
         assert rec.dropped_steps[1] == SHARED_STEPS + rec.steps[r].sum() == rec.decided_steps
+
+
+# ------------------------------------------------------------------ the deadline's rule
+def test_one_se_choice_against_a_brute_force_over_random_scores():
+    """On 2000 random score tables (NaNs, ties of size and of mean included), the one-SE choice is
+    what a direct reading of its definition gives: the smallest size among the candidates whose
+    mean is at least the best mean minus the best's SE, the first of them on a tie."""
+    rng = np.random.default_rng(7)
+    for _ in range(2000):
+        K = int(rng.integers(1, 6))
+        m = np.round(rng.normal(0, 1, K), 1)
+        m[rng.random(K) < 0.2] = np.nan
+        s = rng.choice([0.0, 0.1, 0.5, 2.0, np.inf], K)
+        z = rng.integers(1, 4, K)
+        got = one_se_choice(m, s, z)
+        finite = [k for k in range(K) if m[k] == m[k]]
+        if not finite:
+            want = min(range(K), key=lambda k: (z[k], k))
+        else:
+            b = max(finite, key=lambda k: (m[k], -k))
+            within = [k for k in finite if m[k] >= m[b] - s[b]]
+            want = min(within, key=lambda k: (z[k], k))
+        assert got == want, (m, s, z, got, want)
+
+
+def _deadline_races(rule, N, sizes=(5, 1, 0)):
+    """``N`` races of candidates N(0, 1), N(0, 1), N(-1, 1) of ``sizes`` parameters, 20 episodes
+    per batch, no bound drop possible (``delta`` 1e-12) before the deadline after two own
+    batches each (the window): the deadline's rule alone chooses."""
+    return [_race([0.0, 0.0, -1.0], s, max_batches=20, n=20, window=2, min_batches=2, deadline=7 / 20,
+                  delta=1e-12, deadline_rule=rule, sizes=sizes)[0] for s in range(N)]
+
+
+def test_the_one_se_deadline_keeps_the_smaller_of_two_tied_candidates_at_its_rate():
+    """Candidates 0 (5 parameters) and 1 (1 parameter) are tied, candidate 2 (0 parameters) is
+    1 worse, 6 of its SEs (within the bounds' width at this ``z``, so only the deadline drops it). At the deadline each window holds 40 episodes, so ``s = 1/sqrt(40)`` and
+    ``R_0 - R_1 ~ N(0, 2 s^2)``: the one-SE rule keeps 1 unless 0 leads by more than ``s_0``,
+    i.e. with chance ``Phi(1/sqrt(2))`` = 0.760 (the SE's own noise aside), and never keeps 2; the
+    leader rule keeps 1 half the time. Over 400 races each, within 4 binomial SE; the kept
+    candidate is, in every race, the brute-force reading of the rule on the recorded round."""
+    N, p = 400, norm.cdf(1 / math.sqrt(2))
+    one_se = _deadline_races("one-se", N)
+    leader = _deadline_races("leader", N)
+    for r in one_se:
+        rec = r.record()
+        d = int(np.flatnonzero(np.array(rec.dropped_reason) == "deadline")[0])
+        t = rec.dropped_round[d]
+        m, s = rec.mean[t], rec.se[t]
+        b = int(np.nanargmax(m))
+        within = [k for k in range(3) if m[k] >= m[b] - s[b]]
+        assert rec.winner == min(within, key=lambda k: ((5, 1, 0)[k], k))
+        assert rec.dropped_reason.count("deadline") == 2
+    kept1 = np.mean([r.winner == 1 for r in one_se])
+    assert abs(kept1 - p) <= 4 * _se(p, N), kept1
+    assert not any(r.winner == 2 for r in one_se + leader)
+    lead1 = np.mean([r.winner == 1 for r in leader])
+    assert abs(lead1 - 0.5) <= 4 * _se(0.5, N), lead1
+
+
+def test_the_one_se_deadline_with_default_sizes_prefers_the_first_candidate():
+    """Without ``sizes`` the declared order is the simplicity: the first of two tied candidates
+    is kept at the same rate as the smaller one above."""
+    N, p = 300, norm.cdf(1 / math.sqrt(2))
+    races = [_race([0.0, 0.0], s, max_batches=20, n=20, window=2, min_batches=2, deadline=5 / 20, delta=1e-12,
+                   deadline_rule="one-se")[0] for s in range(N)]
+    kept0 = np.mean([r.winner == 0 for r in races])
+    assert abs(kept0 - p) <= 4 * _se(p, N), kept0
+
+
+def test_a_bad_deadline_rule_or_sizes_is_a_one_line_error():
+    with pytest.raises(ParameterError, match="deadline_rule"):
+        Race([_Stub(3)], max_batches=3, deadline_rule="simplest")
+    with pytest.raises(ParameterError, match="sizes must give the 2"):
+        Race([_Stub(3), _Stub(3)], max_batches=3, sizes=[1])
+    with pytest.raises(ParameterError, match="race_rule"):
+        gr.GymRunConfig.for_task("CartPole-v1", criterion="race", options={"race_rule": "simplest"})
+
+
+def test_a_race_run_gives_the_one_se_rule_its_candidates_parameter_counts(monkeypatch):
+    """``--option race_rule=one-se``: the trainer hands the race each candidate model's
+    ``n_params`` (poly:1 < rbf:8 on CartPole's 4-dim state) and the rule."""
+    seen = {}
+    real = Race.__init__
+
+    def spy(self, searches, **kw):
+        seen.update(kw)
+        real(self, searches, **kw)
+
+    monkeypatch.setattr(Race, "__init__", spy)
+    cfg = gr.GymRunConfig.for_task("CartPole-v1", criterion="race", features="poly:1,rbf:8", iterations=4,
+                                   samples=200, n_envs=1, eval_episodes=1, options={"race_rule": "one-se"})
+    res = gr.train(cfg)
+    assert seen["deadline_rule"] == "one-se"
+    assert seen["sizes"] == [m.n_params for m in gr.candidate_models(cfg, np.random.default_rng(0).normal(size=(50, 4)), "softmax",
+                                                                         gr.check_task(cfg)[2])[1]]
+    assert seen["sizes"][0] < seen["sizes"][1]
+    assert res.race is not None
 
 
 # ------------------------------------------------------------------ the scores and the budget

@@ -29,8 +29,13 @@ can still win:
    the best candidate by ``delta`` (:func:`race_z`; the deadline below is a forced choice, not a
    test, and may keep a tied rival instead);
 4. a decision is forced once the candidates have spent ``deadline`` of the budget (or when
-   the next round would not fit in it): the highest mean is kept, the others dropped with
-   reason "deadline";
+   the next round would not fit in it), by ``deadline_rule``: "leader" keeps the highest mean;
+   "one-se" keeps the smallest survivor (fewest parameters, ``sizes``; ties by order) whose
+   mean is within one standard error of the leader's, :math:`\bar R_k \ge \bar R_b - s_b`,
+   the one-standard-error rule of model selection (Breiman et al. 1984; Hastie, Tibshirani
+   and Friedman, *Elements of Statistical Learning*, sec. 7.10): when the returns cannot tell
+   the survivors apart, the simplest is kept, as the paper's IC would. The others are dropped
+   with reason "deadline";
 5. the one candidate left continues from its own state (its learner is not restarted) until
    the budget is spent; if its search fails first (a diverged or ill-conditioned update), the
    dropped candidate with the highest last score takes its place, from its own state. Every
@@ -53,13 +58,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._validation import Interval, ParameterError, check
+from .._validation import Interval, OneOf, ParameterError, check
 from .driver import Request
 
-__all__ = ["Race", "RaceRecord", "race_z", "window_score", "DROP_REASONS"]
+__all__ = ["Race", "RaceRecord", "race_z", "window_score", "one_se_choice", "DROP_REASONS", "DEADLINE_RULES"]
 
 #: Why a candidate left the race ("" while it runs or if it won).
 DROP_REASONS = ("", "bounds", "deadline", "stopped")
+
+#: How the deadline chooses among the survivors (module docstring, step 4).
+DEADLINE_RULES = ("leader", "one-se")
 
 
 def race_z(delta: float, n_candidates: int, n_checks: int) -> float:
@@ -80,6 +88,19 @@ def window_score(returns) -> tuple[float, float, int]:
     if r.size < 2:
         return (float(r.mean()) if r.size else math.nan), math.inf, int(r.size)
     return float(r.mean()), float(r.std(ddof=1) / math.sqrt(r.size)), int(r.size)
+
+
+def one_se_choice(means, ses, sizes) -> int:
+    """The index the one-standard-error rule keeps: of the candidates whose mean is at least
+    the best mean minus the best's standard error, the one of fewest ``sizes`` (the first of
+    them on a tie). NaN means never qualify; with no finite mean, the first smallest."""
+    m, s, z = (np.asarray(a, dtype=float) for a in (means, ses, sizes))
+    ok = np.isfinite(m)
+    if not ok.any():
+        return int(np.flatnonzero(z == z.min())[0])
+    b = int(np.nanargmax(np.where(ok, m, -np.inf)))
+    within = ok & (m >= m[b] - s[b])
+    return int(np.flatnonzero(within & (z == z[within].min()))[0])
 
 
 @dataclass(frozen=True)
@@ -157,7 +178,12 @@ class Race:
     min_batches : int >= 1
         Own batches every survivor has sampled before the first check.
     deadline : float in (0, 1]
-        Share of ``max_batches`` after which the highest mean is kept.
+        Share of ``max_batches`` after which a survivor is kept by ``deadline_rule``.
+    deadline_rule : {"leader", "one-se"}
+        Which survivor the deadline keeps (module docstring, step 4).
+    sizes : sequence of int, optional
+        Each candidate's number of parameters (the "one-se" rule's simplicity); default: the
+        declared order, the first simplest.
 
     Notes
     -----
@@ -168,7 +194,7 @@ class Race:
     """
 
     def __init__(self, searches, *, max_batches: int, names=None, delta: float = 0.05, window: int = 2,
-                 min_batches: int = 2, deadline: float = 0.35):
+                 min_batches: int = 2, deadline: float = 0.35, deadline_rule: str = "one-se", sizes=None):
         self.searches = list(searches)
         K = len(self.searches)
         if not K:
@@ -177,10 +203,17 @@ class Race:
         check("window", window, Interval(1, None, integer=True))
         check("min_batches", min_batches, Interval(1, None, integer=True))
         check("deadline", deadline, Interval(0.0, 1.0, closed="right"))
+        check("deadline_rule", deadline_rule, OneOf(DEADLINE_RULES))
         self.names = tuple(names) if names is not None else tuple(f"candidate {k}" for k in range(K))
         if len(self.names) != K:
             raise ParameterError(f"names must name the {K} candidates; got {len(self.names)}.")
         self.max_batches, self.window, self.min_batches, self.deadline = int(max_batches), window, min_batches, deadline
+        self.deadline_rule = deadline_rule
+        if sizes is None:
+            sizes = range(K)
+        self.sizes = np.asarray(list(sizes), dtype=np.int64)
+        if self.sizes.shape != (K,):
+            raise ParameterError(f"sizes must give the {K} candidates' parameter counts; got {self.sizes.size}.")
         self.delta = float(delta)
         # the most checks a race makes: every round after the first min_batches, while >= 2 survive
         self.z = race_z(delta, K, max(1, (self.max_batches - 1) // 2 - min_batches + 1))
@@ -297,7 +330,11 @@ class Race:
         # is known and the first survivor is kept); the deadline counts own rounds only
         if live.size > 1 and (self.batches + live.size > self.max_batches
                               or (not shared and self.batches >= self.deadline * self.max_batches)):
-            best = self.winner
+            if self.deadline_rule == "one-se" and not shared:
+                best = int(live[one_se_choice([scores[k][0] for k in live], [scores[k][1] for k in live],
+                                              self.sizes[live])])
+            else:
+                best = self.winner
             for k in live:
                 if k != best:
                     self._drop(k, "deadline")

@@ -143,16 +143,20 @@ OPTIONS = {
                      modes=_ACTION, sets="the iterate an action-space WLPS run reports"),
     "race_delta": Option(Interval(0.0, 1.0, closed="neither"), 0.05,
                          "criterion race: the chance of dropping the best candidate (its confidence bounds)",
-                         modes=_ACTION, sets="the race of the candidates", criterion=("race",)),
+                         modes=_MODES, sets="the race of the candidates", criterion=("race",)),
     "race_window": Option(Interval(1, None, integer=True), 2,
                           "criterion race: batches whose episodes score a candidate",
-                          modes=_ACTION, sets="the race of the candidates", criterion=("race",)),
+                          modes=_MODES, sets="the race of the candidates", criterion=("race",)),
     "race_min_batches": Option(Interval(1, None, integer=True), 2,
                                "criterion race: own batches of every candidate before the first comparison",
-                               modes=_ACTION, sets="the race of the candidates", criterion=("race",)),
+                               modes=_MODES, sets="the race of the candidates", criterion=("race",)),
     "race_deadline": Option(Interval(0.0, 1.0, closed="right"), 0.35,
-                            "criterion race: share of the budget after which the best mean is kept",
-                            modes=_ACTION, sets="the race of the candidates", criterion=("race",)),
+                            "criterion race: share of the budget after which a survivor is kept (race_rule)",
+                            modes=_MODES, sets="the race of the candidates", criterion=("race",)),
+    "race_rule": Option(OneOf(("leader", "one-se")), "one-se",
+                        "criterion race: the survivor the deadline keeps: the highest mean, or the one-standard-"
+                        "error rule (the fewest parameters within one SE of the highest mean)",
+                        modes=_MODES, sets="the race of the candidates", criterion=("race",)),
 }
 
 

@@ -146,7 +146,8 @@ class _SamplerPool:
 
 def _race_settings(cfg) -> dict:
     return {"delta": _option(cfg, "race_delta"), "window": _option(cfg, "race_window"),
-            "min_batches": _option(cfg, "race_min_batches"), "deadline": _option(cfg, "race_deadline")}
+            "min_batches": _option(cfg, "race_min_batches"), "deadline": _option(cfg, "race_deadline"),
+            "deadline_rule": _option(cfg, "race_rule")}
 
 
 class _Until:
@@ -259,7 +260,8 @@ class TrainingRun:
 
             groups = [([m], [nm]) for nm, m in zip(names, models)] if racing else [(models, names)]
             self.race = Race([search(ms, nm) for ms, nm in groups], max_batches=planned,
-                             names=names if racing else ("+".join(names),), **_race_settings(cfg))
+                             names=names if racing else ("+".join(names),),
+                             sizes=[m.n_params for m in models] if racing else None, **_race_settings(cfg))
             self.race.tell_shared(batch)
         except BaseException:
             pool.close()
