@@ -545,3 +545,60 @@ def test_seed_statistics_iqm_and_interval_against_a_direct_computation():
     assert st["iqm"] == pytest.approx(x[2:6].mean(), rel=1e-12) == pytest.approx(_iqm(x))
     lo, hi = st["ci"]
     assert x.min() < lo < x.mean() < hi < x.max()
+
+
+# ------------------------------------------------------------------ a race in parameter space
+PARAM = dict(exploration="parameter", learner="recommended", n_envs=4, eval_episodes=2,
+             options={"kl": 0.4, "param_variance": 0.04})
+
+
+@pytest.mark.parametrize("env,samples", [("CartPole-v1", 2000), ("Pendulum-v1", 800)])
+def test_a_one_candidate_parameter_race_is_the_one_model_run(env, samples):
+    """``exploration="parameter"``, ``criterion="race"`` over one family is the one-model run
+    (``criterion="ic"``) bit for bit: parameters, per-iteration returns and steps, evaluation."""
+    kw = dict(PARAM, features="poly:1", iterations=5, samples=samples, seed=2)
+    race = gr.train(gr.GymRunConfig.for_task(env, criterion="race", **kw))
+    one = gr.train(gr.GymRunConfig.for_task(env, criterion="ic", **kw))
+    for name in ("params", "returns", "env_steps"):
+        np.testing.assert_array_equal(getattr(race, name), getattr(one, name), err_msg=name)
+    np.testing.assert_array_equal(race.evaluation.returns, one.evaluation.returns)
+    assert race.race.winner == 0 and race.race.z == 0.0 and one.race is None
+    assert race.stop_reason == one.stop_reason == "max_iter"
+
+
+def test_a_parameter_race_counts_every_env_step_and_spends_its_batches(monkeypatch):
+    """Three candidates of CartPole's controllers: ``samples`` is every ``VectorEnv.step``
+    sub-environment step of every stream (the shared zero-policy batch once), ``iterations``
+    batches are sampled in all, the record's per-candidate steps sum to it, and the reported
+    controller is the winner's search mean on the winner's model."""
+    count = _count_env_steps(monkeypatch)
+    cfg = gr.GymRunConfig.for_task("CartPole-v1", criterion="race", features="poly:1,rbf:8,fourier:8",
+                                   iterations=8, samples=2000, seed=1, **PARAM)
+    res = gr.train(cfg)
+    assert res.samples == count["steps"] > 0
+    assert count["batches"] == 8
+    rec = res.race
+    assert res.env_steps[0] + rec.steps[-1].sum() == res.samples
+    assert res.env_steps.size == rec.leader.size and np.all(np.diff(res.env_steps) > 0)
+    assert rec.names == ("poly:1", "rbf:8", "fourier:8") and res.model_index == rec.winner
+    assert res.params.shape == (res.model.n_params,) and res.model.n_params == res.n_params[rec.winner]
+    assert sorted(rec.dropped_reason).count("") == 1
+
+
+def test_a_parameter_race_is_reproducible_and_seeded():
+    kw = dict(PARAM, criterion="race", features="poly:1,rbf:8", iterations=6, samples=2000)
+    a, b = (gr.train(gr.GymRunConfig.for_task("CartPole-v1", seed=4, **kw)) for _ in range(2))
+    c = gr.train(gr.GymRunConfig.for_task("CartPole-v1", seed=5, **kw))
+    np.testing.assert_array_equal(a.params, b.params)
+    np.testing.assert_array_equal(a.returns, b.returns)
+    assert not np.array_equal(a.returns, c.returns)
+
+
+def test_a_parameter_run_over_several_candidates_needs_the_race():
+    with pytest.raises(ParameterError, match="add --criterion race"):
+        gr.GymRunConfig.for_task("CartPole-v1", exploration="parameter", criterion="ic",
+                                 features="poly:1,rbf:8", n_envs=4, samples=2000)
+    # --exploration parameter alone on a raced task's entry: the race keeps the whole set only when asked
+    assert gr.GymRunConfig.for_task("Pendulum-v1", exploration="parameter", samples=800).features == "poly:1"
+    cfg = gr.GymRunConfig.for_task("Pendulum-v1", exploration="parameter", criterion="race", samples=800)
+    assert cfg.features == gr.GymRunConfig.for_task("Pendulum-v1").features

@@ -31,8 +31,9 @@ PGPE (Sehnke et al. 2010) and PoWER (Kober and Peters 2009) do, and keeps WLPS's
 This is *our* variant: the paper explores in action space only, and its model selection
 (Algorithm 2) does not carry over (candidate controllers of different sizes have search
 distributions on different spaces, so their weighted likelihoods of one sample of ``theta``
-do not compare); :func:`wlps.training.trainer.train` refuses a parameter-space run over
-several candidate models. The reported parameters are the search distribution's mean (its
+do not compare); :func:`wlps.training.trainer.train` races them instead, one
+:class:`ParameterWLPS` per candidate on its own episodes (``criterion="race"``,
+:mod:`wlps.search.race`), and refuses several candidates with the IC. The reported parameters are the search distribution's mean (its
 iterate average with the recommended learner), the controller that evaluation runs.
 """
 

@@ -96,11 +96,11 @@ class GymRunConfig:
             if self.baseline is not None:
                 raise ParameterError("exploration: a baseline explores by its own rule; drop --baseline or "
                                      "--exploration parameter.")
-            if n_candidates > 1:
-                raise ParameterError(f"features: a parameter-space run searches one model (candidates of other "
-                                     f"sizes have search distributions on other spaces, so the IC cannot "
-                                     f"compare them); name one family:size such as --features poly:1, "
-                                     f"not {self.features!r}.")
+            if n_candidates > 1 and self.criterion != "race":
+                raise ParameterError(f"features: a parameter-space run over several candidates races them "
+                                     f"(their search distributions are on other spaces, so the IC cannot "
+                                     f"compare them); add --criterion race, or name one family:size such as "
+                                     f"--features poly:1, not {self.features!r}.")
             if _option(self, "param_mirrored") and self.n_envs % 2:
                 raise ParameterError(f"n_envs: mirrored controllers come in pairs, one per sub-environment, so "
                                      f"n_envs must be even; got {self.n_envs}. Use --n-envs {self.n_envs + 1} "
@@ -121,7 +121,8 @@ class GymRunConfig:
         its own rule: it runs with ``exploration="action"`` unless ``exploration`` is given (and
         then refused if it is "parameter"). ``exploration="parameter"`` on a task whose entry
         explores in action space searches one model: the first of the entry's candidates
-        (``poly:1`` of the generic set) unless ``features`` is given."""
+        (``poly:1`` of the generic set) unless ``features`` is given or ``criterion="race"``
+        races them all."""
         if kind is None and given.get("policy") in ("softmax", "gaussian"):
             kind = given["policy"]
         d = defaults_for(env, kind if kind is not None else _action_kind(env))
@@ -134,8 +135,8 @@ class GymRunConfig:
         if given.get("baseline") is not None and given.get("exploration") is None:
             base["exploration"] = "action"  # a baseline explores by its own rule, not by the task's
         if (given.get("exploration") == "parameter" and given.get("features") is None
-                and base["exploration"] != "parameter"):
-            # a parameter-space run searches one model: the first of the task's candidates
+                and base["exploration"] != "parameter" and given.get("criterion") != "race"):
+            # a parameter-space run not raced searches one model: the first of the task's candidates
             base["features"] = _first_family(base["features"])
         base.update({k: v for k, v in given.items() if v is not None})
         base["options"] = {**base["options"], **opts}

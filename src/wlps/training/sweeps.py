@@ -23,7 +23,8 @@ def method_label(config: dict) -> str:
     if config.get("baseline"):
         return f"baseline {config['baseline']} (no selection: the first family)"
     if config.get("exploration") == "parameter":
-        return f"parameter-space WLPS (ours), {config['learner']} learner, one model"
+        how = "race of the candidates on their own returns" if config.get("criterion") == "race" else "one model"
+        return f"parameter-space WLPS (ours), {config['learner']} learner, {how}"
     if config.get("criterion") == "race":
         return f"learner {config['learner']}, race of the candidates on their own returns (ours)"
     return f"learner {config['learner']}, criterion {config['criterion']}"

@@ -150,16 +150,16 @@ def _race_settings(cfg) -> dict:
             "deadline_rule": _option(cfg, "race_rule")}
 
 
-class _Until:
-    """``search`` as :func:`~wlps.search.driver.drive` sees it when it should stop once it has
-    taken ``batches`` batches (its ``batches`` count) or stopped on its own."""
+class _Delegate:
+    """A search seen through another object: every call goes to ``search``; a subclass changes
+    one of them."""
 
-    def __init__(self, search, batches: int):
-        self.search, self.batches = search, int(batches)
+    def __init__(self, search):
+        self.search = search
 
     @property
     def done(self) -> bool:
-        return self.search.done or self.search.batches >= self.batches
+        return self.search.done
 
     @property
     def stop_reason(self):
@@ -176,6 +176,19 @@ class _Until:
 
     def result(self):
         return self.search.result()
+
+
+class _Until(_Delegate):
+    """``search`` as :func:`~wlps.search.driver.drive` sees it when it should stop once it has
+    taken ``batches`` batches (its ``batches`` count) or stopped on its own."""
+
+    def __init__(self, search, batches: int):
+        super().__init__(search)
+        self.batches = int(batches)
+
+    @property
+    def done(self) -> bool:
+        return self.search.done or self.search.batches >= self.batches
 
 
 class TrainingRun:
@@ -424,7 +437,9 @@ def train_parameter(cfg: GymRunConfig, progress=None) -> GymRunResult:
     early the steps after it are taken and counted, not used). The first iteration is a
     zero-policy batch as in :func:`train` (with action noise of variance
     ``options["variance"]``; its states fit the features); the search then runs
-    ``iterations - 1`` iterations. One model: ``features`` names one candidate.
+    ``iterations - 1`` iterations. One model with ``criterion`` "ic" (``features`` names one
+    candidate); with ``criterion="race"`` a race of one such search per candidate
+    (:func:`_race_parameter`).
     """
     from ..search.parameter import ParameterWLPS
 
@@ -432,9 +447,10 @@ def train_parameter(cfg: GymRunConfig, progress=None) -> GymRunResult:
     H = episode_length(cfg.env)
     kl = _option(cfg, "kl") or None
 
-    def make_search(model):
+    def make_search(model, k=0):
         paper = cfg.learner == "paper"
-        return ParameterWLPS(model, episodes=cfg.n_envs, rng=np.random.default_rng([cfg.seed, 1]),
+        return ParameterWLPS(model, episodes=cfg.n_envs,
+                             rng=np.random.default_rng([cfg.seed, 1] if k == 0 else [cfg.seed, 1, k]),
                              variance=_option(cfg, "param_variance"),
                              variance_floor=_option(cfg, "param_variance_floor"), learner=cfg.learner,
                              weighting=_weighting(cfg) if paper else None, beta=cfg.beta, kl=kl,
@@ -442,8 +458,85 @@ def train_parameter(cfg: GymRunConfig, progress=None) -> GymRunResult:
                              kappa=_option(cfg, "kappa"), average_from=_option(cfg, "average_from"),
                              mirrored=_option(cfg, "param_mirrored"), max_iter=max(cfg.iterations - 1, 1))
 
+    if cfg.criterion == "race":
+        return _race_parameter(cfg, kind, obs, act, H, make_search, progress)
     return _train_one_model(cfg, kind, obs, act, cfg.n_envs, H, False, make_search, progress, first_noise=True,
                             episodic=True)
+
+
+class _NotShared(_Delegate):
+    """A parameter-space search as a race candidate: the race's shared first batch (the zero
+    policy's, drawn with action noise) fitted the features and counts in the budget, as the
+    first iteration of a one-model run does, but a search over controllers does not learn from
+    it; every later batch is the search's own."""
+
+    def __init__(self, search):
+        super().__init__(search)
+        self._shared = False
+
+    def tell(self, batch):
+        if not self._shared:
+            self._shared = True
+            return None
+        return self.search.tell(batch)
+
+
+def _race_parameter(cfg, kind, obs, act, H, make_search, progress) -> GymRunResult:
+    """``exploration="parameter"``, ``criterion="race"``: a :class:`~wlps.search.race.Race` of
+    one :class:`~wlps.search.parameter.ParameterWLPS` per candidate model, each sampling its own
+    ``n_envs`` episodes per batch on its own stream after the shared zero-policy batch.
+
+    Streams: stream 0 is the zero-policy batch's sampler (``default_rng(cfg.seed)``), then
+    candidate 0's; stream ``k >= 1`` samples from ``default_rng([cfg.seed, 2, k])``; candidate
+    ``k`` draws its controllers from ``default_rng([cfg.seed, 1])`` (``k = 0``: the one-model
+    run's) or ``default_rng([cfg.seed, 1, k])``. So a race of one candidate is the one-model run
+    (``criterion="ic"``) bit for bit. Scores: the undiscounted returns of the episodes each
+    candidate's controllers played (the race's rule, :mod:`wlps.search.race`)."""
+    from ..rollout import VectorEnvSampler, make_vector_env
+    from ..search.driver import drive
+    from ..search.race import Race
+
+    t0 = time.perf_counter()
+    M, env_id = cfg.n_envs, registered_id(cfg.env)
+    envs = make_vector_env(env_id, M, **cfg.env_kwargs)
+    zero = _zero_model(kind, obs, act, _option(cfg, "variance"))
+    first_sampler = VectorEnvSampler(envs, zero, M * H, np.random.default_rng(cfg.seed), action_noise=True,
+                                     episodic=True)
+    pool = _SamplerPool(first_sampler, None)
+    try:
+        batch = first_sampler(zero.bind(zero.initial_params()))
+        if batch is None:
+            raise ParameterError(f"env: {cfg.env} diverged on the first batch of the zero policy.")
+        first = batch.X.copy()
+        names, models = candidate_models(cfg, first, kind, act)
+        # the controllers act with their mean: a learned variance is WLPS's in action space, not theirs
+        models = tuple(dataclasses.replace(m, learn_variance=False) if getattr(m, "learn_variance", False) else m
+                       for m in models)
+        first_sampler.action_noise, first_sampler.model = False, models[0]
+        pool._make = lambda k: VectorEnvSampler(make_vector_env(env_id, M, **cfg.env_kwargs), models[k], M * H,
+                                                np.random.default_rng([cfg.seed, 2, k]), action_noise=False,
+                                                episodic=True)
+        race = Race([_NotShared(make_search(m, k)) for k, m in enumerate(models)], max_batches=cfg.iterations,
+                    names=names, sizes=[m.n_params for m in models], **_race_settings(cfg))
+        race.tell_shared(batch)
+        if progress is not None:
+            progress(1)
+        if cfg.iterations > 1:
+            drive(race, pool, progress)
+    finally:
+        pool.close()
+    wall = time.perf_counter() - t0
+    rec = race.record()
+    k = race.winner
+    model = models[k]
+    params = np.asarray(race.result().params, dtype=float)
+    steps = batch.env_steps + rec.steps.sum(axis=1)
+    steps[-1] = pool.env_steps
+    returns = rec.batch_return[np.arange(rec.leader.size), rec.leader]
+    ev = evaluate(model.bind(params), cfg.env, cfg.eval_episodes, cfg.eval_seed, stochastic=cfg.stochastic,
+                  env_kwargs=cfg.env_kwargs)
+    return GymRunResult(cfg, names, tuple(m.n_params for m in models), int(k), model, params, returns,
+                        rec.leader.copy(), steps.astype(np.int64), first, race.stop_reason, ev, wall, race=rec)
 
 
 def _train_one_model(cfg, kind, obs, act, M, H, action_noise, make_search, progress, *,
