@@ -70,7 +70,10 @@ class TaskDefaults:
 
 
 #: The candidate models of every task: polynomial, RBF and Fourier families of a few sizes
-#: (of the standardized observation), raced on their own returns (``criterion="race"``).
+#: (of the standardized observation), raced on their own returns (``criterion="race"``; at the
+#: race's deadline the option ``race_rule`` "one-se" keeps the simplest survivor within one
+#: standard error of the leader, chosen on tuning seeds 120-124 of the suite, results log
+#: 2026-12-22, third session).
 CANDIDATES = "poly:1-3,rbf:32,fourier:32"
 
 #: The learner of every Gaussian (Box-action) task without an entry of its own: ProximalWLPS
@@ -137,14 +140,16 @@ TASK_DEFAULTS: dict = {
     "Pendulum-v1": _gaussian(50, "the one Gaussian learner at 200 000 steps (50 x 4000): -162.8 / -159.5 on "
                                  "seeds 100-101, chosen by the race (fourier:32, rbf:32; results log 2026-12-22)"),
     "Swimmer-v5": TaskDefaults(
-        policy="gaussian", features="poly:1", learner="recommended", exploration="parameter",
-        iterations=50, samples=20000, n_envs=20, beta=0.9999,
+        policy="gaussian", features=CANDIDATES, learner="recommended", exploration="parameter",
+        criterion="race", iterations=50, samples=20000, n_envs=20, beta=0.9999,
         options={"variance": 0.3, "param_variance": 0.04, "kl": 0.4, "average_from": 0.9,
                  "param_mirrored": True},
-        tuning_seeds=tuple(range(100, 175)),
-        note="parameter-space WLPS (ours), 50 x 20 episodes of 1000 steps, mirrored draws; one model "
-             "(a parameter-space run does not race yet, so its family is the one thing still named "
-             "here); its tuning on seeds 100-174: the results log, 'Swimmer-v5'"),
+        tuning_seeds=tuple(range(100, 180)),
+        note="parameter-space WLPS (ours), 50 x 20 episodes of 1000 steps, mirrored draws, the race over "
+             "CANDIDATES: on tuning seeds 175-179 it kept poly:1 on all 5 and reached 352.8 (all >= 325), "
+             "poly:1 alone 355.9 (all >= 325), so by the rule written down first the race is the entry "
+             "(results log 2026-12-22, third session); the parameter-space learner's tuning on seeds "
+             "100-174: the results log, 'Swimmer-v5'"),
 }
 
 
