@@ -139,3 +139,40 @@ def test_no_loky_worker_is_left_5_s_after_the_parent_is_interrupted_or_killed(si
     if signame == "SIGINT":
         lines = (tmp_path / "err").read_text().strip().splitlines()
         assert (code, len(lines)) == (130, 1) and "--resume" in lines[0], lines
+
+
+@pytest.mark.skipif(not __import__("os").path.exists("/proc/self/task"), reason="reads /proc")
+def test_a_loky_run_leaves_no_idle_worker_behind(reference):
+    """The loky workers that ran a sweep are shut down when it returns (else loky keeps them
+    idle for 300 s, and the process waits them out at exit: 303 s for 5 s of work): a thread
+    records this process's loky workers while the sweep runs; 5 s after it returned none of
+    them is running (loky's resource tracker lives as long as this process, and is not one)."""
+    import os
+    import threading
+    import time
+    from pathlib import Path
+
+    seen, stop = set(), threading.Event()
+
+    def watch():
+        while not stop.is_set():
+            for c in _children(os.getpid()):
+                try:
+                    if b"LokyProcess" in Path(f"/proc/{c}/cmdline").read_bytes():  # a worker, not the
+                        seen.add(c)                                                   # resource tracker
+                except OSError:
+                    pass
+            time.sleep(0.01)
+
+    t = threading.Thread(target=watch, daemon=True)
+    t.start()
+    try:
+        _same(reference, run_trials(figure1_trials, FIG, FIG.trials, chunk_size=8, n_jobs=2, backend="loky"))
+    finally:
+        stop.set()
+        t.join()
+    assert len(seen) >= 2, "no loky worker seen"
+    gone = time.monotonic() + 5
+    while time.monotonic() < gone and any(map(_running, seen)):
+        time.sleep(0.05)
+    assert [w for w in seen if _running(w)] == []
