@@ -477,3 +477,20 @@ def test_a_run_keeps_blas_on_one_thread_and_restores_the_callers_limit(monkeypat
         after = blas_threads()
     assert seen == [{1}, {1}]
     assert after == before
+
+
+@pytest.mark.parametrize("given", [dict(baseline="ars", samples=800, iterations=2),
+                                   dict(exploration="parameter", criterion="race", features="poly:1,rbf:8",
+                                        samples=800, n_envs=4, iterations=3, learner="recommended",
+                                        options={"kl": 0.4})])
+def test_baseline_and_parameter_runs_evaluate_on_the_env_of_their_kwargs(given):
+    """A baseline's and a parameter-space run's evaluation makes the env with the run's
+    ``env_kwargs`` (it used to make the default env): its returns are those of the final
+    policy on Pendulum-v1(g=2), not on g=9.81's."""
+    cfg = gr.GymRunConfig.for_task("Pendulum-v1", env_kwargs={"g": 2.0}, eval_episodes=3, **given)
+    res = gr.train(cfg)
+    policy = res.model.bind(res.params)
+    on_g2 = gr.evaluate(policy, "Pendulum-v1", 3, cfg.eval_seed, env_kwargs={"g": 2.0})
+    default = gr.evaluate(policy, "Pendulum-v1", 3, cfg.eval_seed)
+    np.testing.assert_array_equal(res.evaluation.returns, on_g2.returns)
+    assert not np.array_equal(on_g2.returns, default.returns)

@@ -502,7 +502,12 @@ def _race_parameter(cfg, kind, obs, act, H, make_search, progress) -> GymRunResu
     zero = _zero_model(kind, obs, act, _option(cfg, "variance"))
     first_sampler = VectorEnvSampler(envs, zero, M * H, np.random.default_rng(cfg.seed), action_noise=True,
                                      episodic=True)
-    pool = _SamplerPool(first_sampler, None)
+
+    def make(k):  # the sampler of stream k >= 1, on candidate k's controllers (``models`` set below)
+        return VectorEnvSampler(make_vector_env(env_id, M, **cfg.env_kwargs), models[k], M * H,
+                                np.random.default_rng([cfg.seed, 2, k]), action_noise=False, episodic=True)
+
+    pool = _SamplerPool(first_sampler, make)
     try:
         batch = first_sampler(zero.bind(zero.initial_params()))
         if batch is None:
@@ -513,9 +518,6 @@ def _race_parameter(cfg, kind, obs, act, H, make_search, progress) -> GymRunResu
         models = tuple(dataclasses.replace(m, learn_variance=False) if getattr(m, "learn_variance", False) else m
                        for m in models)
         first_sampler.action_noise, first_sampler.model = False, models[0]
-        pool._make = lambda k: VectorEnvSampler(make_vector_env(env_id, M, **cfg.env_kwargs), models[k], M * H,
-                                                np.random.default_rng([cfg.seed, 2, k]), action_noise=False,
-                                                episodic=True)
         race = Race([_NotShared(make_search(m, k)) for k, m in enumerate(models)], max_batches=cfg.iterations,
                     names=names, sizes=[m.n_params for m in models], **_race_settings(cfg))
         race.tell_shared(batch)
@@ -593,7 +595,8 @@ def _train_one_model(cfg, kind, obs, act, M, H, action_noise, make_search, progr
         envs.close()
     wall = time.perf_counter() - t0
     res = search.result()
-    ev = evaluate(model.bind(res.params), cfg.env, cfg.eval_episodes, cfg.eval_seed, stochastic=cfg.stochastic)
+    ev = evaluate(model.bind(res.params), cfg.env, cfg.eval_episodes, cfg.eval_seed, stochastic=cfg.stochastic,
+                  env_kwargs=cfg.env_kwargs)
     return GymRunResult(cfg, names[:1], (model.n_params,), 0, model, np.asarray(res.params, dtype=float),
                         np.array(returns), np.zeros(len(returns), dtype=np.int64),
                         np.array(steps, dtype=np.int64), first, res.stop_reason, ev, wall)
