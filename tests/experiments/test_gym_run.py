@@ -494,3 +494,19 @@ def test_baseline_and_parameter_runs_evaluate_on_the_env_of_their_kwargs(given):
     default = gr.evaluate(policy, "Pendulum-v1", 3, cfg.eval_seed)
     np.testing.assert_array_equal(res.evaluation.returns, on_g2.returns)
     assert not np.array_equal(on_g2.returns, default.returns)
+
+
+@pytest.mark.parametrize("given", [dict(exploration="parameter", samples=800, n_envs=4, iterations=3),
+                                   dict(baseline="ars", samples=800, iterations=2)])
+def test_a_sweep_rebuilds_the_controller_its_runs_trained(given, tmp_path):
+    """Pendulum's entry learns the action variance (WLPS's), which a parameter-space search and a
+    baseline switch off: a ``--seeds`` sweep's run.json and policy.json name the controller the
+    single run trained (4 parameters, not 5 with a variance) and its parameters bit for bit."""
+    cfg = gr.GymRunConfig.for_task("Pendulum-v1", eval_episodes=2, **given)
+    assert cfg.options["learn_variance"] is True
+    single = gr.train(cfg)
+    gr.run_sweep(gr.SweepConfig(cfg, (0,)), tmp_path / "s", backend="sequential")
+    run = json.loads((tmp_path / "s" / "seed-0" / "run.json").read_text())
+    assert run["final_n_params"] == single.model.n_params == 4
+    policy = gr.load_policy(tmp_path / "s" / "seed-0" / "policy.json")
+    np.testing.assert_array_equal(policy.params, single.params)

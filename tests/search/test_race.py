@@ -252,9 +252,13 @@ def test_the_one_se_deadline_keeps_the_smaller_of_two_tied_candidates_at_its_rat
         within = [k for k in range(3) if m[k] >= m[b] - s[b]]
         assert rec.winner == min(within, key=lambda k: ((5, 1, 0)[k], k))
         assert rec.dropped_reason.count("deadline") == 2
+        d = rec.to_dict()  # run.json says which rule chose, and whom the leader rule would have kept
+        assert d["deadline_rule"] == "one-se" and d["deadline_leader"] == rec.names[b]
     kept1 = np.mean([r.winner == 1 for r in one_se])
     assert abs(kept1 - p) <= 4 * _se(p, N), kept1
     assert not any(r.winner == 2 for r in one_se + leader)
+    assert all(r.record().to_dict()["deadline_leader"] == r.names[r.winner] for r in leader)
+    assert all(r.record().deadline_rule == "leader" for r in leader)
     lead1 = np.mean([r.winner == 1 for r in leader])
     assert abs(lead1 - 0.5) <= 4 * _se(0.5, N), lead1
 

@@ -125,6 +125,7 @@ class RaceRecord:
     decided_steps : int  -- the run's env steps when one candidate was left (-1: never).
     winner : int  -- the candidate whose search the run reports.
     z, delta : float  -- the bound multiplier and the error rate it was set from.
+    deadline_rule : str  -- :data:`DEADLINE_RULES`: how the deadline chose.
     """
 
     names: tuple
@@ -141,13 +142,23 @@ class RaceRecord:
     winner: int
     z: float
     delta: float
+    deadline_rule: str = "one-se"
+
+    def deadline_leader(self) -> str | None:
+        """The candidate of the highest mean in the round the deadline decided (the one
+        ``deadline_rule="leader"`` would have kept), or None if no deadline decided."""
+        at = [r for r, why in zip(self.dropped_round, self.dropped_reason) if why == "deadline"]
+        if not at or not np.isfinite(self.mean[at[0]]).any():
+            return None
+        return self.names[int(np.nanargmax(self.mean[at[0]]))]
 
     def to_dict(self) -> dict:
         """JSON data (run.json's ``race``)."""
         nan = lambda a: [[None if not np.isfinite(v) else float(v) for v in row] for row in a]  # noqa: E731
         return {
             "candidates": list(self.names), "z": self.z, "delta": self.delta, "winner": self.names[self.winner],
-            "decided_at_env_steps": self.decided_steps,
+            "decided_at_env_steps": self.decided_steps, "deadline_rule": self.deadline_rule,
+            "deadline_leader": self.deadline_leader(),
             "dropped": [{"name": nm, "round": int(r), "reason": why, "env_steps": int(s)}
                         for nm, r, why, s in zip(self.names, self.dropped_round, self.dropped_reason,
                                                  self.dropped_steps) if why],
@@ -386,7 +397,7 @@ class Race:
         return RaceRecord(self.names, stack("mean", float), stack("se", float), stack("n", np.int64),
                           stack("steps", np.int64), stack("batch_return", float),
                           np.array([r["leader"] for r in rows], dtype=np.int64), dr, tuple(why), ds,
-                          int(self._decided), self.winner, self.z, self.delta)
+                          int(self._decided), self.winner, self.z, self.delta, self.deadline_rule)
 
     def result(self):
         """The winner's result (its search's ``result()``)."""

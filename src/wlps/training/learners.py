@@ -3,6 +3,7 @@ feature family and size), the weighting of ``Q^beta`` and the learner of the sel
 
 from __future__ import annotations
 
+import dataclasses
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -43,6 +44,14 @@ def candidate_models(cfg: GymRunConfig, X, kind: str, act, *, keep_all: bool = F
                                        variance_floor=_option(cfg, "variance_floor"),
                                        d_u=int(np.prod(act.shape))) for _, f in fams]
     return tuple(nm for nm, _ in fams), tuple(models)
+
+
+def controller_models(models) -> tuple:
+    """The candidates as the controllers of a search that explores by its own rule (parameter
+    perturbations, or a baseline's fixed action noise): a learned variance is WLPS's in action
+    space, not theirs, so it is switched off (the parameters are the mean's alone)."""
+    return tuple(dataclasses.replace(m, learn_variance=False) if getattr(m, "learn_variance", False) else m
+                 for m in models)
 
 
 def _weighting(cfg):

@@ -12,7 +12,8 @@ import numpy as np
 from .._validation import Interval, ParameterError, check
 from .config import GymRunConfig
 from .evaluation import Evaluation
-from .learners import candidate_models
+from .learners import candidate_models, controller_models
+from .options import _option
 from .policy_files import save_policy
 from .task import check_task
 from .trainer import GymRunResult, train
@@ -116,7 +117,7 @@ def _race_arrays(rec, I: int) -> dict:
             "race_winner": np.int64(rec.winner), "race_z": np.float64(rec.z), "race_delta": np.float64(rec.delta)}
 
 
-def _race_from_arrays(names, a: dict, i: int):
+def _race_from_arrays(names, a: dict, i: int, rule: str):
     from ..search.race import DROP_REASONS, RaceRecord
 
     R = int(np.sum(a["race_leader"][i] >= 0))
@@ -125,7 +126,7 @@ def _race_from_arrays(names, a: dict, i: int):
                       np.asarray(a["race_dropped_round"][i]),
                       tuple(DROP_REASONS[int(c)] for c in a["race_dropped_reason"][i]),
                       np.asarray(a["race_dropped_steps"][i]), int(a["race_decided"][i]), int(a["race_winner"][i]),
-                      float(a["race_z"][i]), float(a["race_delta"][i]))
+                      float(a["race_z"][i]), float(a["race_delta"][i]), rule)
 
 
 def result_from_arrays(cfg: GymRunConfig, a: dict, i: int) -> GymRunResult:
@@ -133,6 +134,8 @@ def result_from_arrays(cfg: GymRunConfig, a: dict, i: int) -> GymRunResult:
     rebuilt from its first states, exactly as :func:`train` built them)."""
     kind, _, act = check_task(cfg)
     names, models = candidate_models(cfg, a["first_states"][i], kind, act)
+    if cfg.exploration == "parameter" or cfg.baseline is not None:
+        models = controller_models(models)  # as train_parameter and train_baseline act
     k = int(a["model_index"][i])
     n = int(np.sum(a["env_steps"][i] >= 0))
     ev = Evaluation(np.asarray(a["eval_returns"][i], dtype=float), int(a["eval_steps"][i]),
@@ -142,7 +145,7 @@ def result_from_arrays(cfg: GymRunConfig, a: dict, i: int) -> GymRunResult:
                         np.asarray(a["returns"][i][:n], dtype=float), np.asarray(a["winners"][i][:n]),
                         np.asarray(a["env_steps"][i][:n]), np.asarray(a["first_states"][i]),
                         _STOPS[int(a["stop"][i])], ev, float(a["wall_s"][i]),
-                        race=_race_from_arrays(names, a, i) if "race_leader" in a else None)
+                        race=_race_from_arrays(names, a, i, _option(cfg, "race_rule")) if "race_leader" in a else None)
 
 
 def seed_statistics(means, *, confidence: float = 0.95, seed: int = 0) -> dict:

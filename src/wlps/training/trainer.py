@@ -34,7 +34,6 @@ NEXT_STEP vector env too); evaluation steps are counted apart and never in ``sam
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
 import time
@@ -45,7 +44,7 @@ import numpy as np
 from .._validation import ParameterError
 from .config import GymRunConfig
 from .evaluation import Evaluation, evaluate
-from .learners import _learner, _weighting, _zero_model, candidate_models
+from .learners import _learner, _weighting, _zero_model, candidate_models, controller_models
 from .options import _option
 from .task import check_task, episode_length, registered_id
 
@@ -514,9 +513,7 @@ def _race_parameter(cfg, kind, obs, act, H, make_search, progress) -> GymRunResu
             raise ParameterError(f"env: {cfg.env} diverged on the first batch of the zero policy.")
         first = batch.X.copy()
         names, models = candidate_models(cfg, first, kind, act)
-        # the controllers act with their mean: a learned variance is WLPS's in action space, not theirs
-        models = tuple(dataclasses.replace(m, learn_variance=False) if getattr(m, "learn_variance", False) else m
-                       for m in models)
+        models = controller_models(models)
         first_sampler.action_noise, first_sampler.model = False, models[0]
         race = Race([_NotShared(make_search(m, k)) for k, m in enumerate(models)], max_batches=cfg.iterations,
                     names=names, sizes=[m.n_params for m in models], **_race_settings(cfg))
@@ -569,11 +566,7 @@ def _train_one_model(cfg, kind, obs, act, M, H, action_noise, make_search, progr
         sampler.action_noise = action_noise
         first = batch.X.copy()
         names, models = candidate_models(cfg, first, kind, act)
-        model = models[0]
-        if getattr(model, "learn_variance", False):
-            # such a search optimises the mean and explores by its own rule (parameter
-            # perturbations, or its fixed action noise): a learned variance is WLPS's, not its
-            model = dataclasses.replace(model, learn_variance=False)
+        model = controller_models(models[:1])[0]
         search = make_search(model)
         sampler.model = model
         # the zero-policy batch fitted the features and counts as the first iteration's budget
