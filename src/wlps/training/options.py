@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .._validation import Interval, OneOf, ParameterError, ParameterTypeError
+from ..search.race import DEADLINE_RULES
 
 
 class _FeatureSpec:
@@ -153,7 +154,7 @@ OPTIONS = {
     "race_deadline": Option(Interval(0.0, 1.0, closed="right"), 0.35,
                             "criterion race: share of the budget after which a survivor is kept (race_rule)",
                             modes=_MODES, sets="the race of the candidates", criterion=("race",)),
-    "race_rule": Option(OneOf(("leader", "one-se")), "one-se",
+    "race_rule": Option(OneOf(DEADLINE_RULES), "one-se",
                         "criterion race: the survivor the deadline keeps: the highest mean, or the one-standard-"
                         "error rule (the fewest parameters within one SE of the highest mean)",
                         modes=_MODES, sets="the race of the candidates", criterion=("race",)),

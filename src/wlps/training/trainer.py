@@ -143,6 +143,14 @@ class _SamplerPool:
             s.envs.close()
 
 
+def _evaluate(cfg, policy) -> Evaluation:
+    """:func:`evaluate` of ``policy`` as ``cfg`` asks: its env (made with its ``env_kwargs``),
+    episodes, evaluation seed and stochastic or deterministic actions. Every training path's
+    evaluation, so that none can drift from the others."""
+    return evaluate(policy, cfg.env, cfg.eval_episodes, cfg.eval_seed, stochastic=cfg.stochastic,
+                    env_kwargs=cfg.env_kwargs)
+
+
 def _race_settings(cfg) -> dict:
     return {"delta": _option(cfg, "race_delta"), "window": _option(cfg, "race_window"),
             "min_batches": _option(cfg, "race_min_batches"), "deadline": _option(cfg, "race_deadline"),
@@ -338,8 +346,7 @@ class TrainingRun:
         model = models[model_index]
         ev = None
         if evaluation:
-            ev = evaluate(model.bind(params), cfg.env, cfg.eval_episodes, cfg.eval_seed,
-                          stochastic=cfg.stochastic, env_kwargs=cfg.env_kwargs)
+            ev = _evaluate(cfg, model.bind(params))
         return GymRunResult(cfg, self.names, tuple(m.n_params for m in models), int(model_index), model,
                             params, returns, winners, steps.astype(np.int64), self.first_states,
                             race.stop_reason or res.stop_reason, ev, self.wall_s,
@@ -532,8 +539,7 @@ def _race_parameter(cfg, kind, obs, act, H, make_search, progress) -> GymRunResu
     steps = batch.env_steps + rec.steps.sum(axis=1)
     steps[-1] = pool.env_steps
     returns = rec.batch_return[np.arange(rec.leader.size), rec.leader]
-    ev = evaluate(model.bind(params), cfg.env, cfg.eval_episodes, cfg.eval_seed, stochastic=cfg.stochastic,
-                  env_kwargs=cfg.env_kwargs)
+    ev = _evaluate(cfg, model.bind(params))
     return GymRunResult(cfg, names, tuple(m.n_params for m in models), int(k), model, params, returns,
                         rec.leader.copy(), steps.astype(np.int64), first, race.stop_reason, ev, wall, race=rec)
 
@@ -588,8 +594,7 @@ def _train_one_model(cfg, kind, obs, act, M, H, action_noise, make_search, progr
         envs.close()
     wall = time.perf_counter() - t0
     res = search.result()
-    ev = evaluate(model.bind(res.params), cfg.env, cfg.eval_episodes, cfg.eval_seed, stochastic=cfg.stochastic,
-                  env_kwargs=cfg.env_kwargs)
+    ev = _evaluate(cfg, model.bind(res.params))
     return GymRunResult(cfg, names[:1], (model.n_params,), 0, model, np.asarray(res.params, dtype=float),
                         np.array(returns), np.zeros(len(returns), dtype=np.int64),
                         np.array(steps, dtype=np.int64), first, res.stop_reason, ev, wall)
