@@ -23,6 +23,7 @@ __all__ = [
     "NonFiniteError",
     "InvalidWeightsError",
     "RankDeficientError",
+    "DefaultsAdjustedWarning",
     "Interval",
     "OneOf",
     "check",
@@ -62,6 +63,11 @@ class InvalidWeightsError(ParameterError):
 
 class RankDeficientError(ParameterError):
     """The weighted design matrix does not have full column rank."""
+
+
+class DefaultsAdjustedWarning(UserWarning):
+    """A default was adjusted to the task (e.g. candidates left out of the default set); the
+    run goes on with the adjusted setting, which its record shows."""
 
 
 def _fmt(value: Any) -> str:

@@ -186,30 +186,26 @@ class Agent:
                                      f"n_envs={n_envs}. Drop n_envs, or pass a vector env of {n_envs}.")
             n_envs = self.env.num_envs
         fields = {k: v for k, v in given.items() if k not in ("n_envs", "seed", "options", "env_kwargs")}
-        cfg = GymRunConfig.for_task(self._label, kind=self._kind(), **fields, n_envs=n_envs, seed=given["seed"],
+        cfg = GymRunConfig.for_task(self._label, spaces=self._spaces(), **fields, n_envs=n_envs, seed=given["seed"],
                                     options=dict(given["options"] or {}), exploration="action",
                                     env_kwargs=given["env_kwargs"])
         return cfg
 
-    def _kind(self):
-        """The policy kind of an env not given as an id ("softmax" for Discrete actions), for the
-        generic defaults of that kind; None for an id (its entry or its spaces decide). A factory
-        is called once to read its action space."""
-        from gymnasium import spaces
-
+    def _spaces(self):
+        """``(observation_space, action_space)`` of an env not given as an id (for the generic
+        defaults of its policy kind, and the candidates its batches identify); None for an id
+        (its entry or its spaces decide). A factory is called once to read them."""
         if self._source == "instance":
-            space = self.env.action_space
-        elif self._source == "vector":
-            space = self.env.single_action_space
-        elif self._source == "factory":
+            return self.env.observation_space, self.env.action_space
+        if self._source == "vector":
+            return self.env.single_observation_space, self.env.single_action_space
+        if self._source == "factory":
             env = _checked(self.env(), "the env factory")
             try:
-                space = env.action_space
+                return env.observation_space, env.action_space
             finally:
                 env.close()
-        else:
-            return None
-        return "softmax" if isinstance(space, spaces.Discrete) else "gaussian"
+        return None
 
     @property
     def config(self):

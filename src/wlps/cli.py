@@ -13,6 +13,7 @@ import math
 import os
 import sys
 import time
+import warnings
 from pathlib import Path
 
 from ._validation import Interval, OneOf, ParameterError, WlpsError, check
@@ -783,13 +784,29 @@ def _one_line(e: BaseException) -> str:
     return " ".join(str(e).split()) or type(e).__name__
 
 
+def _one_line_warning(name: str, show):
+    """``warnings.showwarning`` that prints a wlps adjustment of the defaults as one line,
+    ``wlps run: warning: ...``, and leaves every other warning to ``show``."""
+    from ._validation import DefaultsAdjustedWarning
+
+    def showwarning(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, DefaultsAdjustedWarning):
+            print(f"{name}: warning: {message}", file=sys.stderr)
+        else:
+            show(message, category, filename, lineno, file, line)
+
+    return showwarning
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     debug = args.debug or os.environ.get("WLPS_DEBUG", "") not in ("", "0")
     name = f"wlps {args.command}"
     try:
-        code = args.func(args)
+        with warnings.catch_warnings():
+            warnings.showwarning = _one_line_warning(name, warnings.showwarning)
+            code = args.func(args)
         sys.stdout.flush()  # a closed pipe fails here, not in the interpreter's exit-time flush
         return code
     except BrokenPipeError:  # `wlps learn | head -1`: the reader left; say nothing more

@@ -337,7 +337,7 @@ def test_the_zero_policy_batch_is_the_first_ask_of_every_candidate(env_id, optio
         envs.close()
         return b
 
-    b0 = first(gr.learners._zero_model(kind, obs, act, gr.options._option(cfg, "variance")))
+    b0 = first(gr.learners._zero_model(cfg, kind, obs, act))
     for model in gr.candidate_models(cfg, b0.X, kind, act)[1]:
         b = first(model)
         np.testing.assert_array_equal(b.X, b0.X)

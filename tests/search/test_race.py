@@ -458,7 +458,7 @@ def _plain_run(cfg):
     from wlps.search.selecting import SelectingWLPS
 
     kind, obs, act = gr.check_task(cfg)
-    zero = gr.learners._zero_model(kind, obs, act, gr.options._option(cfg, "variance"))
+    zero = gr.learners._zero_model(cfg, kind, obs, act)
     sampler = VectorEnvSampler(make_vector_env(cfg.env, cfg.n_envs), zero, cfg.samples,
                                np.random.default_rng(cfg.seed))
     batch = sampler(zero.bind(zero.initial_params()))

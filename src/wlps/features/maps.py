@@ -29,7 +29,7 @@ __all__ = ["FeatureMap", "Polynomial", "Identity", "TotalDegreePolynomial", "RBF
            "Standardized", "poly_features", "monomial_exponents", "total_degree_features",
            "rbf_features", "fourier_features", "median_distance", "feature_families", "Columns",
            "independent_columns", "drop_dependent_columns", "DEPENDENCE_RTOL", "family_sizes",
-           "MAX_FEATURES", "MAX_TOTAL_FEATURES"]
+           "identified_candidates", "MAX_FEATURES", "MAX_TOTAL_FEATURES"]
 
 
 def poly_features(X, order: int) -> np.ndarray:
@@ -727,13 +727,10 @@ def _family_features(family: str, m: int, d_x: int) -> int:
     return math.comb(d_x + m, m) if family == "poly" else m + 1
 
 
-def family_sizes(spec: str, d_x: int | None) -> tuple:
-    """``((name, n_features), ...)`` of ``spec`` (see :func:`feature_families`) on ``d_x`` state
-    dimensions, parsed without building anything; raises a one-line ParameterError for a
-    malformed spec or one above :data:`MAX_FEATURES` per candidate or :data:`MAX_TOTAL_FEATURES`
-    in all. ``d_x=None`` (not known yet) counts the polynomials at one dimension, the fewest."""
-    known = d_x is not None
-    d_x = d_x if known else 1
+def _spec_items(spec: str, d_x: int) -> list:
+    """``[(family, size, n_features), ...]`` of ``spec`` on ``d_x`` state dimensions, parsed
+    without any limit (``n_features`` is ``math.inf`` for a degree past :data:`MAX_FEATURES`,
+    whose count is not computed); a one-line ParameterError for a malformed spec."""
     check("d_x", d_x, Interval(1, None, integer=True))
     items = [t.strip() for t in str(spec).split(",") if t.strip()]
     if not items:
@@ -749,18 +746,31 @@ def family_sizes(spec: str, d_x: int | None) -> tuple:
             raise ParameterError(f"each item must be family:sizes, e.g. 'rbf:10-50'; got {item!r}.")
         for m in _sizes(family, sizes.strip()):
             n = _family_features(family, m, d_x) if family != "poly" or m <= MAX_FEATURES else math.inf
-            if n > MAX_FEATURES:
-                shown = f"{n:,}" if n < 10**15 else "more than 10^15"
-                largest = min(m, MAX_FEATURES)
-                while largest > 0 and _family_features(family, largest, d_x) > MAX_FEATURES:
-                    largest = largest - 1 if family == "poly" else min(largest - 1, MAX_FEATURES - 1)
-                on = (f" on {d_x} state dimension{'s' if d_x > 1 else ''}" if known and family == "poly"
-                      else "")
-                at_least = "" if known or family != "poly" else "at least "
-                raise ParameterError(
-                    f"{family}:{m} has {at_least}{shown} features{on}, more than the limit of "
-                    f"{MAX_FEATURES:,} per candidate; use at most {family}:{largest}.")
-            out.append((f"{family}:{m}", int(n)))
+            out.append((family, m, n))
+    return out
+
+
+def family_sizes(spec: str, d_x: int | None) -> tuple:
+    """``((name, n_features), ...)`` of ``spec`` (see :func:`feature_families`) on ``d_x`` state
+    dimensions, parsed without building anything; raises a one-line ParameterError for a
+    malformed spec or one above :data:`MAX_FEATURES` per candidate or :data:`MAX_TOTAL_FEATURES`
+    in all. ``d_x=None`` (not known yet) counts the polynomials at one dimension, the fewest."""
+    known = d_x is not None
+    d_x = d_x if known else 1
+    out = []
+    for family, m, n in _spec_items(spec, d_x):
+        if n > MAX_FEATURES:
+            shown = f"{n:,}" if n < 10**15 else "more than 10^15"
+            largest = min(m, MAX_FEATURES)
+            while largest > 0 and _family_features(family, largest, d_x) > MAX_FEATURES:
+                largest = largest - 1 if family == "poly" else min(largest - 1, MAX_FEATURES - 1)
+            on = (f" on {d_x} state dimension{'s' if d_x > 1 else ''}" if known and family == "poly"
+                  else "")
+            at_least = "" if known or family != "poly" else "at least "
+            raise ParameterError(
+                f"{family}:{m} has {at_least}{shown} features{on}, more than the limit of "
+                f"{MAX_FEATURES:,} per candidate; use at most {family}:{largest}.")
+        out.append((f"{family}:{m}", int(n)))
     total = sum(n for _, n in out)
     if total > MAX_TOTAL_FEATURES:
         raise ParameterError(f"spec lists {total:,} features in all, more than the limit of "
@@ -770,6 +780,21 @@ def family_sizes(spec: str, d_x: int | None) -> tuple:
         dup = next(nm for nm in names if names.count(nm) > 1)
         raise ParameterError(f"spec lists {dup!r} twice; give each family:size once.")
     return tuple(out)
+
+
+def identified_candidates(spec: str, d_x: int, per_feature: int, samples: int) -> tuple:
+    """``(kept, left_out)``: the family:size names of ``spec`` whose mean, ``n_features x
+    per_feature`` parameters on ``d_x`` state dimensions, a batch of ``samples`` state-action
+    pairs identifies (at most ``samples`` parameters: the weighted MLE's design matrix has rank
+    at most ``samples``), and ``((name, n_params), ...)`` of the others, in spec order."""
+    kept, left = [], []
+    for family, m, n in _spec_items(spec, d_x):
+        p = n * per_feature
+        if p <= samples:
+            kept.append(f"{family}:{m}")
+        else:
+            left.append((f"{family}:{m}", p))
+    return tuple(kept), tuple(left)
 
 
 def _sizes(family: str, text: str) -> list[int]:

@@ -7,6 +7,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from .._validation import (
+    DefaultsAdjustedWarning,
     Interval,
     OneOf,
     ParameterError,
@@ -15,9 +16,9 @@ from .._validation import (
     check_beta,
     check_kwargs,
 )
-from .defaults import GENERIC, defaults_for
+from .defaults import GENERIC, TASK_DEFAULTS, defaults_for
 from .options import OPTIONS, _check_features, _option, _refuse_unused_options
-from .task import _action_kind
+from .task import _kind_of, _probe_spaces, identified_default
 
 
 @dataclass(frozen=True)
@@ -113,7 +114,7 @@ class GymRunConfig:
         object.__setattr__(self, "options", dict(self.options))
 
     @classmethod
-    def for_task(cls, env: str, *, kind: str | None = None, **given) -> "GymRunConfig":
+    def for_task(cls, env: str, *, kind: str | None = None, spaces=None, **given) -> "GymRunConfig":
         """The config of ``env``: its :data:`~wlps.training.defaults.TASK_DEFAULTS` entry
         (a task without one: the generic defaults of its policy ``kind``, "softmax" or
         "gaussian", read from the env's action space when not given), then every field of
@@ -122,10 +123,23 @@ class GymRunConfig:
         then refused if it is "parameter"). ``exploration="parameter"`` on a task whose entry
         explores in action space searches one model: the first of the entry's candidates
         (``poly:1`` of the generic set) unless ``features`` is given or ``criterion="race"``
-        races them all."""
+        races them all.
+
+        An action-space run on the default candidates (``features`` not given) leaves out a
+        candidate whose mean has more parameters than a batch has samples (its weighted MLE is
+        not identified: :func:`~wlps.training.task.identified_default`), with a
+        :class:`~wlps._validation.DefaultsAdjustedWarning`; the config's ``features`` is the
+        set that runs. ``spaces`` ``(observation_space, action_space)`` are the env's when it
+        is not made from the id ``env`` (else one env is made to read them; no step is taken).
+        """
         if kind is None and given.get("policy") in ("softmax", "gaussian"):
             kind = given["policy"]
-        d = defaults_for(env, kind if kind is not None else _action_kind(env))
+        probed = spaces
+        if kind is None and probed is None and env not in TASK_DEFAULTS:
+            probed = _probe_spaces(env, given.get("env_kwargs"))
+        if kind is None and probed is not None and env not in TASK_DEFAULTS:
+            kind = _kind_of(probed[1])
+        d = defaults_for(env, kind)
         # every setting of the entry that is a config field (not its provenance: tuning_seeds,
         # note), derived rather than listed, so a new TaskDefaults field cannot be dropped here
         ours = {f.name for f in dataclasses.fields(cls)}
@@ -138,10 +152,13 @@ class GymRunConfig:
                 and base["exploration"] != "parameter" and given.get("criterion") != "race"):
             # a parameter-space run not raced searches one model: the first of the task's candidates
             base["features"] = _first_family(base["features"])
+        features_given = given.get("features") is not None
         base.update({k: v for k, v in given.items() if v is not None})
         base["options"] = {**base["options"], **opts}
         cfg = cls(env=env, **base)
         _refuse_unused_options(cfg, opts)
+        if not features_given and cfg.exploration == "action" and cfg.baseline is None:
+            cfg = _identified(cfg, probed)
         return cfg
 
     def with_seed(self, seed: int) -> "GymRunConfig":
@@ -153,6 +170,30 @@ class GymRunConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "GymRunConfig":
         return cls(**d)
+
+
+def _identified(cfg: GymRunConfig, probed) -> GymRunConfig:
+    """``cfg`` on the default candidates its batches identify (:meth:`GymRunConfig.for_task`);
+    unchanged if the env cannot be made here (check_task then says why) or none is left out."""
+    import warnings
+
+    from gymnasium import spaces as gs
+
+    if probed is None:
+        probed = _probe_spaces(cfg.env, cfg.env_kwargs)
+    if probed is None or not isinstance(probed[1], (gs.Box, gs.Discrete)):
+        return cfg  # check_task refuses the env or its action space, in one line
+    obs, act = probed
+    kind = cfg.policy if cfg.policy != "auto" else _kind_of(act)
+    spec, left = identified_default(cfg.features, obs, act, kind, cfg.samples)
+    if not left:
+        return cfg
+    shown = ", ".join(f"{nm} ({p:,} parameters)" if p < 10**12 else f"{nm} (more than 10^12 parameters)"
+                      for nm, p in left)
+    warnings.warn(f"features: left out of the default candidates, more parameters than the {cfg.samples:,} "
+                  f"samples of a batch: {shown}; racing {spec} (name --features to choose yourself)",
+                  DefaultsAdjustedWarning, stacklevel=3)
+    return dataclasses.replace(cfg, features=spec)
 
 
 def _first_family(spec: str) -> str:

@@ -77,10 +77,12 @@ class TaskDefaults:
 CANDIDATES = "poly:1-3,rbf:32,fourier:32"
 
 #: The learner of every Gaussian (Box-action) task without an entry of its own: ProximalWLPS
-#: with a learned diagonal variance (start 1, floor 0.05), GAE lambda 0.95, the last iterate, a
-#: KL target of 0.02 per step decreasing geometrically to 0.005 at the planned last iteration,
-#: the value fitted on each candidate's own features, and the best iterate reported.
-_GAUSSIAN_OPTIONS = {"learn_variance": True, "variance": 1.0, "variance_floor": 0.05, "lam": 0.95,
+#: with a learned diagonal variance (start 0.25 s^2, floor 0.0125 s^2, with s half the action
+#: range: 1 and 0.05 on Pendulum's [-2, 2]), GAE lambda 0.95, the last iterate, a KL target of
+#: 0.02 per step decreasing geometrically to 0.005 at the planned last iteration, the value
+#: fitted on each candidate's own features, and the best iterate reported.
+_GAUSSIAN_OPTIONS = {"learn_variance": True, "variance": 0.25, "variance_floor": 0.0125, "variance_unit": "range",
+                     "lam": 0.95,
                      "average_from": 1.0, "kl": 0.02, "kl_end": 0.005, "value_features": "policy",
                      "report": "best"}
 _GAUSSIAN_NOTE = ("one learner for every Gaussian task, chosen on tuning seeds 100-101 of the suite "

@@ -14,9 +14,24 @@ if TYPE_CHECKING:  # annotations only
     from .config import GymRunConfig
 
 
-def _zero_model(kind, obs, act, variance=None):
+def action_variance(cfg: GymRunConfig, act) -> tuple:
+    """``(variance, variance_floor)`` of the Gaussian's action noise in the env's action units:
+    the options as given (``variance_unit="action"``), or with ``variance_unit="range"`` times
+    ``s^2``, ``s`` half the action range (the mean of ``(high - low) / 2`` over the dimensions
+    whose bounds are finite; 1 where none is), so that the noise is the same share of the range
+    on every task."""
+    variance, floor = _option(cfg, "variance"), _option(cfg, "variance_floor")
+    if _option(cfg, "variance_unit") == "action" or not hasattr(act, "low"):
+        return variance, floor
+    half = (np.asarray(act.high, dtype=float) - np.asarray(act.low, dtype=float)).ravel() / 2.0
+    half = half[np.isfinite(half)]
+    s2 = float(np.mean(half)) ** 2 if half.size else 1.0
+    return variance * s2, floor * s2
+
+
+def _zero_model(cfg: GymRunConfig, kind, obs, act):
     """The zero policy of the first batch, on raw features: uniform actions, or mean-0 actions
-    with the candidates' ``variance`` (the same draws as their ``ask()`` at zero parameters)."""
+    with the candidates' variance (the same draws as their ``ask()`` at zero parameters)."""
     from ..features.maps import Identity
     from ..policies.linear_gaussian import LinearGaussianPolicy
     from ..policies.softmax import SoftmaxPolicy
@@ -24,7 +39,8 @@ def _zero_model(kind, obs, act, variance=None):
     d_x = int(np.prod(obs.shape))
     if kind == "softmax":
         return SoftmaxPolicy(Identity(d_x=d_x), int(act.n))
-    return LinearGaussianPolicy(Identity(d_x=d_x), variance=variance, d_u=int(np.prod(act.shape)))
+    return LinearGaussianPolicy(Identity(d_x=d_x), variance=action_variance(cfg, act)[0],
+                                d_u=int(np.prod(act.shape)))
 
 
 def candidate_models(cfg: GymRunConfig, X, kind: str, act, *, keep_all: bool = False) -> tuple:
@@ -39,10 +55,9 @@ def candidate_models(cfg: GymRunConfig, X, kind: str, act, *, keep_all: bool = F
     if kind == "softmax":
         models = [SoftmaxPolicy(f, int(act.n)) for _, f in fams]
     else:
-        models = [LinearGaussianPolicy(f, variance=_option(cfg, "variance"),
-                                       learn_variance=_option(cfg, "learn_variance"),
-                                       variance_floor=_option(cfg, "variance_floor"),
-                                       d_u=int(np.prod(act.shape))) for _, f in fams]
+        variance, floor = action_variance(cfg, act)
+        models = [LinearGaussianPolicy(f, variance=variance, learn_variance=_option(cfg, "learn_variance"),
+                                       variance_floor=floor, d_u=int(np.prod(act.shape))) for _, f in fams]
     return tuple(nm for nm, _ in fams), tuple(models)
 
 

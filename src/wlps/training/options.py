@@ -105,6 +105,9 @@ OPTIONS = {
     "select_every": Option(Interval(1, None, integer=True), 1, "choose the model every K iterations",
                            modes=_ACTION, sets="the IC's choice among the models of an action-space run"),
     "variance": Option(Interval(0.0, None, closed="neither"), 1.0, "Gaussian action variance (its start if learned)"),
+    "variance_unit": Option(OneOf(("action", "range")), "action",
+                            "the unit of variance and variance_floor: the env's action units, or s^2 with s half "
+                            "the action range (the mean over its finite dimensions)"),
     "learn_variance": Option(OneOf((False, True)), False, "learn the Gaussian variance", modes=_ACTION,
                              sets="the action noise of an action-space run"),
     "kappa": Option(Interval(0.0, None, closed="neither"), 3.5, "recommended: proximal strength",

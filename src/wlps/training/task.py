@@ -13,32 +13,68 @@ if TYPE_CHECKING:  # annotations only
     from .config import GymRunConfig
 
 
-def _action_kind(env_id) -> str | None:
-    """"softmax" for a Discrete action space, "gaussian" otherwise, None if ``env_id`` cannot
-    be made here (then :func:`check_task` says why, in one line). Only for a task without an
-    entry of its own."""
-    from .defaults import TASK_DEFAULTS
-
-    if not isinstance(env_id, str) or env_id in TASK_DEFAULTS:
+def _probe_spaces(env_id, env_kwargs=None):
+    """``(observation_space, action_space)`` of one env of ``env_id`` (no step is taken), or
+    None if it cannot be made here (then :func:`check_task` says why, in one line)."""
+    if not isinstance(env_id, str):
         return None
     try:
         import warnings
 
         import gymnasium as gym
-        from gymnasium import spaces
 
         from ..envs import register_envs
 
         register_envs()
         with warnings.catch_warnings():  # a probe: make_env shows the env's warnings when check_task makes it
             warnings.simplefilter("ignore")
-            env = gym.make(registered_id(env_id))
+            env = gym.make(registered_id(env_id), **(env_kwargs or {}))
         try:
-            return "softmax" if isinstance(env.action_space, spaces.Discrete) else "gaussian"
+            return env.observation_space, env.action_space
         finally:
             env.close()
     except Exception:  # noqa: BLE001 - any failure is reported by check_task, where it has its line
         return None
+
+
+def _kind_of(act) -> str:
+    """"softmax" for a Discrete action space, "gaussian" otherwise."""
+    from gymnasium import spaces
+
+    return "softmax" if isinstance(act, spaces.Discrete) else "gaussian"
+
+
+def _action_kind(env_id) -> str | None:
+    """The policy kind of a task without an entry of its own (:func:`_kind_of` its action
+    space), None for a task with an entry or one that cannot be made here."""
+    from .defaults import TASK_DEFAULTS
+
+    if not isinstance(env_id, str) or env_id in TASK_DEFAULTS:
+        return None
+    probed = _probe_spaces(env_id)
+    return None if probed is None else _kind_of(probed[1])
+
+
+def identified_default(spec: str, obs, act, kind: str, samples: int) -> tuple:
+    """``(spec, left_out)``: the default candidate set ``spec`` without the candidates whose
+    mean a batch of ``samples`` cannot identify (more free parameters than samples, as the
+    policy counts them, ``n_params``:
+    :func:`~wlps.features.maps.identified_candidates`), and ``((name, n_params), ...)`` of
+    those left out; ``spec`` unchanged when none is. A one-line ParameterError if none is left."""
+    from ..features.maps import identified_candidates
+
+    d_x, per_feature = _dims(obs, act, kind)
+    if kind == "softmax":  # K - 1 free parameters per feature: the probabilities sum to one
+        per_feature -= 1
+    kept, left = identified_candidates(spec, d_x, per_feature, samples)
+    if not left:
+        return spec, ()
+    if not kept:
+        fewest = min(p for _, p in left)
+        raise ParameterError(f"samples: every default candidate ({spec}) has more parameters than the "
+                             f"{samples:,} samples of a batch, so no weighted MLE is identified; use --samples "
+                             f"{int(fewest):,} or more, or name --features of fewer parameters.")
+    return ",".join(kept), left
 
 
 def registered_id(env: str) -> str:
@@ -132,6 +168,13 @@ def make_env(env_id: str, **kwargs):
         raise ParameterError(f"env: {env_id} needs a package that is not installed: {msg}.") from None
 
 
+def _dims(obs, act, kind) -> tuple:
+    """``(d_x, per_feature)``: the flat state dimension, and the parameters of the mean per
+    feature (the actions of a Gaussian, the classes of a softmax)."""
+    d_x = int(np.prod(obs.shape)) if getattr(obs, "shape", None) else 1
+    return d_x, int(act.n) if kind == "softmax" else int(np.prod(act.shape))
+
+
 def _check_sizes(cfg, obs, act, kind) -> None:
     """Refuse, before any env step, features above the stated limits on the real state
     dimension and a run whose batches need more memory than the machine has.
@@ -143,8 +186,7 @@ def _check_sizes(cfg, obs, act, kind) -> None:
     from .._memory import check_memory
     from ..features.maps import family_sizes
 
-    d_x = int(np.prod(obs.shape)) if getattr(obs, "shape", None) else 1
-    per_feature = int(act.n) if kind == "softmax" else int(np.prod(act.shape))
+    d_x, per_feature = _dims(obs, act, kind)
     try:
         sizes = family_sizes(cfg.features, d_x)
     except ParameterError as e:

@@ -252,7 +252,7 @@ class TrainingRun:
         stream = tuple(int(w) for w in stream)
         rng = lambda *k: np.random.default_rng([cfg.seed, *stream, *k] if stream or k else cfg.seed)  # noqa: E731
         if start is None:
-            first_model = _zero_model(kind, obs, act, _option(cfg, "variance"))
+            first_model = _zero_model(cfg, kind, obs, act)
             first_policy = first_model.bind(first_model.initial_params())   # = ask() of every candidate at 0
         else:
             first_model, first_policy = start[0], start[0].bind(start[1])
@@ -505,7 +505,7 @@ def _race_parameter(cfg, kind, obs, act, H, make_search, progress) -> GymRunResu
     t0 = time.perf_counter()
     M, env_id = cfg.n_envs, registered_id(cfg.env)
     envs = make_vector_env(env_id, M, **cfg.env_kwargs)
-    zero = _zero_model(kind, obs, act, _option(cfg, "variance"))
+    zero = _zero_model(cfg, kind, obs, act)
     first_sampler = VectorEnvSampler(envs, zero, M * H, np.random.default_rng(cfg.seed), action_noise=True,
                                      episodic=True)
 
@@ -563,7 +563,7 @@ def _train_one_model(cfg, kind, obs, act, M, H, action_noise, make_search, progr
     envs = make_vector_env(registered_id(cfg.env), M, **cfg.env_kwargs)
     rng = np.random.default_rng(cfg.seed)
     try:
-        zero = _zero_model(kind, obs, act, _option(cfg, "variance"))
+        zero = _zero_model(cfg, kind, obs, act)
         first_noise = action_noise if first_noise is None else first_noise
         sampler = VectorEnvSampler(envs, zero, M * H, rng, action_noise=first_noise, episodic=episodic)
         batch = sampler(zero.bind(zero.initial_params()))
