@@ -271,6 +271,18 @@ class Agent:
             envs = ([self.env] if k == 0 else []) + [_deepcopy(self._template) for _ in range(n - (k == 0))]
         return SyncVectorEnv([(lambda e=e: e) for e in envs], autoreset_mode=AutoresetMode.SAME_STEP, copy=False)
 
+    def _probe_env(self):
+        """The env of a race's deadline probe (option ``race_probe``), for an instance or a
+        factory (a VectorEnv races one candidate only, which is never probed)."""
+        if self._source == "factory":
+            return _checked(self.env(), "the env factory")
+        if self._source == "instance":
+            if self._template is None:
+                self._template = _deepcopy(self.env)
+            return _deepcopy(self._template)
+        raise ParameterError("criterion race: each candidate samples its own vector env, so a race of "
+                             "several candidates needs an id or a factory, not one VectorEnv.")
+
     # ------------------------------------------------------------------ learning
     def learn(self, total_env_steps: int, progress=False) -> "Agent":
         """Train for ``total_env_steps`` more env steps; return ``self``.
@@ -324,13 +336,14 @@ class Agent:
                         f"learn: {target} batches asked, but iterations={self.iterations} plans the run's "
                         f"schedules over {planned} (after {self._batches_before} earlier ones); pass "
                         f"iterations={target + self._batches_before} or more to Agent.")
-            env0 = make = None
+            env0 = make = make_probe = None
             if self._source != "id":
                 env0 = self._vector_env(0)
                 make = lambda k: env0 if k == 0 else self._vector_env(k)  # noqa: E731
+                make_probe = self._probe_env
             stream = () if self._start is None else (_CONTINUE_STREAM, self._batches_before)
             self._run = TrainingRun(cfg, env=env0, make_envs=make, max_batches=planned, start=self._start,
-                                    stream=stream, progress=report)
+                                    stream=stream, progress=report, make_probe_env=make_probe)
             self._run_planned = planned
         self._run.advance(target, report)
         self._run_target = target

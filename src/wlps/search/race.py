@@ -35,7 +35,11 @@ can still win:
    the one-standard-error rule of model selection (Breiman et al. 1984; Hastie, Tibshirani
    and Friedman, *Elements of Statistical Learning*, sec. 7.10): when the returns cannot tell
    the survivors apart, the simplest is kept, as the paper's IC would. The others are dropped
-   with reason "deadline";
+   with reason "deadline". With a ``probe``, the deadline scores the survivors instead by
+   episodes of their deterministic policy (the mean action, what a run reports and evaluates;
+   the same seeded episodes for every survivor), which a training return under exploration
+   noise can misjudge; the probe's env steps count in the run's samples and are taken out of
+   the budget in whole batches;
 5. the one candidate left continues from its own state (its learner is not restarted) until
    the budget is spent; if its search fails first (a diverged or ill-conditioned update), the
    dropped candidate with the highest last score takes its place, from its own state. Every
@@ -126,6 +130,11 @@ class RaceRecord:
     winner : int  -- the candidate whose search the run reports.
     z, delta : float  -- the bound multiplier and the error rate it was set from.
     deadline_rule : str  -- :data:`DEADLINE_RULES`: how the deadline chose.
+    probe_mean, probe_se : ndarray (K,) or None
+        The deadline's probe scores of the survivors (NaN for the others; None: no probe ran).
+    probe_n : ndarray (K,) of int or None  -- the probe's episodes per candidate.
+    probe_steps : int  -- the probe's env steps (in ``steps`` of each probed candidate too).
+    probe_batches : int  -- batches of the budget the probe took.
     """
 
     names: tuple
@@ -143,6 +152,11 @@ class RaceRecord:
     z: float
     delta: float
     deadline_rule: str = "one-se"
+    probe_mean: np.ndarray | None = None
+    probe_se: np.ndarray | None = None
+    probe_n: np.ndarray | None = None
+    probe_steps: int = 0
+    probe_batches: int = 0
 
     def deadline_leader(self) -> str | None:
         """The candidate of the highest mean in the round the deadline decided (the one
@@ -159,6 +173,11 @@ class RaceRecord:
             "candidates": list(self.names), "z": self.z, "delta": self.delta, "winner": self.names[self.winner],
             "decided_at_env_steps": self.decided_steps, "deadline_rule": self.deadline_rule,
             "deadline_leader": self.deadline_leader(),
+            "probe": None if self.probe_mean is None else {
+                "mean": [None if not np.isfinite(v) else float(v) for v in self.probe_mean],
+                "se": [None if not np.isfinite(v) else float(v) for v in self.probe_se],
+                "episodes": self.probe_n.tolist(), "env_steps": int(self.probe_steps),
+                "budget_batches": int(self.probe_batches)},
             "dropped": [{"name": nm, "round": int(r), "reason": why, "env_steps": int(s)}
                         for nm, r, why, s in zip(self.names, self.dropped_round, self.dropped_reason,
                                                  self.dropped_steps) if why],
@@ -195,6 +214,12 @@ class Race:
     sizes : sequence of int, optional
         Each candidate's number of parameters (the "one-se" rule's simplicity); default: the
         declared order, the first simplest.
+    probe : callable, optional
+        ``probe(k, search) -> (returns, env_steps)``: episodes of candidate ``k``'s
+        deterministic policy (its ``search.result()``), on the same seeded episodes for every
+        candidate; the deadline scores the survivors by them (module docstring, step 4). Its
+        env steps are taken out of the budget in whole batches of the shared first batch's size
+        (a probe dearer than the budget left ends the race after it).
 
     Notes
     -----
@@ -205,7 +230,8 @@ class Race:
     """
 
     def __init__(self, searches, *, max_batches: int, names=None, delta: float = 0.05, window: int = 2,
-                 min_batches: int = 2, deadline: float = 0.35, deadline_rule: str = "one-se", sizes=None):
+                 min_batches: int = 2, deadline: float = 0.35, deadline_rule: str = "one-se", sizes=None,
+                 probe=None):
         self.searches = list(searches)
         K = len(self.searches)
         if not K:
@@ -226,6 +252,12 @@ class Race:
         if self.sizes.shape != (K,):
             raise ParameterError(f"sizes must give the {K} candidates' parameter counts; got {self.sizes.size}.")
         self.delta = float(delta)
+        if probe is not None and not callable(probe):
+            raise ParameterError(f"probe must be a callable probe(k, search) -> (returns, env_steps); got {probe!r}.")
+        self.probe = probe
+        self._probe = None        # (mean, se, n) arrays once the deadline probed
+        self._probe_steps = self._probe_batches = 0
+        self._unit = None         # env steps of a batch (the first told), the probe's budget unit
         # the most checks a race makes: every round after the first min_batches, while >= 2 survive
         self.z = race_z(delta, K, max(1, (self.max_batches - 1) // 2 - min_batches + 1))
         self.alive = np.ones(K, dtype=bool)
@@ -246,6 +278,11 @@ class Race:
         self._iterates: list[list[tuple]] = [[] for _ in range(K)]
 
     # ------------------------------------------------------------------ the protocol
+    @property
+    def probe_steps(self) -> int:
+        """Env steps the deadline's probe took (0 until it runs, or without a probe)."""
+        return int(self._probe_steps)
+
     @property
     def done(self) -> bool:
         return self.stop_reason is not None
@@ -276,6 +313,7 @@ class Race:
             s.tell(batch)
         self.batches += 1
         self.env_steps += _steps(batch)
+        self._unit = self._unit or _steps(batch)
         self._after_round(shared=True, rets=dict.fromkeys(range(len(self.searches)), r))
 
     def tell(self, batches) -> None:
@@ -295,6 +333,7 @@ class Race:
                 n = _steps(b)
                 self._cand_steps[k] += n
                 self.env_steps += n
+                self._unit = self._unit or n
             self._own[k] += 1
             self.batches += 1
             rets[k] = r
@@ -341,9 +380,14 @@ class Race:
         # is known and the first survivor is kept); the deadline counts own rounds only
         if live.size > 1 and (self.batches + live.size > self.max_batches
                               or (not shared and self.batches >= self.deadline * self.max_batches)):
+            at_deadline = not shared and self.batches >= self.deadline * self.max_batches
+            judged = self._probe_round(live) if at_deadline and self.probe is not None else scores
             if self.deadline_rule == "one-se" and not shared:
-                best = int(live[one_se_choice([scores[k][0] for k in live], [scores[k][1] for k in live],
+                best = int(live[one_se_choice([judged[k][0] for k in live], [judged[k][1] for k in live],
                                               self.sizes[live])])
+            elif judged is not scores:  # the leader of the probe
+                means = np.array([judged[k][0] for k in live])
+                best = int(live[np.nanargmax(means)]) if np.isfinite(means).any() else int(live[0])
             else:
                 best = self.winner
             for k in live:
@@ -367,6 +411,25 @@ class Race:
             self.stop_reason = "max_iter"
         elif all(self.searches[k].done for k in live):
             self.stop_reason = self.searches[self.winner].stop_reason or "max_iter"
+
+    def _probe_round(self, live) -> dict:
+        """Score the survivors ``live`` by episodes of their deterministic policy (``probe``),
+        count its env steps and take them out of the budget; ``{k: (mean, se, n)}``."""
+        K = len(self.searches)
+        mean, se, n = np.full(K, np.nan), np.full(K, np.nan), np.zeros(K, dtype=np.int64)
+        out, total = {}, 0
+        for k in live:
+            returns, steps = self.probe(int(k), self.searches[k])
+            out[k] = window_score(returns)
+            mean[k], se[k], n[k] = out[k]
+            self._cand_steps[k] += int(steps)
+            total += int(steps)
+        self.env_steps += total
+        self._probe_steps += total
+        self._probe_batches = -(-total // self._unit) if self._unit else 0
+        self.batches += self._probe_batches
+        self._probe = (mean, se, n)
+        return out
 
     def _revive(self, failed: int) -> None:
         """The last survivor's search failed (diverged, ill-conditioned) with budget left: the
@@ -397,7 +460,8 @@ class Race:
         return RaceRecord(self.names, stack("mean", float), stack("se", float), stack("n", np.int64),
                           stack("steps", np.int64), stack("batch_return", float),
                           np.array([r["leader"] for r in rows], dtype=np.int64), dr, tuple(why), ds,
-                          int(self._decided), self.winner, self.z, self.delta, self.deadline_rule)
+                          int(self._decided), self.winner, self.z, self.delta, self.deadline_rule,
+                          *(self._probe or (None, None, None)), int(self._probe_steps), int(self._probe_batches))
 
     def result(self):
         """The winner's result (its search's ``result()``)."""

@@ -13,6 +13,8 @@ from .task import check_eval_episodes, make_env, registered_id
 
 #: The stream of the evaluation episodes (apart from any training stream).
 _EVAL_STREAM = 0x6576616C
+#: The stream of the race's deadline probe (apart from the evaluation's and the training's).
+PROBE_STREAM = 0x70726F62
 
 
 @dataclass(frozen=True)
@@ -39,7 +41,7 @@ class Evaluation:
 
 
 def evaluate(policy, env_id, episodes: int = 100, seed: int = 0, *, stochastic: bool = False,
-             max_steps: int | None = None, env_kwargs: dict | None = None) -> Evaluation:
+             max_steps: int | None = None, env_kwargs: dict | None = None, stream: int = _EVAL_STREAM) -> Evaluation:
     """Run ``episodes`` seeded episodes of ``policy`` (a bound model) on ``env_id``.
 
     ``env_id`` is a Gymnasium id (``"module:Id"`` imports the module first; the env is made
@@ -54,7 +56,8 @@ def evaluate(policy, env_id, episodes: int = 100, seed: int = 0, *, stochastic: 
     termination or truncation (its ``TimeLimit``), or after ``max_steps`` if given. An env with
     no time limit (:func:`time_limit` None) and no ``max_steps`` may end its own episodes; one
     that runs :data:`UNLIMITED_EPISODE_STEPS` steps without ending raises a ParameterError
-    naming the fix, rather than running forever.
+    naming the fix, rather than running forever. ``stream`` replaces ``EVAL`` for episodes
+    apart from the evaluation's (the race's deadline probe: :data:`PROBE_STREAM`).
     """
     from ..envs import register_envs
     from ..rollout import action_clip
@@ -71,8 +74,9 @@ def evaluate(policy, env_id, episodes: int = 100, seed: int = 0, *, stochastic: 
     # at UNLIMITED_EPISODE_STEPS, with an error rather than a number
     unbounded = max_steps is None and time_limit(env) is None
     limit = UNLIMITED_EPISODE_STEPS if unbounded else max_steps
-    seeds = np.random.SeedSequence([_EVAL_STREAM, seed]).generate_state(episodes)
-    rng = np.random.default_rng([_EVAL_STREAM, seed, 1])
+    check("stream", stream, Interval(0, None, integer=True))
+    seeds = np.random.SeedSequence([stream, seed]).generate_state(episodes)
+    rng = np.random.default_rng([stream, seed, 1])
     model, p = policy.model, policy.params
     discrete = hasattr(model, "n_actions")
     start = int(getattr(env.action_space, "start", 0)) if discrete else 0  # Discrete(n, start)

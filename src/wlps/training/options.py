@@ -157,6 +157,10 @@ OPTIONS = {
     "race_deadline": Option(Interval(0.0, 1.0, closed="right"), 0.35,
                             "criterion race: share of the budget after which a survivor is kept (race_rule)",
                             modes=_MODES, sets="the race of the candidates", criterion=("race",)),
+    "race_probe": Option(Interval(0, None, integer=True), 0,
+                         "criterion race: episodes of each survivor's deterministic policy that score it at the "
+                         "deadline (0: its training returns), counted in the samples",
+                         modes=_MODES, sets="the race of the candidates", criterion=("race",)),
     "race_rule": Option(OneOf(DEADLINE_RULES), "one-se",
                         "criterion race: the survivor the deadline keeps: the highest mean, or the one-standard-"
                         "error rule (the fewest parameters within one SE of the highest mean)",

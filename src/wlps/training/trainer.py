@@ -43,10 +43,10 @@ import numpy as np
 
 from .._validation import ParameterError
 from .config import GymRunConfig
-from .evaluation import Evaluation, evaluate
+from .evaluation import PROBE_STREAM, Evaluation, evaluate
 from .learners import _learner, _weighting, _zero_model, candidate_models, controller_models
 from .options import _option
-from .task import check_task, episode_length, registered_id
+from .task import check_task, episode_length, make_env, registered_id
 
 
 @dataclass(frozen=True)
@@ -157,6 +157,36 @@ def _race_settings(cfg) -> dict:
             "deadline_rule": _option(cfg, "race_rule")}
 
 
+class _DeadlineProbe:
+    """The race's deadline probe (:class:`~wlps.search.race.Race` ``probe``): ``race_probe``
+    episodes of candidate ``k``'s deterministic policy, its ``search.result()`` bound to
+    ``models[k]``, on seeded episodes of the stream :data:`~wlps.training.evaluation.PROBE_STREAM`
+    and the run's seed (the same episodes for every candidate, none of the evaluation's), on an
+    env of its own (``make()``, made at the first call; default: ``cfg.env`` by its id)."""
+
+    def __init__(self, cfg, models, make=None):
+        self.cfg, self.models, self.episodes = cfg, models, int(_option(cfg, "race_probe"))
+        self._make = make or (lambda: make_env(registered_id(cfg.env), **cfg.env_kwargs))
+        self._env = None
+
+    def __call__(self, k: int, search):
+        if self._env is None:
+            self._env = self._make()
+        policy = self.models[k].bind(np.asarray(search.result().params, dtype=float))
+        ev = evaluate(policy, self._env, self.episodes, self.cfg.seed, stream=PROBE_STREAM)
+        return ev.returns, ev.steps
+
+    def close(self) -> None:
+        if self._env is not None:
+            self._env.close()
+            self._env = None
+
+
+def _probe(cfg, models, make=None):
+    """The deadline probe of a race of ``models`` (None unless ``race_probe`` > 0)."""
+    return _DeadlineProbe(cfg, models, make) if cfg.criterion == "race" and _option(cfg, "race_probe") else None
+
+
 class _Delegate:
     """A search seen through another object: every call goes to ``search``; a subclass changes
     one of them."""
@@ -231,11 +261,14 @@ class TrainingRun:
         streams (``default_rng(cfg.seed)`` for stream 0, ``default_rng([cfg.seed, k])``).
     progress : callable, optional
         ``progress(k)`` after the first batch and after every round (``k`` its batches).
+    make_probe_env : callable, optional
+        ``make_probe_env()``: the env of the race's deadline probe (option ``race_probe``;
+        default: ``cfg.env`` made by its id), made only if the probe runs.
     """
 
     @_single_blas
     def __init__(self, cfg: GymRunConfig, *, env=None, make_envs=None, max_batches=None, start=None,
-                 stream=(), progress=None):
+                 stream=(), progress=None, make_probe_env=None):
         from ..rollout import VectorEnvSampler, make_vector_env
         from ..search.race import Race
         from ..search.selecting import SelectingWLPS
@@ -279,9 +312,11 @@ class TrainingRun:
                                      select_every=_option(cfg, "select_every"), names=nm, max_iter=planned)
 
             groups = [([m], [nm]) for nm, m in zip(names, models)] if racing else [(models, names)]
+            self._probe = _probe(cfg, models, make_probe_env) if racing else None
             self.race = Race([search(ms, nm) for ms, nm in groups], max_batches=planned,
                              names=names if racing else ("+".join(names),),
-                             sizes=[m.n_params for m in models] if racing else None, **_race_settings(cfg))
+                             sizes=[m.n_params for m in models] if racing else None, probe=self._probe,
+                             **_race_settings(cfg))
             self.race.tell_shared(batch)
         except BaseException:
             pool.close()
@@ -304,8 +339,8 @@ class TrainingRun:
 
     @property
     def env_steps(self) -> int:
-        """Every env step of every sampler stream so far."""
-        return self._pool.env_steps
+        """Every env step of every sampler stream so far, and of the deadline probe."""
+        return self._pool.env_steps + self.race.probe_steps
 
     @_single_blas
     def advance(self, batches: int, progress=None) -> "TrainingRun":
@@ -319,8 +354,10 @@ class TrainingRun:
         return self
 
     def close(self) -> None:
-        """Close the envs of every sampler stream (the race's state stays readable)."""
+        """Close the envs of every sampler stream and of the probe (the race's state stays readable)."""
         self._pool.close()
+        if self._probe is not None:
+            self._probe.close()
 
     def result(self, *, evaluation: bool = False) -> GymRunResult:
         """What the run has found so far, as a :class:`GymRunResult` (``evaluation`` None unless
@@ -513,7 +550,7 @@ def _race_parameter(cfg, kind, obs, act, H, make_search, progress) -> GymRunResu
         return VectorEnvSampler(make_vector_env(env_id, M, **cfg.env_kwargs), models[k], M * H,
                                 np.random.default_rng([cfg.seed, 2, k]), action_noise=False, episodic=True)
 
-    pool = _SamplerPool(first_sampler, make)
+    pool, probe = _SamplerPool(first_sampler, make), None
     try:
         batch = first_sampler(zero.bind(zero.initial_params()))
         if batch is None:
@@ -522,8 +559,9 @@ def _race_parameter(cfg, kind, obs, act, H, make_search, progress) -> GymRunResu
         names, models = candidate_models(cfg, first, kind, act)
         models = controller_models(models)
         first_sampler.action_noise, first_sampler.model = False, models[0]
+        probe = _probe(cfg, models)
         race = Race([_NotShared(make_search(m, k)) for k, m in enumerate(models)], max_batches=cfg.iterations,
-                    names=names, sizes=[m.n_params for m in models], **_race_settings(cfg))
+                    names=names, sizes=[m.n_params for m in models], probe=probe, **_race_settings(cfg))
         race.tell_shared(batch)
         if progress is not None:
             progress(1)
@@ -531,13 +569,15 @@ def _race_parameter(cfg, kind, obs, act, H, make_search, progress) -> GymRunResu
             drive(race, pool, progress)
     finally:
         pool.close()
+        if probe is not None:
+            probe.close()
     wall = time.perf_counter() - t0
     rec = race.record()
     k = race.winner
     model = models[k]
     params = np.asarray(race.result().params, dtype=float)
     steps = batch.env_steps + rec.steps.sum(axis=1)
-    steps[-1] = pool.env_steps
+    steps[-1] = pool.env_steps + race.probe_steps
     returns = rec.batch_return[np.arange(rec.leader.size), rec.leader]
     ev = _evaluate(cfg, model.bind(params))
     return GymRunResult(cfg, names, tuple(m.n_params for m in models), int(k), model, params, returns,
