@@ -73,6 +73,16 @@ def test_given_features_and_narrow_tasks_are_left_as_they_are():
         assert gr.GymRunConfig.for_task("Pendulum-v1").features == CANDIDATES  # made from the id
 
 
+def test_a_very_wide_task_runs_on_the_families_that_fit():
+    """348 state dimensions and 17 actions (Humanoid's sizes): every polynomial is left out, and
+    the feature limit, which refused poly:2's 61 075 features of the default set before, is not
+    reached; the set that runs passes the config's own checks."""
+    sp = (_box(348, -np.inf, np.inf), _box(17, -0.4, 0.4))
+    with pytest.warns(DefaultsAdjustedWarning, match=r"poly:1 \(5,933 parameters\)"):
+        cfg = gr.GymRunConfig.for_task("NoSuchTask-v0", spaces=sp)
+    assert cfg.features == "rbf:32,fourier:32"
+
+
 def test_no_identified_candidate_is_a_one_line_error():
     sp = (_box(348, -np.inf, np.inf), _box(17))
     with pytest.raises(ParameterError, match=r"^samples: every default candidate .* use --samples 561 or more"):
