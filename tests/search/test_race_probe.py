@@ -212,3 +212,30 @@ def test_an_agent_on_an_env_object_probes_on_a_copy_of_it(source):
     assert a.result_.race.probe_steps == ref.result_.race.probe_steps == 800  # 2 x 200 x 2 survivors
     assert a.env_steps_ == ref.env_steps_ == 4000
     np.testing.assert_array_equal(a.result_.params, ref.result_.params)
+
+
+def test_a_probed_race_sweep_writes_the_single_runs_race_record(tmp_path):
+    """A ``--seeds`` sweep stores each race as fixed-shape arrays and rebuilds it: every field of
+    the record, the probe's included, comes back as the single run wrote it (a field the arrays
+    dropped made the sweep's run.json say ``probe: null`` for a probed race)."""
+    import dataclasses
+
+    from wlps.store import read_json, to_jsonable
+
+    cfg = gr.GymRunConfig.for_task("Pendulum-v1", **PROBED)
+    gr.run_sweep(gr.SweepConfig(cfg, (0, 1)), tmp_path / "sweep", backend="sequential")
+    for s in (0, 1):
+        single = gr.train(cfg.with_seed(s))
+        saved = read_json(tmp_path / "sweep" / f"seed-{s}" / "run.json")
+        assert saved["race"] == to_jsonable(single.race.to_dict())
+        assert saved["race"]["probe"] is not None and saved["race"]["probe"]["env_steps"] > 0
+    # every RaceRecord field is in the arrays' round trip (a new field fails here until it is)
+    arrays = gr.sweeps._race_arrays(single.race, cfg.iterations)
+    back = gr.sweeps._race_from_arrays(single.race.names, {k: v[None] for k, v in arrays.items()}, 0,
+                                       single.race.deadline_rule)
+    for f in dataclasses.fields(single.race):
+        a, b = getattr(single.race, f.name), getattr(back, f.name)
+        if isinstance(a, np.ndarray):
+            np.testing.assert_array_equal(a, b, err_msg=f.name)
+        else:
+            assert a == b, f.name

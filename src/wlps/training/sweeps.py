@@ -114,7 +114,18 @@ def _race_arrays(rec, I: int) -> dict:
             "race_leader": pad(rec.leader, -1, np.int64), "race_dropped_round": rec.dropped_round,
             "race_dropped_reason": np.array([DROP_REASONS.index(w) for w in rec.dropped_reason], dtype=np.int64),
             "race_dropped_steps": rec.dropped_steps, "race_decided": np.int64(rec.decided_steps),
-            "race_winner": np.int64(rec.winner), "race_z": np.float64(rec.z), "race_delta": np.float64(rec.delta)}
+            "race_winner": np.int64(rec.winner), "race_z": np.float64(rec.z), "race_delta": np.float64(rec.delta),
+            **_probe_arrays(rec)}
+
+
+def _probe_arrays(rec) -> dict:
+    """The deadline probe's part of a race record (``race_probed`` False: none ran)."""
+    K, probed = len(rec.names), rec.probe_mean is not None
+    return {"race_probed": np.bool_(probed),
+            "race_probe_mean": rec.probe_mean if probed else np.full(K, np.nan),
+            "race_probe_se": rec.probe_se if probed else np.full(K, np.nan),
+            "race_probe_n": rec.probe_n if probed else np.zeros(K, dtype=np.int64),
+            "race_probe_steps": np.int64(rec.probe_steps), "race_probe_batches": np.int64(rec.probe_batches)}
 
 
 def _race_from_arrays(names, a: dict, i: int, rule: str):
@@ -126,7 +137,11 @@ def _race_from_arrays(names, a: dict, i: int, rule: str):
                       np.asarray(a["race_dropped_round"][i]),
                       tuple(DROP_REASONS[int(c)] for c in a["race_dropped_reason"][i]),
                       np.asarray(a["race_dropped_steps"][i]), int(a["race_decided"][i]), int(a["race_winner"][i]),
-                      float(a["race_z"][i]), float(a["race_delta"][i]), rule)
+                      float(a["race_z"][i]), float(a["race_delta"][i]), rule,
+                      *((np.asarray(a["race_probe_mean"][i], dtype=float), np.asarray(a["race_probe_se"][i], dtype=float),
+                         np.asarray(a["race_probe_n"][i], dtype=np.int64)) if bool(a["race_probed"][i])
+                        else (None, None, None)),
+                      int(a["race_probe_steps"][i]), int(a["race_probe_batches"][i]))
 
 
 def result_from_arrays(cfg: GymRunConfig, a: dict, i: int) -> GymRunResult:
