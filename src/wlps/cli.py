@@ -728,7 +728,8 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--policy", choices=("auto", "gaussian", "softmax"), default=None,
                     help="policy model (default: the task's, else auto from the action space)")
     pr.add_argument("--features", default=None, metavar="SPEC",
-                    help="candidate feature families, e.g. poly:1-3,rbf:10-50,fourier:8-64 (default: the task's)")
+                    help="candidate feature families, e.g. poly:1-3,rbf:10-50,fourier:8-64 (default: the task's, "
+                         "without a family of more parameters than a batch has samples)")
     pr.add_argument("--criterion", choices=("ic", "wll", "race"), default=None,
                     help="model selection: the paper's IC (eq. 12) or the WLL on each batch, or a race of the "
                          "candidates on their own returns (default: the task's)")
