@@ -23,7 +23,9 @@ __all__ = [
     "NonFiniteError",
     "InvalidWeightsError",
     "RankDeficientError",
+    "WlpsWarning",
     "DefaultsAdjustedWarning",
+    "UnidentifiedCandidateWarning",
     "Interval",
     "OneOf",
     "check",
@@ -65,9 +67,18 @@ class RankDeficientError(ParameterError):
     """The weighted design matrix does not have full column rank."""
 
 
-class DefaultsAdjustedWarning(UserWarning):
+class WlpsWarning(UserWarning):
+    """Base class of every warning wlps issues on purpose (``wlps`` commands print it in one line)."""
+
+
+class DefaultsAdjustedWarning(WlpsWarning):
     """A default was adjusted to the task (e.g. candidates left out of the default set); the
     run goes on with the adjusted setting, which its record shows."""
+
+
+class UnidentifiedCandidateWarning(WlpsWarning):
+    """A candidate you named has more free parameters than a batch has samples, so its weighted
+    MLE is not identified by a batch; the run goes on with it, as asked."""
 
 
 def _fmt(value: Any) -> str:

@@ -786,12 +786,12 @@ def _one_line(e: BaseException) -> str:
 
 
 def _one_line_warning(name: str, show):
-    """``warnings.showwarning`` that prints a wlps adjustment of the defaults as one line,
-    ``wlps run: warning: ...``, and leaves every other warning to ``show``."""
-    from ._validation import DefaultsAdjustedWarning
+    """``warnings.showwarning`` that prints a wlps warning (:class:`~wlps._validation.WlpsWarning`)
+    as one line, ``wlps run: warning: ...``, and leaves every other warning to ``show``."""
+    from ._validation import WlpsWarning
 
     def showwarning(message, category, filename, lineno, file=None, line=None):
-        if issubclass(category, DefaultsAdjustedWarning):
+        if issubclass(category, WlpsWarning):
             print(f"{name}: warning: {message}", file=sys.stderr)
         else:
             show(message, category, filename, lineno, file, line)

@@ -14,7 +14,7 @@ import pytest
 from gymnasium import spaces
 
 from wlps import training as gr
-from wlps._validation import DefaultsAdjustedWarning, ParameterError
+from wlps._validation import DefaultsAdjustedWarning, ParameterError, UnidentifiedCandidateWarning
 from wlps.cli import _one_line_warning
 from wlps.features.maps import feature_families, identified_candidates
 from wlps.policies import SoftmaxPolicy
@@ -64,11 +64,21 @@ def test_a_wide_task_races_the_candidates_its_batches_identify():
     assert cfg.criterion == "race" and cfg.samples == 4000
 
 
-def test_given_features_and_narrow_tasks_are_left_as_they_are():
+def test_named_candidates_are_kept_with_a_warning_when_a_batch_cannot_identify_them():
     sp = (_box(17, -np.inf, np.inf), _box(6))
+    with pytest.warns(UnidentifiedCandidateWarning, match=r"^features: poly:3 \(6,840 parameters\) has more "
+                      r"parameters than the 4,000 samples .* use --samples 6840 or more"):
+        cfg = gr.GymRunConfig.for_task("NoSuchTask-v0", spaces=sp, features="poly:1-3")
+    assert cfg.features == "poly:1-3"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # 6840 samples identify it
+        assert gr.GymRunConfig.for_task("NoSuchTask-v0", spaces=sp, features="poly:3", samples=6840,
+                                        n_envs=4).features == "poly:3"
+
+
+def test_narrow_tasks_are_left_as_they_are():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        assert gr.GymRunConfig.for_task("NoSuchTask-v0", spaces=sp, features="poly:3").features == "poly:3"
         assert gr.GymRunConfig.for_task("NoSuchTask-v0", spaces=(_box(3), _box(1))).features == CANDIDATES
         assert gr.GymRunConfig.for_task("Pendulum-v1").features == CANDIDATES  # made from the id
 
@@ -93,8 +103,10 @@ def test_the_cli_prints_the_adjustment_on_one_line(capsys):
     shown = []
     show = _one_line_warning("wlps run", lambda *a: shown.append(a))
     show(DefaultsAdjustedWarning("features: left out poly:3"), DefaultsAdjustedWarning, "f.py", 1)
-    show(UserWarning("other"), UserWarning, "f.py", 2)
-    assert capsys.readouterr().err == "wlps run: warning: features: left out poly:3\n"
+    show(UnidentifiedCandidateWarning("features: poly:3"), UnidentifiedCandidateWarning, "f.py", 2)
+    show(UserWarning("other"), UserWarning, "f.py", 3)
+    assert capsys.readouterr().err == ("wlps run: warning: features: left out poly:3\n"
+                                       "wlps run: warning: features: poly:3\n")
     assert len(shown) == 1 and shown[0][1] is UserWarning  # any other warning is shown as before
 
 

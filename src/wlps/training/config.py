@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 
 from .._validation import (
     DefaultsAdjustedWarning,
+    UnidentifiedCandidateWarning,
     Interval,
     OneOf,
     ParameterError,
@@ -18,7 +19,7 @@ from .._validation import (
 )
 from .defaults import GENERIC, TASK_DEFAULTS, defaults_for
 from .options import OPTIONS, _check_features, _option, _refuse_unused_options
-from .task import _kind_of, _probe_spaces, identified_default
+from .task import _dims, _kind_of, _probe_spaces, identified_default, identified_split
 
 
 @dataclass(frozen=True)
@@ -157,8 +158,8 @@ class GymRunConfig:
         base["options"] = {**base["options"], **opts}
         cfg = cls(env=env, **base)
         _refuse_unused_options(cfg, opts)
-        if not features_given and cfg.exploration == "action" and cfg.baseline is None:
-            cfg = _identified(cfg, probed)
+        if cfg.exploration == "action" and cfg.baseline is None:
+            cfg = _identified(cfg, probed, adjust=not features_given)
         return cfg
 
     def with_seed(self, seed: int) -> "GymRunConfig":
@@ -172,12 +173,16 @@ class GymRunConfig:
         return cls(**d)
 
 
-def _identified(cfg: GymRunConfig, probed) -> GymRunConfig:
-    """``cfg`` on the default candidates its batches identify (:meth:`GymRunConfig.for_task`);
-    unchanged if the env cannot be made here (check_task then says why) or none is left out."""
+def _identified(cfg: GymRunConfig, probed, *, adjust: bool) -> GymRunConfig:
+    """``cfg`` on the default candidates its batches identify (:meth:`GymRunConfig.for_task`;
+    ``adjust``), or ``cfg`` with an :class:`~wlps._validation.UnidentifiedCandidateWarning` for
+    named candidates that a batch cannot identify; unchanged if the env cannot be made here
+    (check_task then says why) or every candidate is identified."""
     import warnings
 
     from gymnasium import spaces as gs
+
+    from ..features.maps import family_sizes
 
     if probed is None:
         probed = _probe_spaces(cfg.env, cfg.env_kwargs)
@@ -185,6 +190,20 @@ def _identified(cfg: GymRunConfig, probed) -> GymRunConfig:
         return cfg  # check_task refuses the env or its action space, in one line
     obs, act = probed
     kind = cfg.policy if cfg.policy != "auto" else _kind_of(act)
+    if not adjust:
+        try:  # a spec past the feature limits is refused by check_task, in one line: no warning first
+            family_sizes(cfg.features, _dims(obs, act, kind)[0])
+        except ParameterError:
+            return cfg
+        left = identified_split(cfg.features, obs, act, kind, cfg.samples)[1]
+        if left:
+            largest = int(max(p for _, p in left))
+            warnings.warn(f"features: {', '.join(f'{nm} ({p:,} parameters)' for nm, p in left)} "
+                          f"{'has' if len(left) == 1 else 'have'} more parameters than the {cfg.samples:,} samples "
+                          f"of a batch, so a batch does not identify {'its' if len(left) == 1 else 'their'} "
+                          f"weighted MLE; use --samples {largest} or more, or a smaller family",
+                          UnidentifiedCandidateWarning, stacklevel=3)
+        return cfg
     spec, left = identified_default(cfg.features, obs, act, kind, cfg.samples)
     if not left:
         return cfg

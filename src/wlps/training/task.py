@@ -55,25 +55,30 @@ def _action_kind(env_id) -> str | None:
     return None if probed is None else _kind_of(probed[1])
 
 
+def identified_split(spec: str, obs, act, kind: str, samples: int) -> tuple:
+    """``(kept, left_out)`` of :func:`~wlps.features.maps.identified_candidates` for a policy of
+    ``kind`` on these spaces: a Gaussian's mean has ``n_features x d_u`` free parameters, a
+    softmax over ``K`` actions ``n_features x (K - 1)`` (the probabilities sum to one)."""
+    from ..features.maps import identified_candidates
+
+    d_x, per_feature = _dims(obs, act, kind)
+    return identified_candidates(spec, d_x, per_feature - (kind == "softmax"), samples)
+
+
 def identified_default(spec: str, obs, act, kind: str, samples: int) -> tuple:
     """``(spec, left_out)``: the default candidate set ``spec`` without the candidates whose
     mean a batch of ``samples`` cannot identify (more free parameters than samples, as the
     policy counts them, ``n_params``:
     :func:`~wlps.features.maps.identified_candidates`), and ``((name, n_params), ...)`` of
     those left out; ``spec`` unchanged when none is. A one-line ParameterError if none is left."""
-    from ..features.maps import identified_candidates
-
-    d_x, per_feature = _dims(obs, act, kind)
-    if kind == "softmax":  # K - 1 free parameters per feature: the probabilities sum to one
-        per_feature -= 1
-    kept, left = identified_candidates(spec, d_x, per_feature, samples)
+    kept, left = identified_split(spec, obs, act, kind, samples)
     if not left:
         return spec, ()
     if not kept:
         fewest = min(p for _, p in left)
         raise ParameterError(f"samples: every default candidate ({spec}) has more parameters than the "
                              f"{samples:,} samples of a batch, so no weighted MLE is identified; use --samples "
-                             f"{int(fewest):,} or more, or name --features of fewer parameters.")
+                             f"{int(fewest)} or more, or name --features of fewer parameters.")
     return ",".join(kept), left
 
 
