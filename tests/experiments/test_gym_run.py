@@ -367,7 +367,19 @@ def test_a_tasks_sub_env_count_is_part_of_its_defaults_and_a_flag_overrides_it()
             assert getattr(cfg, name) == getattr(d, name), (env_id, name)
     assert TASK_DEFAULTS["InvertedPendulum-v5"].n_envs == 4
     assert gr.GymRunConfig.for_task("InvertedPendulum-v5", n_envs=2).n_envs == 2
-    assert gr.GymRunConfig.for_task("Acrobot-v1").n_envs == 1
+    # a Discrete task without an entry: parameter space, one episode per sub-env (Acrobot's 500
+    # steps), or in action space (an Agent's runs, a baseline) the action-space softmax defaults
+    from wlps.training.defaults import GENERIC_SOFTMAX, GENERIC_SOFTMAX_ACTION
+
+    acrobot = gr.GymRunConfig.for_task("Acrobot-v1")
+    assert (acrobot.exploration, acrobot.n_envs, acrobot.samples) == ("parameter", GENERIC_SOFTMAX.n_envs, 4 * 500)
+    assert acrobot.options == GENERIC_SOFTMAX.options and acrobot.beta == GENERIC_SOFTMAX.beta
+    assert gr.GymRunConfig.for_task("MountainCar-v0").samples == 4 * 200
+    assert gr.GymRunConfig.for_task("Acrobot-v1", n_envs=2).samples == 2 * 500
+    for given in ({"exploration": "action"}, {"baseline": "ars"}):
+        cfg = gr.GymRunConfig.for_task("Acrobot-v1", **given)
+        assert (cfg.exploration, cfg.n_envs, cfg.samples, cfg.options) == (
+            "action", GENERIC_SOFTMAX_ACTION.n_envs, GENERIC_SOFTMAX_ACTION.samples, GENERIC_SOFTMAX_ACTION.options)
 
 
 def test_a_parameter_space_run_is_reproducible_counts_every_step_and_saves_its_controller(tmp_path):

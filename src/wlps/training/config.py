@@ -19,7 +19,7 @@ from .._validation import (
 )
 from .defaults import GENERIC, TASK_DEFAULTS, defaults_for
 from .options import OPTIONS, _check_features, _option, _refuse_unused_options
-from .task import _dims, _kind_of, _probe_spaces, identified_default, identified_split
+from .task import _dims, _kind_of, _probe_spaces, episode_length, identified_default, identified_split
 
 
 @dataclass(frozen=True)
@@ -140,7 +140,15 @@ class GymRunConfig:
             probed = _probe_spaces(env, given.get("env_kwargs"))
         if kind is None and probed is not None and env not in TASK_DEFAULTS:
             kind = _kind_of(probed[1])
-        d = defaults_for(env, kind)
+        # a baseline explores by its own rule, in action space (module defaults: the action-space entry)
+        explores = given.get("exploration") or ("action" if given.get("baseline") is not None else None)
+        d = defaults_for(env, kind, explores)
+        if d.samples is None and explores != "action":
+            H = _episode_length_or_none(env, given.get("env_kwargs"))
+            if H is None:  # no time limit: parameter space cannot take one episode per sub-env
+                d = defaults_for(env, kind, "action")
+            else:
+                d = dataclasses.replace(d, samples=(given.get("n_envs") or d.n_envs) * H)
         # every setting of the entry that is a config field (not its provenance: tuning_seeds,
         # note), derived rather than listed, so a new TaskDefaults field cannot be dropped here
         ours = {f.name for f in dataclasses.fields(cls)}
@@ -213,6 +221,18 @@ def _identified(cfg: GymRunConfig, probed, *, adjust: bool) -> GymRunConfig:
                   f"samples of a batch: {shown}; racing {spec} (name --features to choose yourself)",
                   DefaultsAdjustedWarning, stacklevel=3)
     return dataclasses.replace(cfg, features=spec)
+
+
+def _episode_length_or_none(env: str, env_kwargs=None) -> int | None:
+    """The time limit of ``env``'s episodes (its registered ``max_episode_steps``, or
+    ``env_kwargs["max_episode_steps"]``), None if it has none or ``env`` is not a registered id
+    (check_task then says why, in one line)."""
+    if env_kwargs and env_kwargs.get("max_episode_steps"):
+        return int(env_kwargs["max_episode_steps"])
+    try:
+        return episode_length(env)
+    except Exception:  # noqa: BLE001 - no time limit, or not an id: the action-space defaults, or check_task's error
+        return None
 
 
 def _first_family(spec: str) -> str:

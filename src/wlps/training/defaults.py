@@ -23,7 +23,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-__all__ = ["TaskDefaults", "TASK_DEFAULTS", "GENERIC", "GENERIC_SOFTMAX", "CANDIDATES", "defaults_for"]
+__all__ = ["TaskDefaults", "TASK_DEFAULTS", "GENERIC", "GENERIC_SOFTMAX", "GENERIC_SOFTMAX_ACTION", "CANDIDATES",
+           "defaults_for"]
 
 
 @dataclass(frozen=True)
@@ -39,8 +40,10 @@ class TaskDefaults:
     exploration : {"action", "parameter"}
         Where the search explores: the paper's action noise, or a search distribution over the
         controller's parameters (:class:`wlps.search.parameter.ParameterWLPS`, our variant).
-    iterations, samples : int
-        Iterations and env steps per iteration.
+    iterations : int
+    samples : int or None
+        Env steps per iteration; None: ``n_envs`` times the task's episode length (one episode
+        per sub-environment and iteration, as a parameter-space run needs).
     n_envs : int
         Sub-environments of the vector env the samples are drawn from (the tuning runs' value:
         it changes the sample stream and the segment lengths, so the results depend on it).
@@ -60,7 +63,7 @@ class TaskDefaults:
     learner: str = "paper"
     exploration: str = "action"
     iterations: int = 25
-    samples: int = 2000
+    samples: int | None = 2000
     n_envs: int = 1
     criterion: str = "ic"
     beta: float = 0.99
@@ -96,15 +99,31 @@ GENERIC = TaskDefaults(policy="auto", features=CANDIDATES, learner="recommended"
                        iterations=25, samples=4000, n_envs=4, beta=0.99, options=dict(_GAUSSIAN_OPTIONS),
                        tuning_seeds=(100, 101), note=_GAUSSIAN_NOTE)
 
-#: A task without an entry, Discrete actions: the softmax's recommended learner (the kappa rule,
-#: GAE 0.9, averaging from 10 % of the run), raced over CANDIDATES, the best iterate reported.
-GENERIC_SOFTMAX = TaskDefaults(
+#: A task without an entry, Discrete actions, in action space (``exploration="action"`` given,
+#: as an Agent's runs and the baselines are, or a task without a time limit): the softmax's
+#: recommended learner (the kappa rule, GAE 0.9, averaging from 10 % of the run), raced over
+#: CANDIDATES, the best iterate reported. It was GENERIC_SOFTMAX until rule 8 (results log
+#: 2026-12-22, fourth session).
+GENERIC_SOFTMAX_ACTION = TaskDefaults(
     policy="auto", features=CANDIDATES, learner="recommended", criterion="race", iterations=50, samples=2000,
     n_envs=1, beta=0.99, options={"report": "best"}, tuning_seeds=(100, 101),
     note="the softmax learner of tasks without an entry, chosen on tuning seeds 100-101 (results log "
          "2026-12-22): Acrobot at 100 000 steps -173.7 / -114.8 against -277.3 / -260.1 for CartPole's paper "
          "learner on exponential weights and -140.4 / -491.0 for the Gaussian tasks' KL target; on CartPole "
          "it reached 188.8 / 178.9 where CartPole's own learner reaches 500, which is why CartPole keeps it")
+
+#: A task without an entry, Discrete actions: parameter-space WLPS (ours) with Swimmer's search
+#: settings, the deterministic (most probable action) controllers of CANDIDATES raced, one
+#: episode per sub-environment and iteration on 4 sub-environments (ARS's layout at 2000 samples
+#: on Acrobot's 500 steps).
+GENERIC_SOFTMAX = TaskDefaults(
+    policy="auto", features=CANDIDATES, learner="recommended", exploration="parameter", criterion="race",
+    iterations=50, samples=None, n_envs=4, beta=0.9999,
+    options={"kl": 0.4, "param_variance": 0.04, "average_from": 0.9, "param_mirrored": True},
+    tuning_seeds=tuple(range(120, 130)),
+    note="rule 8 (results log 2026-12-22, fourth session): on Acrobot's tuning seeds 120-129 at 100 000 "
+         "steps, -100 or more on 9 of 10 (mean -92.0) against 5 of 10 (-222.4) for the action-space "
+         "softmax learner, GENERIC_SOFTMAX_ACTION, which stuck at -500 where no episode reached the goal")
 
 def _gaussian(iterations: int, note: str, tuning_seeds=(100, 101)) -> TaskDefaults:
     """A Gaussian task on the one Gaussian learner, with its own budget (``iterations`` of 4000)."""
@@ -155,9 +174,13 @@ TASK_DEFAULTS: dict = {
 }
 
 
-def defaults_for(env_id: str, kind: str | None = None) -> TaskDefaults:
-    """The entry of ``env_id``, or for a task without one :data:`GENERIC_SOFTMAX` (``kind``
-    "softmax": Discrete actions) or :data:`GENERIC`."""
+def defaults_for(env_id: str, kind: str | None = None, exploration: str | None = None) -> TaskDefaults:
+    """The entry of ``env_id``, or for a task without one :data:`GENERIC` (Box actions) or, with
+    ``kind`` "softmax" (Discrete actions), :data:`GENERIC_SOFTMAX` (parameter space), or
+    :data:`GENERIC_SOFTMAX_ACTION` when the run explores in action space (``exploration``
+    "action")."""
     if env_id in TASK_DEFAULTS:
         return TASK_DEFAULTS[env_id]
-    return GENERIC_SOFTMAX if kind == "softmax" else GENERIC
+    if kind == "softmax":
+        return GENERIC_SOFTMAX_ACTION if exploration == "action" else GENERIC_SOFTMAX
+    return GENERIC
