@@ -7,6 +7,7 @@ not the formula the guard uses); exact float identities for the variance units.
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 
 import numpy as np
@@ -145,3 +146,40 @@ def test_the_candidates_and_the_first_batch_draw_with_the_scaled_variance():
 def test_variance_unit_is_checked():
     with pytest.raises(ParameterError, match="variance_unit"):
         _cfg(variance_unit="metres")
+
+
+class _Coin(__import__("gymnasium").Env):
+    """A Discrete task with no time limit of its own: guess a coin, reward 1 when right."""
+
+    observation_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+    action_space = spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(1, np.float32), {}
+
+    def step(self, action):
+        return np.zeros(1, np.float32), float(action == self.np_random.integers(2)), False, False, {}
+
+
+def test_a_discrete_task_without_a_time_limit_takes_the_action_space_defaults():
+    """GENERIC_SOFTMAX explores in parameter space, one episode per sub-environment, which a task
+    whose episodes have no limit cannot give: it takes GENERIC_SOFTMAX_ACTION; registered with
+    a limit, it takes GENERIC_SOFTMAX with samples n_envs x the limit."""
+    import gymnasium as gym
+
+    from wlps.training.defaults import GENERIC_SOFTMAX, GENERIC_SOFTMAX_ACTION
+
+    gym.register("wlps-test/Coin-v0", entry_point=_Coin)
+    gym.register("wlps-test/Coin-v1", entry_point=_Coin, max_episode_steps=30)
+    endless = gr.GymRunConfig.for_task("wlps-test/Coin-v0")
+    assert (endless.exploration, endless.samples, endless.options) == (
+        "action", GENERIC_SOFTMAX_ACTION.samples, GENERIC_SOFTMAX_ACTION.options)
+    limited = gr.GymRunConfig.for_task("wlps-test/Coin-v1")
+    assert (limited.exploration, limited.samples, limited.options) == (
+        "parameter", GENERIC_SOFTMAX.n_envs * 30, GENERIC_SOFTMAX.options)
+    given = gr.GymRunConfig.for_task("wlps-test/Coin-v0", env_kwargs={"max_episode_steps": 25})
+    assert (given.exploration, given.samples) == ("parameter", GENERIC_SOFTMAX.n_envs * 25)
+    # ... and that run takes its episode length from env_kwargs too, one episode per sub-env
+    res = gr.train(dataclasses.replace(given, iterations=3, eval_episodes=2, features="poly:1"))
+    assert res.samples == 3 * GENERIC_SOFTMAX.n_envs * 25

@@ -224,13 +224,10 @@ def _identified(cfg: GymRunConfig, probed, *, adjust: bool) -> GymRunConfig:
 
 
 def _episode_length_or_none(env: str, env_kwargs=None) -> int | None:
-    """The time limit of ``env``'s episodes (its registered ``max_episode_steps``, or
-    ``env_kwargs["max_episode_steps"]``), None if it has none or ``env`` is not a registered id
-    (check_task then says why, in one line)."""
-    if env_kwargs and env_kwargs.get("max_episode_steps"):
-        return int(env_kwargs["max_episode_steps"])
+    """:func:`~wlps.training.task.episode_length`, None if ``env`` has no time limit or is not
+    a registered id (check_task then says why, in one line)."""
     try:
-        return episode_length(env)
+        return episode_length(env, env_kwargs)
     except Exception:  # noqa: BLE001 - no time limit, or not an id: the action-space defaults, or check_task's error
         return None
 

@@ -137,7 +137,7 @@ def check_task(cfg: GymRunConfig, env=None):
     _check_sizes(cfg, obs, act, kind)
     check_eval_episodes(cfg.eval_episodes)  # before the training, not after it
     if cfg.exploration == "parameter":  # one controller per sub-environment, one episode each
-        H = episode_length(cfg.env)
+        H = episode_length(cfg.env, cfg.env_kwargs)
         if cfg.n_envs < 2 or cfg.samples != cfg.n_envs * H:
             M = max(2, cfg.samples // H)
             fix = (f"--samples {cfg.n_envs * H} for --n-envs {cfg.n_envs}, or " if cfg.n_envs >= 2 else "") + \
@@ -217,11 +217,12 @@ def check_eval_episodes(episodes: int) -> None:
                  "use fewer --episodes (100 is the default).")
 
 
-def episode_length(env_id: str) -> int:
-    """The time limit of ``env_id`` (its registered ``max_episode_steps``)."""
+def episode_length(env_id: str, env_kwargs: dict | None = None) -> int:
+    """The time limit of ``env_id``'s episodes: ``env_kwargs["max_episode_steps"]`` (which
+    ``gymnasium.make`` applies) if given, else its registered ``max_episode_steps``."""
     import gymnasium as gym
 
-    H = gym.spec(registered_id(env_id)).max_episode_steps
+    H = (env_kwargs or {}).get("max_episode_steps") or gym.spec(registered_id(env_id)).max_episode_steps
     if not H:
         raise ParameterError(f"env: {env_id} has no time limit (max_episode_steps), which the episodic "
                              "baselines need; register it with one.")

@@ -445,7 +445,7 @@ def train_baseline(cfg: GymRunConfig, progress=None) -> GymRunResult:
         ok = ", ".join(n for n, m in METHODS.items() if m.discrete)
         raise ParameterError(f"baseline: {cfg.baseline} acts with Gaussian policies only; {cfg.env} has {act}. "
                              f"Use a baseline for discrete actions ({ok}) or drop --baseline.")
-    H = episode_length(cfg.env) if method.episodic else cfg.samples // cfg.n_envs
+    H = episode_length(cfg.env, cfg.env_kwargs) if method.episodic else cfg.samples // cfg.n_envs
     M = cfg.samples // H if method.episodic else cfg.n_envs
     if M < 2:
         raise ParameterError(f"samples must hold at least 2 episodes of {H} steps for the episodic "
@@ -487,7 +487,7 @@ def train_parameter(cfg: GymRunConfig, progress=None) -> GymRunResult:
     from ..search.parameter import ParameterWLPS
 
     kind, obs, act = check_task(cfg)
-    H = episode_length(cfg.env)
+    H = episode_length(cfg.env, cfg.env_kwargs)
     kl = _option(cfg, "kl") or None
 
     def make_search(model, k=0):
