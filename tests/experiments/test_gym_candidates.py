@@ -171,11 +171,11 @@ def test_a_discrete_task_without_a_time_limit_takes_the_action_space_defaults():
     from wlps.training.defaults import GENERIC_SOFTMAX, GENERIC_SOFTMAX_ACTION
 
     gym.register("wlps-test/Coin-v0", entry_point=_Coin)
-    gym.register("wlps-test/Coin-v1", entry_point=_Coin, max_episode_steps=30)
+    gym.register("wlps-test/CoinLimited-v0", entry_point=_Coin, max_episode_steps=30)
     endless = gr.GymRunConfig.for_task("wlps-test/Coin-v0")
     assert (endless.exploration, endless.samples, endless.options) == (
         "action", GENERIC_SOFTMAX_ACTION.samples, GENERIC_SOFTMAX_ACTION.options)
-    limited = gr.GymRunConfig.for_task("wlps-test/Coin-v1")
+    limited = gr.GymRunConfig.for_task("wlps-test/CoinLimited-v0")
     assert (limited.exploration, limited.samples, limited.options) == (
         "parameter", GENERIC_SOFTMAX.n_envs * 30, GENERIC_SOFTMAX.options)
     given = gr.GymRunConfig.for_task("wlps-test/Coin-v0", env_kwargs={"max_episode_steps": 25})
