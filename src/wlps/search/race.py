@@ -174,8 +174,7 @@ class RaceRecord:
             "decided_at_env_steps": self.decided_steps, "deadline_rule": self.deadline_rule,
             "deadline_leader": self.deadline_leader(),
             "probe": None if self.probe_mean is None else {
-                "mean": [None if not np.isfinite(v) else float(v) for v in self.probe_mean],
-                "se": [None if not np.isfinite(v) else float(v) for v in self.probe_se],
+                "mean": nan([self.probe_mean])[0], "se": nan([self.probe_se])[0],
                 "episodes": self.probe_n.tolist(), "env_steps": int(self.probe_steps),
                 "budget_batches": int(self.probe_batches)},
             "dropped": [{"name": nm, "round": int(r), "reason": why, "env_steps": int(s)}

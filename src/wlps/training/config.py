@@ -206,7 +206,7 @@ def _identified(cfg: GymRunConfig, probed, *, adjust: bool) -> GymRunConfig:
         left = identified_split(cfg.features, obs, act, kind, cfg.samples)[1]
         if left:
             largest = int(max(p for _, p in left))
-            warnings.warn(f"features: {', '.join(f'{nm} ({p:,} parameters)' for nm, p in left)} "
+            warnings.warn(f"features: {_listed(left)} "
                           f"{'has' if len(left) == 1 else 'have'} more parameters than the {cfg.samples:,} samples "
                           f"of a batch, so a batch does not identify {'its' if len(left) == 1 else 'their'} "
                           f"weighted MLE; use --samples {largest} or more, or a smaller family",
@@ -215,12 +215,16 @@ def _identified(cfg: GymRunConfig, probed, *, adjust: bool) -> GymRunConfig:
     spec, left = identified_default(cfg.features, obs, act, kind, cfg.samples)
     if not left:
         return cfg
-    shown = ", ".join(f"{nm} ({p:,} parameters)" if p < 10**12 else f"{nm} (more than 10^12 parameters)"
-                      for nm, p in left)
     warnings.warn(f"features: left out of the default candidates, more parameters than the {cfg.samples:,} "
-                  f"samples of a batch: {shown}; racing {spec} (name --features to choose yourself)",
+                  f"samples of a batch: {_listed(left)}; racing {spec} (name --features to choose yourself)",
                   DefaultsAdjustedWarning, stacklevel=3)
     return dataclasses.replace(cfg, features=spec)
+
+
+def _listed(left) -> str:
+    """``"poly:3 (6,840 parameters), ..."`` of ``((name, n_params), ...)``."""
+    return ", ".join(f"{nm} ({p:,} parameters)" if p < 10**12 else f"{nm} (more than 10^12 parameters)"
+                     for nm, p in left)
 
 
 def _episode_length_or_none(env: str, env_kwargs=None) -> int | None:

@@ -85,8 +85,7 @@ CANDIDATES = "poly:1-3,rbf:32,fourier:32"
 #: 0.02 per step decreasing geometrically to 0.005 at the planned last iteration, the value
 #: fitted on each candidate's own features, and the best iterate reported.
 _GAUSSIAN_OPTIONS = {"learn_variance": True, "variance": 0.25, "variance_floor": 0.0125, "variance_unit": "range",
-                     "lam": 0.95,
-                     "average_from": 1.0, "kl": 0.02, "kl_end": 0.005, "value_features": "policy",
+                     "lam": 0.95, "average_from": 1.0, "kl": 0.02, "kl_end": 0.005, "value_features": "policy",
                      "report": "best"}
 _GAUSSIAN_NOTE = ("one learner for every Gaussian task, chosen on tuning seeds 100-101 of the suite "
                   "(results log 2026-12-22): Pendulum's former learner (50 x 4000, kl .02 -> .005) with the value on each "
@@ -124,6 +123,7 @@ GENERIC_SOFTMAX = TaskDefaults(
     note="rule 8 (results log 2026-12-22, fourth session): on Acrobot's tuning seeds 120-129 at 100 000 "
          "steps, -100 or more on 9 of 10 (mean -92.0) against 5 of 10 (-222.4) for the action-space "
          "softmax learner, GENERIC_SOFTMAX_ACTION, which stuck at -500 where no episode reached the goal")
+
 
 def _gaussian(iterations: int, note: str, tuning_seeds=(100, 101)) -> TaskDefaults:
     """A Gaussian task on the one Gaussian learner, with its own budget (``iterations`` of 4000)."""

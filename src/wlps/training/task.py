@@ -44,17 +44,6 @@ def _kind_of(act) -> str:
     return "softmax" if isinstance(act, spaces.Discrete) else "gaussian"
 
 
-def _action_kind(env_id) -> str | None:
-    """The policy kind of a task without an entry of its own (:func:`_kind_of` its action
-    space), None for a task with an entry or one that cannot be made here."""
-    from .defaults import TASK_DEFAULTS
-
-    if not isinstance(env_id, str) or env_id in TASK_DEFAULTS:
-        return None
-    probed = _probe_spaces(env_id)
-    return None if probed is None else _kind_of(probed[1])
-
-
 def identified_split(spec: str, obs, act, kind: str, samples: int) -> tuple:
     """``(kept, left_out)`` of :func:`~wlps.features.maps.identified_candidates` for a policy of
     ``kind`` on these spaces: a Gaussian's mean has ``n_features x d_u`` free parameters, a
