@@ -26,6 +26,7 @@ __all__ = [
     "WlpsWarning",
     "DefaultsAdjustedWarning",
     "UnidentifiedCandidateWarning",
+    "caller_stacklevel",
     "Interval",
     "OneOf",
     "check",
@@ -79,6 +80,25 @@ class DefaultsAdjustedWarning(WlpsWarning):
 class UnidentifiedCandidateWarning(WlpsWarning):
     """A candidate you named has more free parameters than a batch has samples, so its weighted
     MLE is not identified by a batch; the run goes on with it, as asked."""
+
+
+def caller_stacklevel() -> int:
+    """The ``stacklevel`` that points a warning at the first frame outside the wlps package, the
+    user's line, however deep in wlps it is issued (through ``Agent``, ``for_task`` or the CLI):
+    as pandas' ``find_stack_level``. Call it in the ``warnings.warn(...)`` call itself."""
+    import inspect
+    import os
+
+    package = os.path.dirname(os.path.abspath(__file__)) + os.sep
+    frame, level = inspect.currentframe(), 0
+    try:
+        frame = frame.f_back  # the function issuing the warning is level 1
+        while frame is not None and os.path.abspath(frame.f_code.co_filename).startswith(package):
+            frame, level = frame.f_back, level + 1
+        outside = frame is not None
+    finally:
+        del frame
+    return level + 1 if outside else 1  # every frame in wlps (e.g. `python -m wlps`): the issuer
 
 
 def _fmt(value: Any) -> str:

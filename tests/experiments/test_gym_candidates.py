@@ -183,3 +183,21 @@ def test_a_discrete_task_without_a_time_limit_takes_the_action_space_defaults():
     # ... and that run takes its episode length from env_kwargs too, one episode per sub-env
     res = gr.train(dataclasses.replace(given, iterations=3, eval_episodes=2, features="poly:1"))
     assert res.samples == 3 * GENERIC_SOFTMAX.n_envs * 25
+
+
+def test_the_warning_points_at_the_callers_line_through_the_agent():
+    """The warning names this file, not a line inside wlps: through ``for_task`` and through
+    ``Agent``, which calls it two frames deeper."""
+    import gymnasium as gym
+
+    from wlps import Agent
+
+    class Wide(gym.Env):
+        observation_space, action_space = _box(17, -np.inf, np.inf), _box(6)
+
+    sp = (_box(17, -np.inf, np.inf), _box(6))
+    for build in (lambda: gr.GymRunConfig.for_task("NoSuchTask-v0", spaces=sp),
+                  lambda: Agent(Wide(), seed=0)):
+        with pytest.warns(DefaultsAdjustedWarning) as caught:
+            build()
+        assert [w.filename for w in caught] == [__file__]

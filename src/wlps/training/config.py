@@ -16,6 +16,7 @@ from .._validation import (
     check,
     check_beta,
     check_kwargs,
+    caller_stacklevel,
 )
 from .defaults import GENERIC, TASK_DEFAULTS, defaults_for
 from .options import OPTIONS, _check_features, _option, _refuse_unused_options
@@ -210,14 +211,14 @@ def _identified(cfg: GymRunConfig, probed, *, adjust: bool) -> GymRunConfig:
                           f"{'has' if len(left) == 1 else 'have'} more parameters than the {cfg.samples:,} samples "
                           f"of a batch, so a batch does not identify {'its' if len(left) == 1 else 'their'} "
                           f"weighted MLE; use --samples {largest} or more, or a smaller family",
-                          UnidentifiedCandidateWarning, stacklevel=3)
+                          UnidentifiedCandidateWarning, stacklevel=caller_stacklevel())
         return cfg
     spec, left = identified_default(cfg.features, obs, act, kind, cfg.samples)
     if not left:
         return cfg
     warnings.warn(f"features: left out of the default candidates, more parameters than the {cfg.samples:,} "
                   f"samples of a batch: {_listed(left)}; racing {spec} (name --features to choose yourself)",
-                  DefaultsAdjustedWarning, stacklevel=3)
+                  DefaultsAdjustedWarning, stacklevel=caller_stacklevel())
     return dataclasses.replace(cfg, features=spec)
 
 

@@ -476,8 +476,10 @@ def train_parameter(cfg: GymRunConfig, progress=None) -> GymRunResult:
     target ``kl``). Each iteration's ``samples`` are ``M = n_envs`` segments of the env's time
     limit ``H`` (:func:`check_task` checks ``samples = n_envs H``), each starting at a fresh
     episode (``VectorEnvSampler(episodic=True)``) and acting with the mean action of its own
-    controller, whose return is that of the segment's first episode (on a task that can end
-    early the steps after it are taken and counted, not used). The first iteration is a
+    controller, scored on the mean return of the whole episodes it played in the segment
+    (:meth:`~wlps.search.parameter.ParameterWLPS.tell`: the first, and each later one that
+    ends inside the segment; a last episode cut off by the segment is taken and counted, not
+    used). The first iteration is a
     zero-policy batch as in :func:`train` (with action noise of variance
     ``options["variance"]``; its states fit the features); the search then runs
     ``iterations - 1`` iterations. One model with ``criterion`` "ic" (``features`` names one
