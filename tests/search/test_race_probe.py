@@ -4,7 +4,8 @@ its budget.
 
 References. Stub searches whose training returns are N(mu_k, 1) and whose probe returns are
 N(nu_k, 1), so that the two orders disagree: the kept candidate is the brute-force reading of the
-deadline rule on the recorded probe scores. Env steps counted at ``VectorEnv.step`` and at the
+deadline rule on the recorded probe scores, its tolerance the larger of the probe's and the
+training window's SE. Env steps counted at ``VectorEnv.step`` and at the
 probe env's ``step``; the probe's returns recomputed by :func:`~wlps.training.evaluate` from the
 parameters it was handed.
 """
@@ -27,15 +28,15 @@ from test_race import SHARED_STEPS, _batch, _count_env_steps, _GaussianReturns, 
 
 
 class _Probe:
-    """Probe returns N(nu_k, 1), ``episodes`` per call, 30-59 env steps per episode."""
+    """Probe returns N(nu_k, sd^2), ``episodes`` per call, 30-59 env steps per episode."""
 
-    def __init__(self, nu, episodes: int, seed: int):
-        self.nu, self.episodes = np.asarray(nu, dtype=float), episodes
+    def __init__(self, nu, episodes: int, seed: int, sd: float = 1.0):
+        self.nu, self.episodes, self.sd = np.asarray(nu, dtype=float), episodes, sd
         self.rng = np.random.default_rng([seed, 99])
         self.calls = []   # (k, search, returns, steps)
 
     def __call__(self, k, search):
-        r = self.nu[k] + self.rng.standard_normal(self.episodes)
+        r = self.nu[k] + self.sd * self.rng.standard_normal(self.episodes)
         steps = int(self.rng.integers(30, 60, size=self.episodes).sum())
         self.calls.append((k, search, r, steps))
         return r, steps
@@ -44,15 +45,23 @@ class _Probe:
 UNIT = 500  # env steps of the shared batch: the probe's budget unit (a probe of 3 x 3 episodes is one)
 
 
-def _probed(mu, nu, seed, *, max_batches=30, episodes=4, rule="one-se", sizes=None, deadline=0.35):
-    probe = _Probe(nu, episodes, seed)
+def _probed(mu, nu, seed, *, max_batches=30, episodes=4, rule="one-se", sizes=None, deadline=0.35, sigma=1.0,
+            probe_sd=1.0):
+    probe = _Probe(nu, episodes, seed, probe_sd)
     race = Race([_Stub(max_batches) for _ in mu], max_batches=max_batches, window=2, min_batches=2,
                 deadline=deadline, deadline_rule=rule, sizes=sizes, probe=probe)
     race.z = 50.0  # wide bounds: only the deadline decides
-    sampler = _GaussianReturns(mu, 1.0, 10, seed)
+    sampler = _GaussianReturns(mu, sigma, 10, seed)
     race.tell_shared(_batch(np.zeros(3), UNIT))
     drive(race, sampler)
     return race, sampler, probe
+
+
+def _tolerance(rec):
+    """The one-SE tolerance the deadline used, per candidate, brute force from the record: the
+    larger of the probe SE and the training-window SE of the round the deadline decided."""
+    r = int(rec.dropped_round[list(rec.dropped_reason).index("deadline")])
+    return np.fmax(rec.probe_se, rec.se[r])
 
 
 @pytest.mark.parametrize("rule", ["one-se", "leader"])
@@ -71,12 +80,26 @@ def test_the_deadline_keeps_the_choice_of_the_probe_scores(rule):
             assert rec.probe_mean[k] == pytest.approx(r.mean(), abs=0) and rec.probe_n[k] == r.size
             assert rec.probe_se[k] == pytest.approx(r.std(ddof=1) / math.sqrt(r.size), rel=1e-12)
         if rule == "one-se":
-            want = one_se_choice(rec.probe_mean, rec.probe_se, [3, 2, 1])
+            want = one_se_choice(rec.probe_mean, _tolerance(rec), [3, 2, 1])
         else:
             want = int(np.argmax(rec.probe_mean))
         assert rec.winner == want and rec.dropped_reason.count("deadline") == 2
         kept.append(rec.winner)
     assert kept == [0] * 50
+
+
+def test_a_probe_difference_the_training_returns_cannot_resolve_is_a_tie():
+    """Training returns N(0, 5^2), 20 a window (SE about 1.1); nearly noise-free probe returns
+    (SD 0.01). Probe means 0.3 / 0.2 / 0: differences far below the training SE, so the
+    simplest (candidate 2) is kept, where the probe's own SE (0.005) would keep the leader, the
+    largest; probe means 6 / 0 / 0: 5 training SE ahead, so the leader is kept."""
+    for seed in range(20):
+        rec = _probed([0.0] * 3, [0.3, 0.2, 0.0], seed, sizes=[3, 2, 1], sigma=5.0, probe_sd=0.01)[0].record()
+        assert one_se_choice(rec.probe_mean, rec.probe_se, [3, 2, 1]) == 0  # the probe's SE alone
+        assert np.all(rec.se[int(rec.dropped_round[0])] > 0.5)
+        assert rec.winner == 2 == one_se_choice(rec.probe_mean, _tolerance(rec), [3, 2, 1])
+        rec = _probed([0.0] * 3, [6.0, 0.0, 0.0], seed, sizes=[3, 2, 1], sigma=5.0, probe_sd=0.01)[0].record()
+        assert rec.winner == 0
 
 
 def test_the_probe_steps_count_and_come_out_of_the_budget_in_whole_batches():
@@ -155,7 +178,7 @@ def test_a_run_probes_each_survivor_on_the_probe_stream_and_counts_its_steps(mon
     assert rec.probe_steps == steps["probe"]
     assert res.samples == count["steps"] + steps["probe"]
     assert res.env_steps[-1] == res.samples and np.all(np.diff(res.env_steps) > 0)
-    assert rec.winner == one_se_choice(rec.probe_mean, rec.probe_se, res.n_params)
+    assert rec.winner == one_se_choice(rec.probe_mean, _tolerance(rec), res.n_params)
     # the sampled batches and the probe's share fill the budget
     assert count["batches"] + rec.probe_batches <= cfg.iterations + 2
 

@@ -38,8 +38,12 @@ can still win:
    with reason "deadline". With a ``probe``, the deadline scores the survivors instead by
    episodes of their deterministic policy (the mean action, what a run reports and evaluates;
    the same seeded episodes for every survivor), which a training return under exploration
-   noise can misjudge; the probe's env steps count in the run's samples and are taken out of
-   the budget in whole batches;
+   noise can misjudge. "one-se" then ranks them by the probe means, with the larger of the
+   leader's probe SE and its training-window SE as the tolerance: a difference of
+   deterministic returns that the training returns cannot resolve (say, small and nearly
+   noise-free action costs where no policy reaches a goal yet) is a tie, and a tie keeps the
+   simplest. The probe's env steps count in the run's samples and are taken out of the budget
+   in whole batches;
 5. the one candidate left continues from its own state (its learner is not restarted) until
    the budget is spent; if its search fails first (a diverged or ill-conditioned update), the
    dropped candidate with the highest last score takes its place, from its own state. Every
@@ -382,8 +386,10 @@ class Race:
             at_deadline = not shared and self.batches >= self.deadline * self.max_batches
             judged = self._probe_round(live) if at_deadline and self.probe is not None else scores
             if self.deadline_rule == "one-se" and not shared:
-                best = int(live[one_se_choice([judged[k][0] for k in live], [judged[k][1] for k in live],
-                                              self.sizes[live])])
+                tol = np.array([judged[k][1] for k in live])
+                if judged is not scores:  # a probe difference the training returns cannot resolve is a tie
+                    tol = np.fmax(tol, [scores[k][1] for k in live])
+                best = int(live[one_se_choice([judged[k][0] for k in live], tol, self.sizes[live])])
             elif judged is not scores:  # the leader of the probe
                 means = np.array([judged[k][0] for k in live])
                 best = int(live[np.nanargmax(means)]) if np.isfinite(means).any() else int(live[0])
