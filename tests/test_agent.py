@@ -165,6 +165,52 @@ def test_learn_equals_train_of_the_cli(settings):
     assert agent.env_steps_ == res.samples and agent.result_.evaluation is None  # learn never evaluates
 
 
+# ---------------------------------------------------------------------- parameter space
+PARAM_AGENT = dict(exploration="parameter", criterion="race", features="poly:1,rbf:8", learner="recommended",
+                   n_envs=4, samples=2000, seed=2)
+
+
+def test_an_agent_on_an_id_takes_the_exploration_wlps_run_takes():
+    """An id's defaults are those of ``wlps run``: parameter space for a Discrete task without an
+    entry (Acrobot) and for Swimmer's entry; any other env form explores in action space."""
+    from wlps.training import GymRunConfig
+
+    for env_id in ("Acrobot-v1", "Swimmer-v5", "Pendulum-v1"):
+        assert Agent(env_id).config == GymRunConfig.for_task(env_id)
+    assert Agent("Acrobot-v1").config.exploration == "parameter"
+    assert Agent("Acrobot-v1", exploration="action").config == GymRunConfig.for_task("Acrobot-v1",
+                                                                                       exploration="action")
+    assert Agent(PointMass()).config.exploration == "action"
+
+
+def test_a_parameter_space_agent_learns_as_train_does_and_in_pieces():
+    from wlps.training import GymRunConfig, train
+
+    res = train(GymRunConfig.for_task("CartPole-v1", iterations=5, eval_episodes=1, **PARAM_AGENT))
+    one = Agent("CartPole-v1", iterations=5, **PARAM_AGENT).learn(5 * 2000)
+    assert np.array_equal(one.result_.params, res.params) and np.array_equal(one.result_.winners, res.winners)
+    assert np.array_equal(one.result_.returns, res.returns, equal_nan=True)
+    assert one.env_steps_ == res.samples and one.result_.race.to_dict() == res.race.to_dict()
+    split = Agent("CartPole-v1", iterations=5, **PARAM_AGENT).learn(2 * 2000).learn(3 * 2000)
+    _same_run(one, split)
+
+
+def test_a_parameter_space_agent_saves_loads_and_continues_from_its_controller(tmp_path):
+    agent = Agent("CartPole-v1", **PARAM_AGENT).learn(4 * 2000)
+    agent.save(tmp_path / "a.json")
+    back = Agent.load(tmp_path / "a.json")
+    assert back.config.exploration == "parameter"
+    obs = np.random.default_rng(0).normal(size=(5, 4))
+    assert np.array_equal(back.predict(obs)[0], agent.predict(obs)[0])
+    assert np.array_equal(back.evaluate(episodes=3).returns, agent.evaluate(episodes=3).returns)
+    # a new search from the loaded controller: its first batch is that controller's episodes, not
+    # learned from, so after it the reported controller is the loaded one exactly
+    back.iterations = 6
+    back.learn(2000)
+    assert np.array_equal(back.policy_.params, agent.policy_.params) and back.model_name_ == agent.model_name_
+    assert back.learn(2000).env_steps_ > agent.env_steps_ + 2000
+
+
 def test_learn_past_a_planned_schedule_is_refused():
     agent = Agent("CartPole-v1", samples=200, features="poly:1", learner="recommended").learn(400)
     with pytest.raises(ParameterError, match=r"iterations=3") as e:
@@ -274,7 +320,8 @@ def test_predict_one_and_a_batch_act_as_evaluate(env_id):
 # ---------------------------------------------------------------------- env forms
 def test_an_instance_and_a_factory_of_it_train_alike():
     kw = {"samples": 100, "n_envs": 2, "features": "poly:1", "seed": 4}
-    by_id = Agent("Acrobot-v1", **kw).learn(300)              # a SAME_STEP sync vector env too
+    # an id explores as its task does (Acrobot: parameter space); an Env or a factory, in action space
+    by_id = Agent("Acrobot-v1", exploration="action", **kw).learn(300)  # a SAME_STEP sync vector env too
     inst = Agent(gym.make("Acrobot-v1"), **kw).learn(300)      # itself + a deep copy
     fact = Agent(lambda: gym.make("Acrobot-v1"), **kw).learn(300)
     _same_run(inst, fact)
@@ -356,6 +403,9 @@ def test_a_users_module_env_through_the_cli(tmp_path, monkeypatch, capsys):
     (lambda: Agent("CartPole-v1").learn(True), ParameterTypeError, "total_env_steps"),
     (lambda: Agent("CartPole-v1").predict(np.zeros(4)), NotTrainedError, "learn"),
     (lambda: Agent("NoSuchEnv-v0", samples=80).learn(80), ParameterError, "unknown Gymnasium id"),
+    (lambda: Agent("CartPole-v1", exploration="params"), ParameterError, "exploration must be one of"),
+    (lambda: Agent(PointMass(), exploration="parameter"), ParameterError, "exploration: parameter space .* Pass "
+                                                                           "the env's id"),
 ])
 def test_bad_input_raises_a_typed_one_line_error(make, error, words):
     with pytest.raises(error, match=words) as e:
@@ -427,10 +477,13 @@ def test_wlps_run_on_an_id_whose_episodes_never_end_fails_in_one_line_and_writes
 
 # ---------------------------------------------------------------------- the CLI over the Agent
 @pytest.mark.parametrize("extra", [["--criterion", "race", "--features", "poly:1,poly:2"],
-                                   ["--criterion", "ic", "--learner", "paper", "--features", "poly:1-2"]])
+                                   ["--criterion", "ic", "--learner", "paper", "--features", "poly:1-2"],
+                                   ["--exploration", "parameter", "--criterion", "race", "--features", "poly:1,rbf:8",
+                                    "--learner", "recommended", "--n-envs", "4", "--samples", "2000"]],
+                         ids=["race", "ic", "parameter-race"])
 def test_wlps_run_trains_the_agent_of_its_config_as_train_does(extra, tmp_path, monkeypatch, capsys):
-    """A single `wlps run` of action-space WLPS is Agent.from_config(cfg).learn(budget) then
-    evaluate: the policy, the records and the stop reason of wlps.training.train(cfg)."""
+    """A single `wlps run` of WLPS, in either exploration, is Agent.from_config(cfg).learn(budget)
+    then evaluate: the policy, the records and the stop reason of wlps.training.train(cfg)."""
     from wlps import training as gr
     from wlps.cli import main
 
@@ -440,7 +493,7 @@ def test_wlps_run_trains_the_agent_of_its_config_as_train_does(extra, tmp_path, 
     argv = ["run", "--env", "CartPole-v1", "--iterations", "5", "--samples", "200", "--episodes", "3",
             "--out", str(tmp_path / "run")] + extra
     assert main(argv) == 0, capsys.readouterr().err
-    assert calls == [(5 * 200,)]
+    assert calls == [(5 * (2000 if "parameter" in extra else 200),)]
     run = json.loads((tmp_path / "run" / "run.json").read_text())
     policy = json.loads((tmp_path / "run" / "policy.json").read_text())
     res = gr.train(gr.GymRunConfig.from_dict(run["config"]))
@@ -457,9 +510,7 @@ def test_wlps_run_trains_the_agent_of_its_config_as_train_does(extra, tmp_path, 
 def test_from_config_refuses_what_the_agent_does_not_train():
     from wlps import training as gr
 
-    for cfg in (gr.GymRunConfig.for_task("CartPole-v1", baseline="ars"),
-                gr.GymRunConfig.for_task("Swimmer-v5")):
-        with pytest.raises(ParameterError, match="wlps.training.train"):
-            Agent.from_config(cfg)
+    with pytest.raises(ParameterError, match="wlps.training.train"):
+        Agent.from_config(gr.GymRunConfig.for_task("CartPole-v1", baseline="ars"))
     with pytest.raises(ParameterTypeError, match="GymRunConfig"):
         Agent.from_config({"env": "CartPole-v1"})

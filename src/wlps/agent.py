@@ -10,15 +10,15 @@ r"""The public estimator: an env in, then ``learn`` / ``predict`` / ``save`` / `
 
 :class:`Agent` is named for what it is to a user, the thing that acts and learns (Stable-Baselines3's
 ``model``, scikit-learn's estimator); ``wlps.WLPS`` is Algorithm 1's search class, which
-``Agent`` runs inside the selection of Algorithm 2. One ``Agent`` trains action-space WLPS with
-model selection exactly as ``wlps run`` does: the two build the same
+``Agent`` runs inside the selection of Algorithm 2. One ``Agent`` trains WLPS with model
+selection exactly as ``wlps run`` does: the two build the same
 :class:`~wlps.training.trainer.TrainingRun` (the first batch of the zero policy, the candidate
 models fitted on its states, a :class:`~wlps.search.race.Race` of
-:class:`~wlps.search.selecting.SelectingWLPS` searches, one driver loop), so
+:class:`~wlps.search.selecting.SelectingWLPS` searches in action space, or of
+:class:`~wlps.search.parameter.ParameterWLPS` searches in parameter space, one driver loop), so
 ``Agent(id, seed=s).learn(iterations * samples)`` gives the parameters and records of ``wlps run
 --env id --seed s`` bit for bit (with the task's ``iterations`` and ``samples``); a single ``wlps
-run`` of action-space WLPS is in fact :meth:`Agent.from_config` of its config, learned and
-evaluated. ``learn`` never evaluates: :meth:`Agent.evaluate` does, apart.
+run`` of WLPS is in fact :meth:`Agent.from_config` of its config, learned and evaluated. ``learn`` never evaluates: :meth:`Agent.evaluate` does, apart.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._validation import Interval, ParameterError, ParameterTypeError, ShapeError, WlpsError, check, check_kwargs
+from ._validation import Interval, OneOf, ParameterError, ParameterTypeError, ShapeError, WlpsError, check, check_kwargs
 
 __all__ = ["Agent", "NotTrainedError", "register_feature_map"]
 
@@ -49,7 +49,8 @@ _OPEN = 2**31 - 1
 
 #: The constructor's settings (besides ``env``), with their defaults.
 _SETTINGS = {"policy": None, "features": None, "criterion": None, "learner": None, "iterations": None,
-             "samples": None, "n_envs": None, "beta": None, "seed": 0, "options": None, "env_kwargs": None}
+             "samples": None, "n_envs": None, "beta": None, "seed": 0, "options": None, "env_kwargs": None,
+             "exploration": None}
 
 
 def register_feature_map(cls):
@@ -93,9 +94,10 @@ class Agent:
         - a ``VectorEnv``: sampled as it is (``n_envs`` is its ``num_envs``); a race of several
           candidates needs one vector env per candidate, so it needs an id or a factory instead.
 
-        An instance, a factory or a vector env trains with the generic defaults
-        (:data:`~wlps.training.defaults.GENERIC`), whatever it wraps, and needs no
-        registration. The agent owns the envs it steps: :meth:`close` closes them.
+        An instance, a factory or a vector env trains in action space with the generic defaults
+        (:data:`~wlps.training.defaults.GENERIC`; Discrete actions:
+        :data:`~wlps.training.defaults.GENERIC_SOFTMAX_ACTION`), whatever it wraps, and needs
+        no registration. The agent owns the envs it steps: :meth:`close` closes them.
     policy : {"auto", "gaussian", "softmax"}, optional
     features : str, optional
         The candidate feature families, e.g. ``"poly:1-2,rbf:16-32"``
@@ -122,6 +124,12 @@ class Agent:
         Learner options (:data:`~wlps.training.options.OPTIONS`), updating the task's.
     env_kwargs : dict, optional
         Keyword arguments of ``gymnasium.make`` (an id only).
+    exploration : {"action", "parameter"}, optional
+        Where the search explores: the paper's action noise, or perturbations of a deterministic
+        controller's parameters (:class:`~wlps.search.parameter.ParameterWLPS`, one episode of
+        the task's time limit per controller). None: the task's (an id: its entry, or parameter
+        space for Discrete actions without one, as ``wlps run``; any other env: action space).
+        Parameter space needs the env as an id (its time limit sets the segments).
 
     Attributes
     ----------
@@ -150,18 +158,20 @@ class Agent:
     vector envs' and samplers' random generators and autoreset state cannot be saved in general
     (an arbitrary ``Env`` is not serializable without pickle). So :meth:`load` gives an agent
     that predicts and evaluates, and whose ``learn`` starts a *new* search from the loaded
-    policy: its first batch is drawn with that policy (with its exploration noise), the loaded
-    model is the one candidate, and the sampler streams are
+    policy: its first batch is drawn with that policy (with its exploration noise; in parameter
+    space, its controller's episodes, and the search distribution starts at its parameters), the
+    loaded model is the one candidate, and the sampler streams are
     ``default_rng([seed, 0x636F6E74, batches before, k])``. :meth:`close` does the same in
     process.
     """
 
     def __init__(self, env, *, policy=None, features=None, criterion=None, learner=None, iterations=None,
-                 samples=None, n_envs=None, beta=None, seed=0, options=None, env_kwargs=None, **kwargs):
+                 samples=None, n_envs=None, beta=None, seed=0, options=None, env_kwargs=None, exploration=None,
+                 **kwargs):
         check_kwargs("Agent", kwargs, list(_SETTINGS))
         given = {"policy": policy, "features": features, "criterion": criterion, "learner": learner,
                  "iterations": iterations, "samples": samples, "n_envs": n_envs, "beta": beta, "seed": seed,
-                 "options": options, "env_kwargs": env_kwargs}
+                 "options": options, "env_kwargs": env_kwargs, "exploration": exploration}
         self._source, self._label = _classify(env)
         self.env = env
         for k, v in given.items():
@@ -185,9 +195,19 @@ class Agent:
                 raise ParameterError(f"n_envs: the vector env has {self.env.num_envs} sub-environments; got "
                                      f"n_envs={n_envs}. Drop n_envs, or pass a vector env of {n_envs}.")
             n_envs = self.env.num_envs
-        fields = {k: v for k, v in given.items() if k not in ("n_envs", "seed", "options", "env_kwargs")}
+        exploration = given["exploration"]
+        if exploration is not None:
+            check("exploration", exploration, OneOf(("action", "parameter")))
+        if self._source != "id":
+            if exploration == "parameter":
+                raise ParameterError(f"exploration: parameter space plays one episode of the task's time limit per "
+                                     f"controller, read from a Gymnasium id; the agent was given {self._label}. "
+                                     f"Pass the env's id, or exploration='action'.")
+            exploration = "action"  # an Env, a factory or a vector env: the action-space defaults
+        fields = {k: v for k, v in given.items()
+                  if k not in ("n_envs", "seed", "options", "env_kwargs", "exploration")}
         cfg = GymRunConfig.for_task(self._label, spaces=self._spaces(), **fields, n_envs=n_envs, seed=given["seed"],
-                                    options=dict(given["options"] or {}), exploration="action",
+                                    options=dict(given["options"] or {}), exploration=exploration,
                                     env_kwargs=given["env_kwargs"])
         return cfg
 
@@ -557,15 +577,14 @@ class Agent:
     def from_config(cls, config) -> "Agent":
         """The agent of a resolved :class:`~wlps.training.config.GymRunConfig` whose env is an id,
         taken as it is (not resolved again from the task's defaults): how ``wlps run`` builds
-        its agent. Action-space WLPS only; a baseline or ``exploration="parameter"`` run is
-        :func:`wlps.training.train` of the config."""
+        its agent. WLPS only (either exploration); a baseline run is :func:`wlps.training.train`
+        of the config."""
         from .training import GymRunConfig
 
         if not isinstance(config, GymRunConfig):
             raise ParameterTypeError(f"config must be a wlps.training.GymRunConfig; got {type(config).__name__}.")
-        if config.baseline is not None or config.exploration != "action":
-            raise ParameterError("config: an Agent trains action-space WLPS; train a baseline or "
-                                 "exploration='parameter' with wlps.training.train(config).")
+        if config.baseline is not None:
+            raise ParameterError("config: an Agent trains WLPS; train a baseline with wlps.training.train(config).")
         self = cls.__new__(cls)
         self._source, self._label = _classify(config.env)
         self.env = config.env

@@ -573,14 +573,14 @@ def cmd_run(args) -> int:
 
 def _train_single(cfg, progress):
     """One run of ``wlps run``: the :class:`wlps.Agent` of the config learns its budget and is
-    evaluated (the same parameters and records as ``wlps.training.train``, bit for bit); a
-    baseline or a parameter-space run, which the Agent does not train, is ``train`` itself."""
+    evaluated (the same parameters and records as ``wlps.training.train``, bit for bit, in
+    either exploration); a baseline, which the Agent does not train, is ``train`` itself."""
     import dataclasses
 
     from . import training as gr
     from .agent import Agent
 
-    if cfg.baseline is not None or cfg.exploration != "action":
+    if cfg.baseline is not None:
         return gr.train(cfg, progress=progress)
     agent = Agent.from_config(cfg)
     try:

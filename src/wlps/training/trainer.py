@@ -229,7 +229,7 @@ class _Until(_Delegate):
 
 
 class TrainingRun:
-    """The live state of one action-space WLPS run: :func:`train` in pieces.
+    """The live state of one WLPS run: :func:`train` in pieces.
 
     Building it samples the first batch (the zero policy's; or ``start``'s), builds the
     candidates on its states and the :class:`~wlps.search.race.Race` of their searches, and
@@ -240,10 +240,18 @@ class TrainingRun:
     ``result(evaluation=True)``; advancing in several calls gives bit for bit the run of one call
     (the same race and samplers, driven by the same loop, the pauses between calls aside).
 
+    Both explorations run here. In action space (``exploration="action"``) each candidate is a
+    :class:`~wlps.search.selecting.SelectingWLPS` (with ``criterion`` "ic" or "wll", one
+    over every model). In parameter space (``exploration="parameter"``) each candidate is a
+    :class:`~wlps.search.parameter.ParameterWLPS` over its controller's parameters, sampling
+    ``n_envs`` episodes of the task's time limit per batch, one controller each, on fresh
+    episodes; the first batch (the zero policy's, with action noise) fits the features and
+    counts in the budget but is not learned from (a search over controllers did not draw it).
+
     Parameters
     ----------
     cfg : GymRunConfig
-        An action-space WLPS config (no ``baseline``, ``exploration="action"``).
+        A WLPS config (no ``baseline``).
     env : gymnasium.Env or gymnasium.vector.VectorEnv, optional
         Read the spaces from it (:func:`check_task`) instead of making ``cfg.env``.
     make_envs : callable, optional
@@ -254,11 +262,16 @@ class TrainingRun:
         and the schedules that depend on it are planned over it (ProximalWLPS's averaging start
         and ``kl_end`` decay, the race's confidence bounds and deadline).
     start : tuple (model, params, name), optional
-        Start from this policy instead of the zero policy: the first batch is drawn with it
-        (with its exploration noise) and it is the one candidate.
+        Start from this policy instead of the zero policy: it is the one candidate. In action
+        space the first batch is drawn with it (with its exploration noise) and learned from; in
+        parameter space the first batch is its controller's episodes, and the search
+        distribution starts at its parameters.
     stream : tuple of int
-        Words put after ``cfg.seed`` in every sampler stream: ``()`` gives :func:`train`'s
-        streams (``default_rng(cfg.seed)`` for stream 0, ``default_rng([cfg.seed, k])``).
+        Words put after ``cfg.seed`` in every random stream: ``()`` gives :func:`train`'s
+        (action space: ``default_rng(cfg.seed)`` for sampler stream 0, ``default_rng([cfg.seed,
+        k])`` for stream ``k``; parameter space: ``default_rng([cfg.seed, 2, k])`` for stream
+        ``k >= 1``, and candidate ``k``'s controllers from ``default_rng([cfg.seed, 1])`` for
+        ``k = 0``, else ``default_rng([cfg.seed, 1, k])``).
     progress : callable, optional
         ``progress(k)`` after the first batch and after every round (``k`` its batches).
     make_probe_env : callable, optional
@@ -271,13 +284,12 @@ class TrainingRun:
                  stream=(), progress=None, make_probe_env=None):
         from ..rollout import VectorEnvSampler, make_vector_env
         from ..search.race import Race
-        from ..search.selecting import SelectingWLPS
 
-        if cfg.baseline is not None or cfg.exploration != "action":
-            raise ParameterError("a TrainingRun trains action-space WLPS; drop baseline and use "
-                                 "exploration='action' (train() runs the others).")
+        if cfg.baseline is not None:
+            raise ParameterError("a TrainingRun trains WLPS; drop baseline (train() runs the baselines).")
         kind, obs, act = check_task(cfg, env)
         self.cfg, self.kind, self.observation_space, self.action_space = cfg, kind, obs, act
+        self.parameter = param = cfg.exploration == "parameter"
         t0 = time.perf_counter()
         if make_envs is None:
             env_id = registered_id(cfg.env)
@@ -289,9 +301,18 @@ class TrainingRun:
             first_policy = first_model.bind(first_model.initial_params())   # = ask() of every candidate at 0
         else:
             first_model, first_policy = start[0], start[0].bind(start[1])
-        sampler = VectorEnvSampler(make_envs(0), first_model, cfg.samples, rng())
-        self._pool = pool = _SamplerPool(sampler, lambda k: VectorEnvSampler(make_envs(k), first_model, cfg.samples,
-                                                                             rng(k)))
+        models = None  # the candidates, once the first batch has fitted them
+
+        def sampler_of(k):
+            if param:  # candidate k's controllers, no action noise, each segment a fresh episode
+                return VectorEnvSampler(make_envs(k), models[k], cfg.samples, rng(2, k), action_noise=False,
+                                        episodic=True)
+            return VectorEnvSampler(make_envs(k), first_model, cfg.samples, rng(k))
+
+        # parameter space: the zero policy's batch explores by action noise (a start's controller does not)
+        sampler = VectorEnvSampler(make_envs(0), first_model, cfg.samples, rng(),
+                                   **({"action_noise": start is None, "episodic": True} if param else {}))
+        self._pool = pool = _SamplerPool(sampler, sampler_of)
         try:
             batch = sampler(first_policy)
             if batch is None:
@@ -304,18 +325,16 @@ class TrainingRun:
                 names, models = (start[2],), (start[0],)
             racing = cfg.criterion == "race"
             planned = cfg.iterations if max_batches is None else max_batches
-
-            def search(ms, nm):
-                p0 = ms[0].initial_params() if start is None else np.asarray(start[1], dtype=float)
-                return SelectingWLPS(ms, p0, weighting=_weighting(cfg), beta=cfg.beta,
-                                     criterion="ic" if racing else cfg.criterion, learner=_learner(cfg, first),
-                                     select_every=_option(cfg, "select_every"), names=nm, max_iter=planned)
-
-            groups = [([m], [nm]) for nm, m in zip(names, models)] if racing else [(models, names)]
+            if param:
+                models = controller_models(models)
+                sampler.action_noise, sampler.model = False, models[0]
+                searches = [_NotShared(self._parameter_search(m, k, planned, stream, start))
+                            for k, m in enumerate(models)]
+                names_raced, sizes = names, [m.n_params for m in models]
+            else:
+                searches, names_raced, sizes = self._action_searches(models, names, first, planned, start, racing)
             self._probe = _probe(cfg, models, make_probe_env) if racing else None
-            self.race = Race([search(ms, nm) for ms, nm in groups], max_batches=planned,
-                             names=names if racing else ("+".join(names),),
-                             sizes=[m.n_params for m in models] if racing else None, probe=self._probe,
+            self.race = Race(searches, max_batches=planned, names=names_raced, sizes=sizes, probe=self._probe,
                              **_race_settings(cfg))
             self.race.tell_shared(batch)
         except BaseException:
@@ -326,6 +345,39 @@ class TrainingRun:
         if progress is not None:
             progress(1)
         self.wall_s = time.perf_counter() - t0
+
+    def _action_searches(self, models, names, first, planned, start, racing):
+        """Action space: one single-model SelectingWLPS per candidate when racing, else one over
+        every model; ``(searches, race names, sizes)``."""
+        from ..search.selecting import SelectingWLPS
+
+        cfg = self.cfg
+
+        def search(ms, nm):
+            p0 = ms[0].initial_params() if start is None else np.asarray(start[1], dtype=float)
+            return SelectingWLPS(ms, p0, weighting=_weighting(cfg), beta=cfg.beta,
+                                 criterion="ic" if racing else cfg.criterion, learner=_learner(cfg, first),
+                                 select_every=_option(cfg, "select_every"), names=nm, max_iter=planned)
+
+        if racing:
+            return ([search([m], [nm]) for nm, m in zip(names, models)], names, [m.n_params for m in models])
+        return [search(models, names)], ("+".join(names),), None
+
+    def _parameter_search(self, model, k, planned, stream, start):
+        """Parameter space: candidate ``k``'s :class:`~wlps.search.parameter.ParameterWLPS`."""
+        from ..search.parameter import ParameterWLPS
+
+        cfg = self.cfg
+        words = [cfg.seed, *stream, 1] + ([k] if k else [])
+        return ParameterWLPS(model, None if start is None else np.asarray(start[1], dtype=float),
+                             episodes=cfg.n_envs, rng=np.random.default_rng(words),
+                             variance=_option(cfg, "param_variance"),
+                             variance_floor=_option(cfg, "param_variance_floor"), learner=cfg.learner,
+                             weighting=_weighting(cfg) if cfg.learner == "paper" else None, beta=cfg.beta,
+                             kl=_option(cfg, "kl") or None,
+                             kl_end=_option(cfg, "kl_end") or None,  # the config refuses it without kl
+                             kappa=_option(cfg, "kappa"), average_from=_option(cfg, "average_from"),
+                             mirrored=_option(cfg, "param_mirrored"), max_iter=max(planned - 1, 1))
 
     @property
     def batches(self) -> int:
@@ -371,12 +423,12 @@ class TrainingRun:
         steps = self._first_steps + rec.steps.sum(axis=1)
         steps[-1] = self.env_steps  # a candidate whose sampling diverged took steps no batch reports
         returns = rec.batch_return[np.arange(rec.leader.size), rec.leader]
-        if self.racing:
+        if self.racing or self.parameter:  # a parameter-space run not raced is a race of one
             model_index, winners = k, rec.leader.copy()
         else:
             model_index, winners = int(res.model_index), np.asarray(res.winners[:rec.leader.size], dtype=np.int64)
         params = np.asarray(res.params, dtype=float)
-        best = race.best_iterate() if _option(cfg, "report") == "best" else None
+        best = race.best_iterate() if _option(cfg, "report") == "best" and not self.parameter else None
         if best is not None:  # the iterate whose batch returned most, in whichever model drew it
             model_index = next(i for i, m in enumerate(models) if m is best[1].model)
             params = np.asarray(best[1].params, dtype=float)
@@ -399,8 +451,9 @@ def train(cfg: GymRunConfig, progress=None) -> GymRunResult:
     single-model :class:`~wlps.search.selecting.SelectingWLPS` with the run's learner, each
     on its own sampler stream after the shared zero-policy batch), otherwise one candidate,
     the :class:`~wlps.search.selecting.SelectingWLPS` over every model with the IC or WLL
-    (Algorithm 2, reading (a)). It runs as one :class:`TrainingRun`, advanced to
-    ``cfg.iterations`` batches in one go.
+    (Algorithm 2, reading (a)); in parameter space (``exploration="parameter"``) one
+    :class:`~wlps.search.parameter.ParameterWLPS` per candidate (:func:`train_parameter`). It
+    runs as one :class:`TrainingRun`, advanced to ``cfg.iterations`` batches in one go.
 
     ``progress(k)`` is called after every round with its number of batches. Bit-identical for
     a given ``cfg``: stream 0 draws from ``default_rng(cfg.seed)``, stream ``k`` from
@@ -410,8 +463,6 @@ def train(cfg: GymRunConfig, progress=None) -> GymRunResult:
     """
     if cfg.baseline is not None:
         return train_baseline(cfg, progress)
-    if cfg.exploration == "parameter":
-        return train_parameter(cfg, progress)
     run = TrainingRun(cfg, progress=progress)
     try:
         run.advance(cfg.iterations, progress)
@@ -479,34 +530,14 @@ def train_parameter(cfg: GymRunConfig, progress=None) -> GymRunResult:
     controller, scored on the mean return of the whole episodes it played in the segment
     (:meth:`~wlps.search.parameter.ParameterWLPS.tell`: the first, and each later one that
     ends inside the segment; a last episode cut off by the segment is taken and counted, not
-    used). The first iteration is a
-    zero-policy batch as in :func:`train` (with action noise of variance
-    ``options["variance"]``; its states fit the features); the search then runs
+    used). The first iteration is a zero-policy batch as in :func:`train` (with action noise of
+    variance ``options["variance"]``; its states fit the features); the search then runs
     ``iterations - 1`` iterations. One model with ``criterion`` "ic" (``features`` names one
-    candidate); with ``criterion="race"`` a race of one such search per candidate
-    (:func:`_race_parameter`).
+    candidate); with ``criterion="race"`` a race of one such search per candidate, each on its
+    own episodes. Both are a :class:`TrainingRun` (a race of one candidate is the one-model
+    run), so :func:`train` of this config and :class:`~wlps.Agent` on it give the same run.
     """
-    from ..search.parameter import ParameterWLPS
-
-    kind, obs, act = check_task(cfg)
-    H = episode_length(cfg.env, cfg.env_kwargs)
-    kl = _option(cfg, "kl") or None
-
-    def make_search(model, k=0):
-        paper = cfg.learner == "paper"
-        return ParameterWLPS(model, episodes=cfg.n_envs,
-                             rng=np.random.default_rng([cfg.seed, 1] if k == 0 else [cfg.seed, 1, k]),
-                             variance=_option(cfg, "param_variance"),
-                             variance_floor=_option(cfg, "param_variance_floor"), learner=cfg.learner,
-                             weighting=_weighting(cfg) if paper else None, beta=cfg.beta, kl=kl,
-                             kl_end=_option(cfg, "kl_end") or None,  # the config refuses it without kl
-                             kappa=_option(cfg, "kappa"), average_from=_option(cfg, "average_from"),
-                             mirrored=_option(cfg, "param_mirrored"), max_iter=max(cfg.iterations - 1, 1))
-
-    if cfg.criterion == "race":
-        return _race_parameter(cfg, kind, obs, act, H, make_search, progress)
-    return _train_one_model(cfg, kind, obs, act, cfg.n_envs, H, False, make_search, progress, first_noise=True,
-                            episodic=True)
+    return train(cfg, progress)
 
 
 class _NotShared(_Delegate):
@@ -524,66 +555,6 @@ class _NotShared(_Delegate):
             self._shared = True
             return None
         return self.search.tell(batch)
-
-
-def _race_parameter(cfg, kind, obs, act, H, make_search, progress) -> GymRunResult:
-    """``exploration="parameter"``, ``criterion="race"``: a :class:`~wlps.search.race.Race` of
-    one :class:`~wlps.search.parameter.ParameterWLPS` per candidate model, each sampling its own
-    ``n_envs`` episodes per batch on its own stream after the shared zero-policy batch.
-
-    Streams: stream 0 is the zero-policy batch's sampler (``default_rng(cfg.seed)``), then
-    candidate 0's; stream ``k >= 1`` samples from ``default_rng([cfg.seed, 2, k])``; candidate
-    ``k`` draws its controllers from ``default_rng([cfg.seed, 1])`` (``k = 0``: the one-model
-    run's) or ``default_rng([cfg.seed, 1, k])``. So a race of one candidate is the one-model run
-    (``criterion="ic"``) bit for bit. Scores: the undiscounted returns of the episodes each
-    candidate's controllers played (the race's rule, :mod:`wlps.search.race`)."""
-    from ..rollout import VectorEnvSampler, make_vector_env
-    from ..search.driver import drive
-    from ..search.race import Race
-
-    t0 = time.perf_counter()
-    M, env_id = cfg.n_envs, registered_id(cfg.env)
-    envs = make_vector_env(env_id, M, **cfg.env_kwargs)
-    zero = _zero_model(cfg, kind, obs, act)
-    first_sampler = VectorEnvSampler(envs, zero, M * H, np.random.default_rng(cfg.seed), action_noise=True,
-                                     episodic=True)
-
-    def make(k):  # the sampler of stream k >= 1, on candidate k's controllers (``models`` set below)
-        return VectorEnvSampler(make_vector_env(env_id, M, **cfg.env_kwargs), models[k], M * H,
-                                np.random.default_rng([cfg.seed, 2, k]), action_noise=False, episodic=True)
-
-    pool, probe = _SamplerPool(first_sampler, make), None
-    try:
-        batch = first_sampler(zero.bind(zero.initial_params()))
-        if batch is None:
-            raise ParameterError(f"env: {cfg.env} diverged on the first batch of the zero policy.")
-        first = batch.X.copy()
-        names, models = candidate_models(cfg, first, kind, act)
-        models = controller_models(models)
-        first_sampler.action_noise, first_sampler.model = False, models[0]
-        probe = _probe(cfg, models)
-        race = Race([_NotShared(make_search(m, k)) for k, m in enumerate(models)], max_batches=cfg.iterations,
-                    names=names, sizes=[m.n_params for m in models], probe=probe, **_race_settings(cfg))
-        race.tell_shared(batch)
-        if progress is not None:
-            progress(1)
-        if cfg.iterations > 1:
-            drive(race, pool, progress)
-    finally:
-        pool.close()
-        if probe is not None:
-            probe.close()
-    wall = time.perf_counter() - t0
-    rec = race.record()
-    k = race.winner
-    model = models[k]
-    params = np.asarray(race.result().params, dtype=float)
-    steps = batch.env_steps + rec.steps.sum(axis=1)
-    steps[-1] = pool.env_steps + race.probe_steps
-    returns = rec.batch_return[np.arange(rec.leader.size), rec.leader]
-    ev = _evaluate(cfg, model.bind(params))
-    return GymRunResult(cfg, names, tuple(m.n_params for m in models), int(k), model, params, returns,
-                        rec.leader.copy(), steps.astype(np.int64), first, race.stop_reason, ev, wall, race=rec)
 
 
 def _train_one_model(cfg, kind, obs, act, M, H, action_noise, make_search, progress, *,
