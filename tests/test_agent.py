@@ -181,6 +181,9 @@ def test_an_agent_on_an_id_takes_the_exploration_wlps_run_takes():
     assert Agent("Acrobot-v1", exploration="action").config == GymRunConfig.for_task("Acrobot-v1",
                                                                                        exploration="action")
     assert Agent(PointMass()).config.exploration == "action"
+    inst = Agent(gym.make("Acrobot-v1")).config  # the time limit of its TimeLimit wrapper
+    assert (inst.exploration, inst.n_envs, inst.samples) == ("parameter", 4, 4 * 500)
+    assert Agent(gym.wrappers.TimeLimit(gym.make("Acrobot-v1").unwrapped, 200)).config.samples == 4 * 200
 
 
 def test_a_parameter_space_agent_learns_as_train_does_and_in_pieces():
@@ -318,12 +321,15 @@ def test_predict_one_and_a_batch_act_as_evaluate(env_id):
 
 
 # ---------------------------------------------------------------------- env forms
-def test_an_instance_and_a_factory_of_it_train_alike():
-    kw = {"samples": 100, "n_envs": 2, "features": "poly:1", "seed": 4}
-    # an id explores as its task does (Acrobot: parameter space); an Env or a factory, in action space
-    by_id = Agent("Acrobot-v1", exploration="action", **kw).learn(300)  # a SAME_STEP sync vector env too
-    inst = Agent(gym.make("Acrobot-v1"), **kw).learn(300)      # itself + a deep copy
-    fact = Agent(lambda: gym.make("Acrobot-v1"), **kw).learn(300)
+@pytest.mark.parametrize("exploration,samples", [("action", 100), (None, 1000)], ids=["action", "parameter"])
+def test_an_instance_and_a_factory_of_it_train_alike(exploration, samples):
+    """In action space, and in parameter space (Acrobot's default, on episodes of the time limit
+    that gym.make's TimeLimit gives the Env): the id, the Env and its factory train alike."""
+    kw = {"samples": samples, "n_envs": 2, "features": "poly:1", "seed": 4, "exploration": exploration}
+    by_id = Agent("Acrobot-v1", **kw).learn(3 * samples)            # a SAME_STEP sync vector env too
+    inst = Agent(gym.make("Acrobot-v1"), **kw).learn(3 * samples)    # itself + a deep copy
+    fact = Agent(lambda: gym.make("Acrobot-v1"), **kw).learn(3 * samples)
+    assert {a.config.exploration for a in (by_id, inst, fact)} == {exploration or "parameter"}
     _same_run(inst, fact)
     _same_run(by_id, fact)
 
@@ -404,8 +410,10 @@ def test_a_users_module_env_through_the_cli(tmp_path, monkeypatch, capsys):
     (lambda: Agent("CartPole-v1").predict(np.zeros(4)), NotTrainedError, "learn"),
     (lambda: Agent("NoSuchEnv-v0", samples=80).learn(80), ParameterError, "unknown Gymnasium id"),
     (lambda: Agent("CartPole-v1", exploration="params"), ParameterError, "exploration must be one of"),
-    (lambda: Agent(PointMass(), exploration="parameter"), ParameterError, "exploration: parameter space .* Pass "
-                                                                           "the env's id"),
+    (lambda: Agent(gym.make_vec("CartPole-v1", 2), exploration="parameter"), ParameterError,
+     "a vector env given as it is explores in action space"),
+    (lambda: Agent(PointMass(), exploration="parameter"), ParameterError, "has none .* wrap it in "
+                                                                           "gymnasium.wrappers.TimeLimit"),
 ])
 def test_bad_input_raises_a_typed_one_line_error(make, error, words):
     with pytest.raises(error, match=words) as e:

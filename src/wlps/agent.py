@@ -94,10 +94,11 @@ class Agent:
         - a ``VectorEnv``: sampled as it is (``n_envs`` is its ``num_envs``); a race of several
           candidates needs one vector env per candidate, so it needs an id or a factory instead.
 
-        An instance, a factory or a vector env trains in action space with the generic defaults
-        (:data:`~wlps.training.defaults.GENERIC`; Discrete actions:
-        :data:`~wlps.training.defaults.GENERIC_SOFTMAX_ACTION`), whatever it wraps, and needs
-        no registration. The agent owns the envs it steps: :meth:`close` closes them.
+        An instance, a factory or a vector env trains with the generic defaults of its action
+        space (:data:`~wlps.training.defaults.GENERIC`; Discrete actions:
+        :data:`~wlps.training.defaults.GENERIC_SOFTMAX`, in parameter space on episodes of the
+        env's time limit, or :data:`~wlps.training.defaults.GENERIC_SOFTMAX_ACTION` without one
+        and for a vector env), whatever it wraps, and needs no registration. The agent owns the envs it steps: :meth:`close` closes them.
     policy : {"auto", "gaussian", "softmax"}, optional
     features : str, optional
         The candidate feature families, e.g. ``"poly:1-2,rbf:16-32"``
@@ -127,9 +128,10 @@ class Agent:
     exploration : {"action", "parameter"}, optional
         Where the search explores: the paper's action noise, or perturbations of a deterministic
         controller's parameters (:class:`~wlps.search.parameter.ParameterWLPS`, one episode of
-        the task's time limit per controller). None: the task's (an id: its entry, or parameter
-        space for Discrete actions without one, as ``wlps run``; any other env: action space).
-        Parameter space needs the env as an id (its time limit sets the segments).
+        the task's time limit per controller). None: the task's, as ``wlps run`` takes it: an
+        id's entry, else parameter space for Discrete actions and action space for Box ones. An
+        Env or a factory without a time limit (``TimeLimit`` wrapper or spec), and a vector env,
+        explore in action space.
 
     Attributes
     ----------
@@ -198,34 +200,42 @@ class Agent:
         exploration = given["exploration"]
         if exploration is not None:
             check("exploration", exploration, OneOf(("action", "parameter")))
-        if self._source != "id":
-            if exploration == "parameter":
-                raise ParameterError(f"exploration: parameter space plays one episode of the task's time limit per "
-                                     f"controller, read from a Gymnasium id; the agent was given {self._label}. "
-                                     f"Pass the env's id, or exploration='action'.")
-            exploration = "action"  # an Env, a factory or a vector env: the action-space defaults
+        spaces, self._horizon = self._spaces()
+        if self._source == "vector" and exploration == "parameter":
+            raise ParameterError("exploration: a vector env given as it is explores in action space (a parameter-"
+                                 "space race needs a vector env per candidate); pass an id, an Env or a factory.")
+        if self._source != "id" and exploration == "parameter" and self._horizon is None:
+            raise ParameterError(f"exploration: parameter space plays one episode of the env's time limit per "
+                                 f"controller, and {self._label} has none (no TimeLimit, no spec); wrap it in "
+                                 f"gymnasium.wrappers.TimeLimit, or pass exploration='action'.")
         fields = {k: v for k, v in given.items()
                   if k not in ("n_envs", "seed", "options", "env_kwargs", "exploration")}
-        cfg = GymRunConfig.for_task(self._label, spaces=self._spaces(), **fields, n_envs=n_envs, seed=given["seed"],
-                                    options=dict(given["options"] or {}), exploration=exploration,
-                                    env_kwargs=given["env_kwargs"])
+        cfg = GymRunConfig.for_task(self._label, spaces=spaces, episode_steps=self._horizon, **fields, n_envs=n_envs,
+                                    seed=given["seed"], options=dict(given["options"] or {}),
+                                    exploration=exploration, env_kwargs=given["env_kwargs"])
         return cfg
 
     def _spaces(self):
-        """``(observation_space, action_space)`` of an env not given as an id (for the generic
-        defaults of its policy kind, and the candidates its batches identify); None for an id
-        (its entry or its spaces decide). A factory is called once to read them."""
+        """``((observation_space, action_space), time limit)`` of an env not given as an id (for
+        the generic defaults of its policy kind, the candidates its batches identify, and a
+        parameter-space run's episodes: :func:`~wlps.training.evaluation.time_limit`, None
+        without one); ``(None, None)`` for an id (its entry, spaces and time limit decide). A
+        factory is called once to read them; a vector env's time limit is not read (a race of
+        several candidates needs other vector envs than the one given, so it explores in
+        action space)."""
+        from .training import time_limit
+
         if self._source == "instance":
-            return self.env.observation_space, self.env.action_space
+            return (self.env.observation_space, self.env.action_space), time_limit(self.env)
         if self._source == "vector":
-            return self.env.single_observation_space, self.env.single_action_space
+            return (self.env.single_observation_space, self.env.single_action_space), None
         if self._source == "factory":
             env = _checked(self.env(), "the env factory")
             try:
-                return env.observation_space, env.action_space
+                return (env.observation_space, env.action_space), time_limit(env)
             finally:
                 env.close()
-        return None
+        return None, None
 
     @property
     def config(self):
@@ -247,6 +257,18 @@ class Agent:
         return self._config.learner == "recommended" or self._config.criterion == "race"
 
     # ------------------------------------------------------------------ envs
+    def _time_limit(self):
+        """A parameter-space run's episode length for an env not given as an id (None for an id)."""
+        if self._source == "id":
+            return None
+        if getattr(self, "_horizon", None) is None:  # after load: read from the env given
+            self._horizon = self._spaces()[1]
+        if self._horizon is None:
+            raise ParameterError(f"exploration: the agent explores in parameter space, which plays one "
+                                 f"episode of the env's time limit per controller, and {self._label} has none; "
+                                 f"wrap it in gymnasium.wrappers.TimeLimit.")
+        return self._horizon
+
     def _single_env(self):
         """A fresh single env like the training one (caller closes it)."""
         import gymnasium as gym
@@ -363,7 +385,8 @@ class Agent:
                 make_probe = self._probe_env
             stream = () if self._start is None else (_CONTINUE_STREAM, self._batches_before)
             self._run = TrainingRun(cfg, env=env0, make_envs=make, max_batches=planned, start=self._start,
-                                    stream=stream, progress=report, make_probe_env=make_probe)
+                                    stream=stream, progress=report, make_probe_env=make_probe,
+                                    horizon=self._time_limit() if cfg.exploration == "parameter" else None)
             self._run_planned = planned
         self._run.advance(target, report)
         self._run_target = target

@@ -116,7 +116,8 @@ class GymRunConfig:
         object.__setattr__(self, "options", dict(self.options))
 
     @classmethod
-    def for_task(cls, env: str, *, kind: str | None = None, spaces=None, **given) -> "GymRunConfig":
+    def for_task(cls, env: str, *, kind: str | None = None, spaces=None, episode_steps: int | None = None,
+                 **given) -> "GymRunConfig":
         """The config of ``env``: its :data:`~wlps.training.defaults.TASK_DEFAULTS` entry
         (a task without one: the generic defaults of its policy ``kind``, "softmax" or
         "gaussian", read from the env's action space when not given), then every field of
@@ -132,7 +133,9 @@ class GymRunConfig:
         not identified: :func:`~wlps.training.task.identified_default`), with a
         :class:`~wlps._validation.DefaultsAdjustedWarning`; the config's ``features`` is the
         set that runs. ``spaces`` ``(observation_space, action_space)`` are the env's when it
-        is not made from the id ``env`` (else one env is made to read them; no step is taken).
+        is not made from the id ``env`` (else one env is made to read them; no step is taken),
+        and ``episode_steps`` its time limit (else the id's): a parameter-space default plays
+        one episode of it per sub-environment, and without one explores in action space.
         """
         if kind is None and given.get("policy") in ("softmax", "gaussian"):
             kind = given["policy"]
@@ -145,7 +148,7 @@ class GymRunConfig:
         explores = given.get("exploration") or ("action" if given.get("baseline") is not None else None)
         d = defaults_for(env, kind, explores)
         if d.samples is None and explores != "action":
-            H = _episode_length_or_none(env, given.get("env_kwargs"))
+            H = episode_steps or _episode_length_or_none(env, given.get("env_kwargs"))
             if H is None:  # no time limit: parameter space cannot take one episode per sub-env
                 d = defaults_for(env, kind, "action")
             else:

@@ -99,8 +99,8 @@ GENERIC = TaskDefaults(policy="auto", features=CANDIDATES, learner="recommended"
                        tuning_seeds=(100, 101), note=_GAUSSIAN_NOTE)
 
 #: A task without an entry, Discrete actions, in action space (``exploration="action"`` given,
-#: as a baseline's runs and an Agent's of an Env or a factory are, or a task without a time
-#: limit): the softmax's
+#: as a baseline's runs and an Agent's of a vector env are, or a task without a time limit):
+#: the softmax's
 #: recommended learner (the kappa rule, GAE 0.9, averaging from 10 % of the run), raced over
 #: CANDIDATES, the best iterate reported. It was GENERIC_SOFTMAX until rule 8 (results log
 #: 2026-12-22, fourth session).

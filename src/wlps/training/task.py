@@ -87,13 +87,15 @@ def registered_id(env: str) -> str:
     return name
 
 
-def check_task(cfg: GymRunConfig, env=None):
+def check_task(cfg: GymRunConfig, env=None, horizon: int | None = None):
     """Raise a one-line typed error if ``cfg.env`` (or ``env``) is not a task wlps can act in.
 
     Returns ``(kind, observation_space, action_space)`` with ``kind`` "softmax" or "gaussian".
     Without ``env``, builds one env of the id ``cfg.env`` (with ``cfg.env_kwargs``) to read its
     spaces (no step is taken); with ``env`` (a ``gymnasium.Env`` or a
     ``gymnasium.vector.VectorEnv``, the single-env spaces of the latter), reads them from it.
+    ``horizon``: the time limit of a parameter-space run's episodes when the env is not made from
+    an id (default: the id's, :func:`episode_length`).
     """
     import gymnasium as gym
     from gymnasium import spaces
@@ -126,7 +128,7 @@ def check_task(cfg: GymRunConfig, env=None):
     _check_sizes(cfg, obs, act, kind)
     check_eval_episodes(cfg.eval_episodes)  # before the training, not after it
     if cfg.exploration == "parameter":  # one controller per sub-environment, one episode each
-        H = episode_length(cfg.env, cfg.env_kwargs)
+        H = int(horizon) if horizon is not None else episode_length(cfg.env, cfg.env_kwargs)
         if cfg.n_envs < 2 or cfg.samples != cfg.n_envs * H:
             M = max(2, cfg.samples // H)
             fix = (f"--samples {cfg.n_envs * H} for --n-envs {cfg.n_envs}, or " if cfg.n_envs >= 2 else "") + \

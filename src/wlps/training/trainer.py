@@ -277,17 +277,20 @@ class TrainingRun:
     make_probe_env : callable, optional
         ``make_probe_env()``: the env of the race's deadline probe (option ``race_probe``;
         default: ``cfg.env`` made by its id), made only if the probe runs.
+    horizon : int, optional
+        Parameter space: the time limit of the episodes of ``env`` (default: ``cfg.env``'s id's),
+        which ``cfg.samples = cfg.n_envs * horizon`` must hold.
     """
 
     @_single_blas
     def __init__(self, cfg: GymRunConfig, *, env=None, make_envs=None, max_batches=None, start=None,
-                 stream=(), progress=None, make_probe_env=None):
+                 stream=(), progress=None, make_probe_env=None, horizon=None):
         from ..rollout import VectorEnvSampler, make_vector_env
         from ..search.race import Race
 
         if cfg.baseline is not None:
             raise ParameterError("a TrainingRun trains WLPS; drop baseline (train() runs the baselines).")
-        kind, obs, act = check_task(cfg, env)
+        kind, obs, act = check_task(cfg, env, horizon)
         self.cfg, self.kind, self.observation_space, self.action_space = cfg, kind, obs, act
         self.parameter = param = cfg.exploration == "parameter"
         t0 = time.perf_counter()
