@@ -297,7 +297,7 @@ def test_seeds_run_as_trials_with_one_folder_each_and_a_summary(tmp_path, capsys
 def test_a_baseline_runs_through_the_driver_at_the_same_budget():
     """PGPE (episodic: one parameter vector per 999-step episode) on MountainCarContinuous: the
     zero-policy batch is its first iteration, every env step is counted as for WLPS."""
-    kw = dict(features="poly:1", iterations=2, samples=1998, eval_episodes=1)
+    kw = dict(features="poly:1", iterations=2, samples=1998, n_envs=2, eval_episodes=1)  # WLPS: parameter space
     b = gr.train(gr.GymRunConfig.for_task("MountainCarContinuous-v0", seed=1, baseline="pgpe", **kw))
     w = gr.train(gr.GymRunConfig.for_task("MountainCarContinuous-v0", seed=1, **kw))
     assert b.samples == w.samples == 2 * 1998
@@ -328,7 +328,7 @@ def test_the_zero_policy_batch_is_the_first_ask_of_every_candidate(env_id, optio
     parameters would have sampled from the same stream: the same states and actions."""
     from wlps.rollout import VectorEnvSampler, make_vector_env
 
-    cfg = gr.GymRunConfig.for_task(env_id, samples=200, options=options)
+    cfg = gr.GymRunConfig.for_task(env_id, samples=200, options=options, exploration="action")
     kind, obs, act = gr.check_task(cfg)
 
     def first(model):

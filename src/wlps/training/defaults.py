@@ -93,6 +93,13 @@ _GAUSSIAN_NOTE = ("one learner for every Gaussian task, chosen on tuning seeds 1
                   "-159.5, InvertedPendulum (25 x 4000) 1000 / 1000; at 2000-step batches Pendulum fell to "
                   "-582.9 / -206.1")
 
+#: The parameter-space search of every task that explores in parameter space (Swimmer, a
+#: Discrete task without an entry, MountainCarContinuous): ParameterWLPS (ours) with the
+#: proximal learner, a KL target of 0.4 per step between successive search distributions, a
+#: start variance of 0.04 per parameter, iterate averaging over the last 10 % and mirrored
+#: draws; chosen on Swimmer's tuning seeds 100-174 (results log, "Swimmer-v5").
+_PARAMETER_OPTIONS = {"kl": 0.4, "param_variance": 0.04, "average_from": 0.9, "param_mirrored": True}
+
 #: A task without an entry, Box actions (and the fields' defaults of GymRunConfig).
 GENERIC = TaskDefaults(policy="auto", features=CANDIDATES, learner="recommended", criterion="race",
                        iterations=25, samples=4000, n_envs=4, beta=0.99, options=dict(_GAUSSIAN_OPTIONS),
@@ -119,7 +126,7 @@ GENERIC_SOFTMAX_ACTION = TaskDefaults(
 GENERIC_SOFTMAX = TaskDefaults(
     policy="auto", features=CANDIDATES, learner="recommended", exploration="parameter", criterion="race",
     iterations=50, samples=None, n_envs=4, beta=0.9999,
-    options={"kl": 0.4, "param_variance": 0.04, "average_from": 0.9, "param_mirrored": True},
+    options=dict(_PARAMETER_OPTIONS),
     tuning_seeds=tuple(range(120, 130)),
     note="rule 8 (results log 2026-12-22, fourth session): on Acrobot's tuning seeds 120-129 at 100 000 "
          "steps, -100 or more on 9 of 10 (mean -92.0) against 5 of 10 (-222.4) for the action-space "
@@ -149,14 +156,15 @@ TASK_DEFAULTS: dict = {
              "100-182, 190-194): the results log, 'CartPole-v1'; 24 x 2000 keeps every counted step under 50 000"),
     # ---------------------------------------------------------------- continuous actions
     "MountainCarContinuous-v0": TaskDefaults(
-        policy="gaussian", features=CANDIDATES, learner="paper", criterion="race",
-        iterations=25, samples=3996, beta=0.99, options={"weighting": "exp", "variance": 2.0, "report": "best"},
-        tuning_seeds=(100, 101, 102, 103, 104),
-        note="its own learner (the paper's on exponential weights, a fixed action variance of 2): the goal "
-             "is found only by exploring widely, and the Gaussian learner of GENERIC found it on neither of "
-             "seeds 100-101 (-0.0 / -0.5); the race over CANDIDATES with it: 93.3 / 93.4 (results log "
-             "2026-12-22). 25 x 3996 = 99 900 env steps (4 episodes of 999 per iteration); the learner's "
-             "tuning on seeds 100-104: the results log, 'MountainCarContinuous-v0'"),
+        policy="gaussian", features=CANDIDATES, learner="recommended", exploration="parameter", criterion="race",
+        iterations=25, samples=3996, n_envs=4, beta=0.9999, options={**_PARAMETER_OPTIONS, "variance": 2.0},
+        tuning_seeds=tuple(range(120, 140)),
+        note="the shared parameter-space search, the race over CANDIDATES, at the task's budget: 25 x 3996 = "
+             "99 900 env steps (4 controllers of one 999-step episode per iteration); the zero-policy first "
+             "batch, which fits the features, explores with an action variance of 2 (the former entry's). By "
+             "rule 12 (results log 2026-12-22, fifth session) on tuning seeds 120-139 it reached the goal on "
+             "20 of 20 (mean 95.6) against 16 of 20 for the former entry, the paper's learner on exponential "
+             "weights in action space"),
     "InvertedPendulum-v5": _gaussian(25, "the one Gaussian learner at 100 000 steps (25 x 4000): 1000 / 1000 "
                                          "on seeds 100-101 (results log 2026-12-22)"),
     "Pendulum-v1": _gaussian(50, "the one Gaussian learner at 200 000 steps (50 x 4000): -162.8 / -159.5 on "
@@ -164,8 +172,7 @@ TASK_DEFAULTS: dict = {
     "Swimmer-v5": TaskDefaults(
         policy="gaussian", features=CANDIDATES, learner="recommended", exploration="parameter",
         criterion="race", iterations=50, samples=20000, n_envs=20, beta=0.9999,
-        options={"variance": 0.3, "param_variance": 0.04, "kl": 0.4, "average_from": 0.9,
-                 "param_mirrored": True},
+        options={"variance": 0.3, **_PARAMETER_OPTIONS},
         tuning_seeds=tuple(range(100, 180)),
         note="parameter-space WLPS (ours), 50 x 20 episodes of 1000 steps, mirrored draws, the race over "
              "CANDIDATES: on tuning seeds 175-179 it kept poly:1 on all 5 and reached 352.8 (all >= 325), "
