@@ -18,7 +18,8 @@ models fitted on its states, a :class:`~wlps.search.race.Race` of
 :class:`~wlps.search.parameter.ParameterWLPS` searches in parameter space, one driver loop), so
 ``Agent(id, seed=s).learn(iterations * samples)`` gives the parameters and records of ``wlps run
 --env id --seed s`` bit for bit (with the task's ``iterations`` and ``samples``); a single ``wlps
-run`` of WLPS is in fact :meth:`Agent.from_config` of its config, learned and evaluated. ``learn`` never evaluates: :meth:`Agent.evaluate` does, apart.
+run`` of WLPS is in fact :meth:`Agent.from_config` of its config, learned and evaluated.
+``learn`` never evaluates: :meth:`Agent.evaluate` does, apart.
 """
 
 from __future__ import annotations
@@ -98,7 +99,8 @@ class Agent:
         space (:data:`~wlps.training.defaults.GENERIC`; Discrete actions:
         :data:`~wlps.training.defaults.GENERIC_SOFTMAX`, in parameter space on episodes of the
         env's time limit, or :data:`~wlps.training.defaults.GENERIC_SOFTMAX_ACTION` without one
-        and for a vector env), whatever it wraps, and needs no registration. The agent owns the envs it steps: :meth:`close` closes them.
+        and for a vector env), whatever it wraps, and needs no registration. The agent owns the
+        envs it steps: :meth:`close` closes them.
     policy : {"auto", "gaussian", "softmax"}, optional
     features : str, optional
         The candidate feature families, e.g. ``"poly:1-2,rbf:16-32"``
@@ -201,13 +203,8 @@ class Agent:
         if exploration is not None:
             check("exploration", exploration, OneOf(("action", "parameter")))
         spaces, self._horizon = self._spaces()
-        if self._source == "vector" and exploration == "parameter":
-            raise ParameterError("exploration: a vector env given as it is explores in action space (a parameter-"
-                                 "space race needs a vector env per candidate); pass an id, an Env or a factory.")
-        if self._source != "id" and exploration == "parameter" and self._horizon is None:
-            raise ParameterError(f"exploration: parameter space plays one episode of the env's time limit per "
-                                 f"controller, and {self._label} has none (no TimeLimit, no spec); wrap it in "
-                                 f"gymnasium.wrappers.TimeLimit, or pass exploration='action'.")
+        if exploration == "parameter":
+            self._time_limit()  # a one-line error for an env that cannot explore in parameter space
         fields = {k: v for k, v in given.items()
                   if k not in ("n_envs", "seed", "options", "env_kwargs", "exploration")}
         cfg = GymRunConfig.for_task(self._label, spaces=spaces, episode_steps=self._horizon, **fields, n_envs=n_envs,
@@ -258,15 +255,19 @@ class Agent:
 
     # ------------------------------------------------------------------ envs
     def _time_limit(self):
-        """A parameter-space run's episode length for an env not given as an id (None for an id)."""
+        """A parameter-space run's episode length for an env not given as an id (None for an id),
+        or a one-line error for an env that cannot explore in parameter space."""
         if self._source == "id":
             return None
+        if self._source == "vector":
+            raise ParameterError("exploration: a vector env given as it is explores in action space (a parameter-"
+                                 "space race needs a vector env per candidate); pass an id, an Env or a factory.")
         if getattr(self, "_horizon", None) is None:  # after load: read from the env given
             self._horizon = self._spaces()[1]
         if self._horizon is None:
-            raise ParameterError(f"exploration: the agent explores in parameter space, which plays one "
-                                 f"episode of the env's time limit per controller, and {self._label} has none; "
-                                 f"wrap it in gymnasium.wrappers.TimeLimit.")
+            raise ParameterError(f"exploration: parameter space plays one episode of the env's time limit per "
+                                 f"controller, and {self._label} has none (no TimeLimit, no spec); wrap it in "
+                                 f"gymnasium.wrappers.TimeLimit, or pass exploration='action'.")
         return self._horizon
 
     def _single_env(self):

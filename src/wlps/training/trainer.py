@@ -561,13 +561,13 @@ class _NotShared(_Delegate):
 
 
 def _train_one_model(cfg, kind, obs, act, M, H, action_noise, make_search, progress, *,
-                     first_noise=None, episodic=False) -> GymRunResult:
-    """The loop of :func:`train_baseline` and :func:`train_parameter`: one search on one model.
+                     episodic=False) -> GymRunResult:
+    """The loop of :func:`train_baseline`: one search on one model.
 
     ``M`` sub-environments of ``H`` steps per iteration, with ``action_noise`` or not (each
     starting at a fresh episode if ``episodic``: :class:`~wlps.rollout.VectorEnvSampler`); the
-    first batch is the zero policy's (with ``first_noise``, default ``action_noise``: at the
-    variance option), whose states fit the first candidate of
+    first batch is the zero policy's (with ``action_noise``: at the variance option), whose
+    states fit the first candidate of
     ``cfg.features``; ``make_search(model)`` then builds the search on that model (a learned
     variance switched off: such a search explores by its own rule) and samples its own
     batches, each ``ask()`` a vector or a table ``(M, P)`` of one per sub-environment.
@@ -580,12 +580,10 @@ def _train_one_model(cfg, kind, obs, act, M, H, action_noise, make_search, progr
     rng = np.random.default_rng(cfg.seed)
     try:
         zero = _zero_model(cfg, kind, obs, act)
-        first_noise = action_noise if first_noise is None else first_noise
-        sampler = VectorEnvSampler(envs, zero, M * H, rng, action_noise=first_noise, episodic=episodic)
+        sampler = VectorEnvSampler(envs, zero, M * H, rng, action_noise=action_noise, episodic=episodic)
         batch = sampler(zero.bind(zero.initial_params()))
         if batch is None:
             raise ParameterError(f"env: {cfg.env} diverged on the first batch of the zero policy.")
-        sampler.action_noise = action_noise
         first = batch.X.copy()
         names, models = candidate_models(cfg, first, kind, act)
         model = controller_models(models[:1])[0]
