@@ -201,3 +201,15 @@ def test_the_warning_points_at_the_callers_line_through_the_agent():
         with pytest.warns(DefaultsAdjustedWarning) as caught:
             build()
         assert [w.filename for w in caught] == [__file__]
+
+
+def test_a_baseline_on_a_wide_task_searches_the_first_candidate_only():
+    """A baseline optimises one model, the first of the task's candidates: on 105 state
+    dimensions (Ant's) poly:3 of the default set is past the feature limit, which refused the
+    no-flag ``--baseline ars`` run before; only poly:1 is built and checked."""
+    sp = (_box(105, -np.inf, np.inf), _box(8))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the action-space guard does not apply to a baseline
+        cfg = gr.GymRunConfig.for_task("NoSuchTask-v0", spaces=sp, baseline="ars")
+    assert cfg.features == "poly:1" and cfg.exploration == "action"
+    assert gr.GymRunConfig.for_task("NoSuchTask-v0", spaces=sp, baseline="ars", features="rbf:32").features == "rbf:32"

@@ -123,7 +123,8 @@ class GymRunConfig:
         "gaussian", read from the env's action space when not given), then every field of
         ``given`` that is not None (``options`` update the entry's). A ``baseline`` explores by
         its own rule: it runs with ``exploration="action"`` unless ``exploration`` is given (and
-        then refused if it is "parameter"). ``exploration="parameter"`` on a task whose entry
+        then refused if it is "parameter"), on the first of the entry's candidates unless
+        ``features`` is given (a baseline optimises one model). ``exploration="parameter"`` on a task whose entry
         explores in action space searches one model: the first of the entry's candidates
         (``poly:1`` of the generic set) unless ``features`` is given or ``criterion="race"``
         races them all.
@@ -161,9 +162,12 @@ class GymRunConfig:
         opts = given.pop("options", None) or {}
         if given.get("baseline") is not None and given.get("exploration") is None:
             base["exploration"] = "action"  # a baseline explores by its own rule, not by the task's
-        if (given.get("exploration") == "parameter" and given.get("features") is None
-                and base["exploration"] != "parameter" and given.get("criterion") != "race"):
-            # a parameter-space run not raced searches one model: the first of the task's candidates
+        if given.get("features") is None and (
+                given.get("baseline") is not None
+                or (given.get("exploration") == "parameter" and base["exploration"] != "parameter"
+                    and given.get("criterion") != "race")):
+            # a baseline, and a parameter-space run not raced, search one model: the first of the
+            # task's candidates (so the others are neither built nor held to the feature limits)
             base["features"] = _first_family(base["features"])
         features_given = given.get("features") is not None
         base.update({k: v for k, v in given.items() if v is not None})
